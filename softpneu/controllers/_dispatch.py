@@ -1,0 +1,43 @@
+"""Compiled dispatch from a controller id to its law, shared by every closed loop."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from . import backstepping, idapbc, idapbc3d, pid, regulator, smc
+
+IDAPBC, BACKSTEPPING, PID, SMC, REGULATOR, IDAPBC3D = range(6)
+
+
+@njit(cache=True)
+def ctrl_init(cid, y, g, par, cs):
+    for i in range(cs.shape[0]):
+        cs[i] = 0.0
+    if cid == IDAPBC:
+        idapbc.init(y, g, par, cs)
+    elif cid == BACKSTEPPING:
+        backstepping.init(y, g, par, cs)
+    elif cid == PID:
+        pid.init(y, g, par, cs)
+    elif cid == SMC:
+        smc.init(y, g, par, cs)
+    elif cid == REGULATOR:
+        regulator.init(y, g, par, cs)
+    else:
+        idapbc3d.init(y, g, par, cs)
+
+
+@njit(cache=True)
+def ctrl_step(cid, y, sp, g, par, cs, dt, u, est):
+    if cid == IDAPBC:
+        idapbc.step(y, sp, g, par, cs, dt, u, est)
+    elif cid == BACKSTEPPING:
+        backstepping.step(y, sp, g, par, cs, dt, u, est)
+    elif cid == PID:
+        pid.step(y, sp, g, par, cs, dt, u, est)
+    elif cid == SMC:
+        smc.step(y, sp, g, par, cs, dt, u, est)
+    elif cid == REGULATOR:
+        regulator.step(y, sp, g, par, cs, dt, u, est)
+    else:
+        idapbc3d.step(y, sp, g, par, cs, dt, u, est)

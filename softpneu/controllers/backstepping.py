@@ -1,0 +1,53 @@
+"""Backstepping law (40) with the virtual pressure (34) and the observers (17), (22)."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .. import _layout as L
+from ..model import h_of_theta
+from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
+from ..pneumatics import clip_flow
+from . import idapbc
+
+KP, KM, KI, ALPHA, ALPHA_P = range(5)
+init = idapbc.init
+
+
+@njit(cache=True)
+def step(y, sp, g, par, cs, dt, u, est):
+    """Law (40), read as ``u' = delta_tilde + P A r theta'/(R_s T)
+    + V/(R_s T) (dP*/dt - k_i (P - P*) - theta' A r h / k_m)``.
+
+    ``P* = Patm + (k theta/n + k_p (theta* - theta) + G^dagger delta0_hat)/(A r h)`` is (34)
+    with the mean ``G^dagger`` (reading note 2); ``dP*/dt`` uses the time derivative of
+    the estimate from (17) (reading note 1), as the third line of (40) does.
+    """
+    kp, km, ki, alpha, alpha_p = g[KP], g[KM], g[KI], g[ALPHA], g[ALPHA_P]
+    n = par[L.N]
+    k = par[L.K]
+    A = par[L.AREA]
+    r = par[L.RAD]
+    RsT = par[L.RST]
+    Patm = par[L.PATM]
+    th = y[L.Y_THETA]
+    thd = y[L.Y_THETA_DOT]
+    P = y[L.Y_P1]
+    V = par[L.V0] + A * r * th
+    h = h_of_theta(th, A, r, par[L.V0])
+    mean_hat = cs[0]
+    d_tilde = cs[1] + outflow_beta(P, th, alpha_p, par)
+    target = disturbance_target(th, thd, P - Patm, par)
+    mean_rate = alpha * (target - mean_hat)  # d/dt G^dagger delta0_hat from (17)
+    N = k * th / n + kp * (sp[L.SP_THETA] - th) + mean_hat
+    Pstar = Patm + N / (A * r * h)  # (34)
+    Pstar_rate = ((k / n - kp) * thd + mean_rate) / (A * r * h) - N * thd / (h * h * V)
+    uc = d_tilde + P * A * r * thd / RsT + V / RsT * (Pstar_rate - ki * (P - Pstar) - thd * A * r * h / km)
+    ua = clip_flow(uc, par)
+    u[0] = ua
+    u[1] = 0.0
+    est[0] = mean_hat
+    est[1] = d_tilde
+    est[2] = Pstar
+    cs[0] = disturbance_update(mean_hat, target, alpha, dt)
+    cs[1] = outflow_update(cs[1], ua, d_tilde, alpha_p, dt)

@@ -1,0 +1,56 @@
+"""IDA-PBC law (16) for the planar plant, with the observers (17) and (22)."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .. import _layout as L
+from ..model import h_of_theta
+from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
+from ..pneumatics import clip_flow
+
+# gains: kp, km, ki, alpha, alpha_p
+KP, KM, KI, ALPHA, ALPHA_P = range(5)
+
+
+@njit(cache=True)
+def init(y, g, par, cs):
+    cs[0] = 0.0  # G^dagger delta0_hat
+    # delta_hat such that delta_tilde = delta_hat + beta' starts at zero
+    cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
+
+
+@njit(cache=True)
+def step(y, sp, g, par, cs, dt, u, est):
+    """Law (16).
+
+    ``u = delta_tilde + P A r theta'/(R_s T) - k_i V/(R_s T) zeta
+    - V/(R_s T) (1 + k_m lambda)/(k_m A r h) theta'`` with ``zeta`` of (7) and
+    ``lambda = (P - Patm) A^2 r^2 / V - k/n + k_p`` (14).
+    """
+    kp, km, ki, alpha, alpha_p = g[KP], g[KM], g[KI], g[ALPHA], g[ALPHA_P]
+    n = par[L.N]
+    k = par[L.K]
+    A = par[L.AREA]
+    r = par[L.RAD]
+    RsT = par[L.RST]
+    Patm = par[L.PATM]
+    th = y[L.Y_THETA]
+    thd = y[L.Y_THETA_DOT]
+    P = y[L.Y_P1]
+    V = par[L.V0] + A * r * th
+    h = h_of_theta(th, A, r, par[L.V0])
+    mean_hat = cs[0]
+    d_tilde = cs[1] + outflow_beta(P, th, alpha_p, par)
+    zeta = -k * th / n - kp * (sp[L.SP_THETA] - th) - mean_hat + (P - Patm) * A * r * h  # (7)
+    lam = (P - Patm) * A * A * r * r / V - k / n + kp
+    uc = (d_tilde + P * A * r * thd / RsT - ki * V / RsT * zeta
+          - V / RsT * (1.0 + km * lam) / (km * A * r * h) * thd)
+    ua = clip_flow(uc, par)
+    u[0] = ua
+    u[1] = 0.0
+    est[0] = mean_hat
+    est[1] = d_tilde
+    est[2] = zeta
+    cs[0] = disturbance_update(mean_hat, disturbance_target(th, thd, P - Patm, par), alpha, dt)
+    cs[1] = outflow_update(cs[1], ua, d_tilde, alpha_p, dt)

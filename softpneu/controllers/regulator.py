@@ -1,0 +1,39 @@
+"""The pressure-regulator law of Fig. 9 (from [12]): its command is a pressure."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .. import _layout as L
+from ..model import h_of_theta
+from ..observers import disturbance_target, disturbance_update
+
+KP, KM, KV, ALPHA = range(4)
+
+
+@njit(cache=True)
+def init(y, g, par, cs):
+    cs[0] = 0.0
+
+
+@njit(cache=True)
+def step(y, sp, g, par, cs, dt, u, est):
+    """``u = k/n theta + k_p (theta* - theta) - k_v/k_m theta' + G^dagger delta0_hat``.
+
+    ``u`` is the torque per bending joint; the regulator is asked for the absolute
+    pressure ``Patm + u / (A r h(theta))`` that produces it, within ``[Patm, P0]``.
+    """
+    n = par[L.N]
+    A = par[L.AREA]
+    r = par[L.RAD]
+    Patm = par[L.PATM]
+    th = y[L.Y_THETA]
+    thd = y[L.Y_THETA_DOT]
+    tq = par[L.K] / n * th + g[KP] * (sp[L.SP_THETA] - th) - g[KV] / g[KM] * thd + cs[0]
+    Pc = Patm + tq / (A * r * h_of_theta(th, A, r, par[L.V0]))
+    Pc = min(max(Pc, Patm), par[L.PSUP])
+    u[0] = Pc
+    u[1] = Patm
+    est[0] = cs[0]
+    est[1] = Pc
+    cs[0] = disturbance_update(cs[0], disturbance_target(th, thd, y[L.Y_P1] - Patm, par), g[ALPHA], dt)

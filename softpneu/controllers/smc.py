@@ -1,0 +1,42 @@
+"""The sliding-mode law of Fig. 5 (after [2]), per axis."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .. import _layout as L
+from ..pneumatics import clip_flow
+
+KE, KI, MU, BETA0 = range(4)
+
+
+@njit(cache=True)
+def init(y, g, par, cs):
+    cs[0] = 0.0
+    cs[1] = 0.0
+
+
+@njit(cache=True)
+def _axis(x, xd, xs, integ, g, par):
+    e = xs - x
+    # Reading note 6: the printed S = x' - K_e e - K_i int e gives the switching term
+    # the wrong sign; S = K_e e + K_i int e - x' makes it oppose the error.
+    S = g[KE] * e + g[KI] * integ - xd
+    k = par[L.K]
+    uc = (-k * xs - g[KE] * xd + g[KI] * e
+          + math.tanh(S / g[MU]) * (par[L.D0] * abs(xd) + k * abs(e) + g[BETA0]))
+    return clip_flow(uc, par), S
+
+
+@njit(cache=True)
+def step(y, sp, g, par, cs, dt, u, est):
+    """``u = -k x* - K_e x' + K_i (x* - x) + tanh(S/mu) (D0 |x'| + k |x* - x| + beta0)``."""
+    u[0], est[0] = _axis(y[L.Y_THETA], y[L.Y_THETA_DOT], sp[L.SP_THETA], cs[0], g, par)
+    cs[0] += (sp[L.SP_THETA] - y[L.Y_THETA]) * dt
+    if par[L.SPATIAL] > 0.5:
+        u[1], est[1] = _axis(y[L.Y_GAMMA], y[L.Y_GAMMA_DOT], sp[L.SP_GAMMA], cs[1], g, par)
+        cs[1] += (sp[L.SP_GAMMA] - y[L.Y_GAMMA]) * dt
+    else:
+        u[1] = 0.0

@@ -1,0 +1,262 @@
+"""The rigid-link (pseudo-rigid-body) model of Section 2, equations (1)-(5) and (48).
+
+Geometry (base frame): the manipulator rests straight along +z; positive in-plane
+joints ``q_1..q_n`` bend the tip towards +x (rotation about y); in the spatial model
+each link also has an out-of-plane joint ``q_{n+i}`` (rotation about the link's -x
+axis, bending towards +y), and the whole bending plane is turned about z by the
+orientation ``phi = q_{2n+1}``. Links are equal, with point masses at their midpoints.
+
+The equations of motion are those of the port-Hamiltonian form (4)/(48), written in
+``(q, q')`` instead of ``(q, p = M q')``::
+
+    M(q) q'' + c(q, q') = -k q - (D0 + D1 q'^2) q' + (P - Patm) A r h(theta) G + tau_ext(q, t)
+
+with ``c = sum_i m_i J_i^T (J_i' q')`` the velocity-dependent terms, i.e.
+``dp/dt = -grad_q(1/2 p^T M^-1 p) - ...`` of (5). ``tau_ext = -delta`` collects the
+tip force, gravity and the bounded part sigma. See ``docs/model.md`` for the choices.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import _layout as L
+
+__all__ = [
+    "chain_terms",
+    "orientation",
+    "h_of_theta",
+    "gas_storage",
+    "mass_matrix",
+]
+
+
+@njit(cache=True, fastmath=False)
+def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
+    """``h(theta) = 1 + log(1 + A r theta / V0)``, the factor of the pressure torque in (5)."""
+    return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
+
+
+@njit(cache=True)
+def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, float, float]:
+    """Bending-plane orientation ``phi`` from (1) with ``P3 = Patm``, and its pressure gradient.
+
+    ``tan(phi) = sqrt(3) (P1 - P2) / (P1 + P2 - 2 P3)`` is used with the sign reversed
+    (``phi = atan2(sqrt(3) (p2 - p1), p1 + p2)``, gauge pressures) so that ``phi``
+    increases with ``eta = P2 / (P1 + P2)``, as Assumption 6 needs (reading note 11).
+    A small gauge pressure ``reg`` added to the denominator keeps ``phi`` and its
+    gradient finite at zero bending, where (1) leaves the orientation undefined.
+
+    Returns
+    -------
+    phi, dphi/dP1, dphi/dP2
+    """
+    p1 = max(P1 - Patm, 0.0)
+    p2 = max(P2 - Patm, 0.0)
+    s3 = math.sqrt(3.0)
+    y = s3 * (p2 - p1)
+    x = p1 + p2 + reg
+    den = x * x + y * y
+    phi = math.atan2(y, x)
+    # d atan2(y, x) = (x dy - y dx) / (x^2 + y^2)
+    d1 = (x * (-s3) - y) / den if P1 > Patm else 0.0
+    d2 = (x * s3 - y) / den if P2 > Patm else 0.0
+    return phi, d1, d2
+
+
+@njit(cache=True)
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def _rot_local(R, axis, angle, out):
+    """``out = R @ Rot(axis_local, angle)`` for axis 1 (y) or -0 (minus x, coded as 3)."""
+    c = math.cos(angle)
+    s = math.sin(angle)
+    for i in range(3):
+        r0 = R[i, 0]
+        r1 = R[i, 1]
+        r2 = R[i, 2]
+        if axis == 1:  # about local y: x' = c x - s z, z' = s x + c z (columns)
+            out[i, 0] = c * r0 - s * r2
+            out[i, 1] = r1
+            out[i, 2] = s * r0 + c * r2
+        else:  # about local -x: y' = c y - s z ... rotation by -angle about x
+            out[i, 0] = r0
+            out[i, 1] = c * r1 - s * r2
+            out[i, 2] = s * r1 + c * r2
+
+
+@njit(cache=True)
+def chain_terms(q, qd, par, grav, ftip, M, c, tau, work):
+    """Inertia matrix, velocity terms and external generalised forces of the link chain.
+
+    Parameters
+    ----------
+    q, qd : ndarray (K,)
+        Joint angles and rates; ``K = n`` (planar) or ``2n`` (spatial, in-plane first).
+    par : ndarray
+        Packed parameters (:meth:`Params.to_array`).
+    grav : ndarray (3,)
+        Gravity in the bending frame (zero to neglect it).
+    ftip : ndarray (3,)
+        Force on the tip in the bending frame.
+    M : ndarray (K, K)
+        Out: ``M(q) = sum_i m_i J_i^T J_i`` (with the tip mass), symmetric positive definite.
+    c : ndarray (K,)
+        Out: ``sum_i m_i J_i^T a_i`` with ``a_i`` the acceleration of mass ``i`` at ``q'' = 0``.
+    tau : ndarray (K,)
+        Out: ``J^T`` of gravity on the masses plus ``J_tip^T`` of the tip force and tip weight.
+    work : ndarray (K + 24, 9)
+        Scratch space from :func:`make_work`; row ``K + 17`` columns 0-2 receive the tip position.
+    """
+    n = int(par[L.N])
+    spatial = par[L.SPATIAL] > 0.5
+    K = q.shape[0]
+    lk = par[L.LT] / n
+    mk = par[L.MT] / n
+    m_tip = par[L.TIP_MASS]
+    self_w = par[L.SELF_WEIGHT] > 0.5
+    axes = work[0:K, 0:3]
+    orig = work[0:K, 3:6]
+    jacT = work[0:K, 6:9]  # row j: column j of the point's Jacobian
+    S = work[K:K + 24, 0:3]
+    R = S[0:3]
+    R2 = S[3:6]
+    o = S[6]
+    w = S[7]
+    al = S[8]
+    ao = S[9]
+    tmp = S[10]
+    tmp2 = S[11]
+    r = S[12]
+    x = S[13]
+    acc = S[14]
+    col = S[15]
+    a = S[16]
+    tip = S[17]
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = 1.0 if i == j else 0.0
+        o[i] = 0.0
+        w[i] = 0.0
+        al[i] = 0.0
+        ao[i] = 0.0
+    for i in range(K):
+        c[i] = 0.0
+        tau[i] = 0.0
+        for j in range(K):
+            M[i, j] = 0.0
+    for i in range(n):
+        for kind in range(2 if spatial else 1):
+            j = i if kind == 0 else n + i
+            for d in range(3):
+                a[d] = R[d, 1] if kind == 0 else -R[d, 0]
+                axes[j, d] = a[d]
+                orig[j, d] = o[d]
+            _cross(w, a, tmp)
+            for d in range(3):
+                al[d] += tmp[d] * qd[j]
+                w[d] += a[d] * qd[j]
+            _rot_local(R, 1 if kind == 0 else 3, q[j], R2)
+            for d in range(3):
+                for e in range(3):
+                    R[d, e] = R2[d, e]
+        for last in range(2):
+            # last = 0: the link's midpoint mass; last = 1: the link's end (next joint / tip)
+            frac = 0.5 if last == 0 else 1.0
+            for d in range(3):
+                r[d] = R[d, 2] * lk * frac
+                x[d] = o[d] + r[d]
+            _cross(al, r, tmp)
+            _cross(w, r, tmp2)
+            _cross(w, tmp2, col)
+            for d in range(3):
+                acc[d] = ao[d] + tmp[d] + col[d]
+            if last == 1 and i < n - 1:
+                for d in range(3):
+                    ao[d] = acc[d]
+                    o[d] = x[d]
+                continue
+            if last == 1:
+                mass = m_tip
+                f0_ = ftip[0] + m_tip * grav[0]
+                f1_ = ftip[1] + m_tip * grav[1]
+                f2_ = ftip[2] + m_tip * grav[2]
+                for d in range(3):
+                    tip[d] = x[d]
+            else:
+                mass = mk
+                sw = mk if self_w else 0.0
+                f0_ = sw * grav[0]
+                f1_ = sw * grav[1]
+                f2_ = sw * grav[2]
+            # Jacobian columns a_j x (x - o_j) of the joints that move this point
+            for j in range(K):
+                moves = (j < n and j <= i) or (j >= n and (j - n) <= i)
+                if moves:
+                    d0 = x[0] - orig[j, 0]
+                    d1 = x[1] - orig[j, 1]
+                    d2 = x[2] - orig[j, 2]
+                    jacT[j, 0] = axes[j, 1] * d2 - axes[j, 2] * d1
+                    jacT[j, 1] = axes[j, 2] * d0 - axes[j, 0] * d2
+                    jacT[j, 2] = axes[j, 0] * d1 - axes[j, 1] * d0
+                else:
+                    jacT[j, 0] = 0.0
+                    jacT[j, 1] = 0.0
+                    jacT[j, 2] = 0.0
+            for a_ in range(K):
+                ja0 = jacT[a_, 0]
+                ja1 = jacT[a_, 1]
+                ja2 = jacT[a_, 2]
+                c[a_] += mass * (ja0 * acc[0] + ja1 * acc[1] + ja2 * acc[2])
+                tau[a_] += ja0 * f0_ + ja1 * f1_ + ja2 * f2_
+                for b_ in range(a_, K):
+                    M[a_, b_] += mass * (ja0 * jacT[b_, 0] + ja1 * jacT[b_, 1] + ja2 * jacT[b_, 2])
+    for a_ in range(K):
+        for b_ in range(a_):
+            M[a_, b_] = M[b_, a_]
+
+
+@njit(cache=True)
+def make_work(K: int) -> np.ndarray:
+    """Scratch array for :func:`chain_terms`."""
+    return np.zeros((K + 24, 9))
+
+
+@njit(cache=True)
+def gas_storage(theta: float, P: float, par) -> float:
+    """Energy stored in one closed chamber, relative to the atmosphere.
+
+    With no inflow or outflow, (3) conserves ``P V`` and (5) applies the torque
+    ``(P - Patm) A r h(theta)`` per bending joint; the storage whose decrease equals
+    that torque's work is ``W = -P V (L + L^2 / 2) + Patm V L`` with ``L = log(V / V0)``.
+    To first order in ``L`` this is the paper's ``Phi`` of (2); the second-order term
+    makes the model's energy balance exact (``docs/model.md``).
+    """
+    A = par[L.AREA]
+    r = par[L.RAD]
+    V0 = par[L.V0]
+    V = V0 + A * r * theta
+    Lg = math.log(V / V0)
+    return -P * V * (Lg + 0.5 * Lg * Lg) + par[L.PATM] * V * Lg
+
+
+# --- Python conveniences ------------------------------------------------------------------
+
+
+def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``M(q)`` of the link chain (planar or spatial per ``par``), for tests and analysis."""
+    q = np.asarray(q, dtype=float)
+    K = q.shape[0]
+    M = np.zeros((K, K))
+    c = np.zeros(K)
+    tau = np.zeros(K)
+    chain_terms(q, np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau, make_work(K))
+    return M

@@ -1,0 +1,414 @@
+"""The plant: state, right-hand side of (4)/(48), integration between control ticks.
+
+State vector ``x = [q (K), q' (K), P (nch)]`` with ``K = n`` and one chamber (planar,
+Assumption 5: ``P2 = P3 = Patm``) or ``K = 2n`` and two chambers (spatial, (48),
+``P3 = Patm``). The actuator input ``uin`` per chamber is a flow (ideal actuator,
+already clipped), a servo position (needle valve) or a pressure command (regulator).
+The command is held constant over a control period (zero-order hold).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from . import _layout as L
+from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation
+from .params import Params
+from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow
+
+__all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for"]
+
+
+@njit(cache=True)
+def plant_sizes(par) -> tuple[int, int]:
+    """``(K, nch)``: number of dynamic joints and of pressurised chambers."""
+    n = int(par[L.N])
+    if par[L.SPATIAL] > 0.5:
+        return 2 * n, 2
+    return n, 1
+
+
+@njit(cache=True)
+def _phi_of(x, par, K, nch):
+    if nch < 2:
+        return 0.0, 0.0, 0.0
+    return orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
+
+
+@njit(cache=True)
+def pressure_rates(x, uin, par, out):
+    """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
+    A = par[L.AREA]
+    r = par[L.RAD]
+    theta = 0.0
+    thetad = 0.0
+    for i in range(n):
+        theta += x[i]
+        thetad += x[K + i]
+    V = par[L.V0] + A * r * theta
+    act = par[L.ACT]
+    for ch in range(nch):
+        P = x[2 * K + ch]
+        if act > 1.5:  # pressure regulator: first-order response to the commanded pressure
+            out[ch] = (uin[ch] - P) / par[L.REG_TAU]
+            continue
+        if act > 0.5:
+            inflow = valve_flow(uin[ch], P, par)
+        else:
+            inflow = uin[ch]
+        out[ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
+
+
+@njit(cache=True)
+def _solve_spd(M, b, out):
+    """Solve ``M out = b`` for small symmetric positive definite ``M`` (Cholesky, in place)."""
+    K = b.shape[0]
+    for j in range(K):
+        s = M[j, j]
+        for k in range(j):
+            s -= M[j, k] * M[j, k]
+        if s <= 0.0:
+            s = 1e-300
+        d = math.sqrt(s)
+        M[j, j] = d
+        for i in range(j + 1, K):
+            s = M[i, j]
+            for k in range(j):
+                s -= M[i, k] * M[j, k]
+            M[i, j] = s / d
+    for i in range(K):
+        s = b[i]
+        for k in range(i):
+            s -= M[i, k] * out[k]
+        out[i] = s / M[i, i]
+    for i in range(K - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, K):
+            s -= M[k, i] * out[k]
+        out[i] = s / M[i, i]
+
+
+@njit(cache=True)
+def make_scratch(K: int, N: int):
+    """Work arrays for :func:`rhs` and the steppers, allocated once per run."""
+    return (np.empty((K, K)), np.empty(K), np.empty(K), make_work(K), np.empty(K),
+            np.empty((8, N)), np.empty((K, K)), np.empty(3))
+
+
+@njit(cache=True)
+def rhs(t, x, uin, par, dx, sc, keep_m):
+    """Time derivative of the plant state: (4) planar, (48) spatial.
+
+    With ``keep_m`` the inertia matrix is left in ``sc[6]`` for the implicit stepper.
+    """
+    M, c, tau, work, b, _, Mk, v3 = sc
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
+    q = x[0:K]
+    qd = x[K:2 * K]
+    A = par[L.AREA]
+    r = par[L.RAD]
+    kst = par[L.K]
+    theta = 0.0
+    for i in range(n):
+        theta += q[i]
+    h = h_of_theta(theta, A, r, par[L.V0])
+    gauge = 0.0
+    for ch in range(nch):
+        gauge += x[2 * K + ch] - par[L.PATM]
+    torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
+    # gravity along -x of the base frame, seen from the bending plane turned by phi
+    g = par[L.GRAV]
+    phi, _, _ = _phi_of(x, par, K, nch)
+    grav = work[K + 18]
+    ftip = work[K + 19]
+    grav[0] = -g * math.cos(phi)
+    grav[1] = g * math.sin(phi)
+    grav[2] = 0.0
+    ftip[0] = 0.0
+    ftip[1] = 0.0
+    ftip[2] = par[L.F0]  # along the rest axis: a moment against positive theta
+    chain_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
+    amp = par[L.SIG_AMP]
+    w = 2.0 * math.pi * par[L.SIG_FREQ]
+    for i in range(K):
+        d = par[L.D0] + par[L.D1] * qd[i] * qd[i]
+        b[i] = -c[i] - kst * q[i] - d * qd[i] + tau[i]
+        if i < n:
+            b[i] += torque_p
+        if amp != 0.0:
+            b[i] += amp * math.sin(w * t + i)
+        dx[i] = qd[i]
+    if keep_m:
+        for i in range(K):
+            for j in range(K):
+                Mk[i, j] = M[i, j]
+    _solve_spd(M, b, dx[K:2 * K])
+    pressure_rates(x, uin, par, dx[2 * K:2 * K + nch])
+
+
+@njit(cache=True)
+def rk4_advance(t, x, uin, par, h, nsub, sc):
+    """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
+    N = x.shape[0]
+    st = sc[5]
+    k1 = st[0]
+    k2 = st[1]
+    k3 = st[2]
+    k4 = st[3]
+    xt = st[4]
+    for s in range(nsub):
+        ts = t + s * h
+        rhs(ts, x, uin, par, k1, sc, False)
+        for i in range(N):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs(ts + 0.5 * h, xt, uin, par, k2, sc, False)
+        for i in range(N):
+            xt[i] = x[i] + 0.5 * h * k2[i]
+        rhs(ts + 0.5 * h, xt, uin, par, k3, sc, False)
+        for i in range(N):
+            xt[i] = x[i] + h * k3[i]
+        rhs(ts + h, xt, uin, par, k4, sc, False)
+        for i in range(N):
+            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+@njit(cache=True)
+def _w_solve(x, par, h, Wm, Mk, rvec, out, tmp):
+    """Solve ``(I - gamma h J) out = rvec`` with ``J`` the linear mechanical part.
+
+    ``J = [[0, I, 0], [-M^-1 k, -M^-1 D_lin, 0], [0, 0, 0]]`` with
+    ``D_lin = D0 + 3 D1 q'^2`` (the derivative of the damping force), ``M`` at the
+    step's start. Eliminating the position block leaves the SPD system
+    ``(M + gamma h D_lin + gamma^2 h^2 k) b = M r_b - gamma h k r_a``.
+    """
+    K, nch = plant_sizes(par)
+    g = ROS2_GAMMA * h
+    kst = par[L.K]
+    for i in range(K):
+        s = 0.0
+        for j in range(K):
+            Wm[i, j] = Mk[i, j]
+            s += Mk[i, j] * rvec[K + j]
+        qd = x[K + i]
+        Wm[i, i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * kst
+        tmp[i] = s - g * kst * rvec[i]
+    _solve_spd(Wm, tmp[0:K], out[K:2 * K])
+    for i in range(K):
+        out[i] = rvec[i] + g * out[K + i]
+    for ch in range(nch):
+        out[2 * K + ch] = rvec[2 * K + ch]
+
+
+@njit(cache=True)
+def ros2_advance(t, x, uin, par, h, nsub, sc):
+    """Advance ``x`` in place by ``nsub`` steps of the L-stable ROS2 W-method.
+
+    Verwer et al. (1999): second order for any approximation of the Jacobian, so the
+    cheap linear mechanical part (stiffness and damping over the inertia) is enough
+    to make the stiff, over-damped modes of short links harmless at 1 kHz.
+    """
+    N = x.shape[0]
+    st = sc[5]
+    Mk = sc[6]
+    k1 = st[0]
+    k2 = st[1]
+    f = st[2]
+    xt = st[3]
+    tmp = st[4]
+    Wm = sc[0]  # free between the rhs calls: their own solves overwrite it anyway
+    for s in range(nsub):
+        ts = t + s * h
+        rhs(ts, x, uin, par, f, sc, True)
+        _w_solve(x, par, h, Wm, Mk, f, k1, tmp)
+        for i in range(N):
+            xt[i] = x[i] + h * k1[i]
+        rhs(ts + h, xt, uin, par, f, sc, False)
+        for i in range(N):
+            f[i] -= 2.0 * k1[i]
+        _w_solve(x, par, h, Wm, Mk, f, k2, tmp)
+        for i in range(N):
+            x[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
+
+
+@njit(cache=True)
+def advance(t, x, uin, par, h, nsub, sc, method):
+    """One control period: ``method`` 0 = ROS2 (default), 1 = RK4."""
+    if method == 0:
+        ros2_advance(t, x, uin, par, h, nsub, sc)
+    else:
+        rk4_advance(t, x, uin, par, h, nsub, sc)
+
+
+@njit(cache=True)
+def measure(t, x, uin, par, y):
+    """What a rig measures: ``t, theta, gamma, theta', gamma', P1, P2, P3`` (absolute).
+
+    ``theta = sum q_1..q_n``; ``gamma = phi + sum q_{n+1}..q_{2n}`` (Section 2), with
+    ``phi`` from the pressures through (1) (spatial model only).
+    """
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
+    Patm = par[L.PATM]
+    y[L.Y_T] = t
+    th = 0.0
+    thd = 0.0
+    om = 0.0
+    omd = 0.0
+    for i in range(n):
+        th += x[i]
+        thd += x[K + i]
+    if nch == 2:
+        for i in range(n):
+            om += x[n + i]
+            omd += x[K + n + i]
+    y[L.Y_THETA] = th
+    y[L.Y_THETA_DOT] = thd
+    y[L.Y_P1] = x[2 * K]
+    y[L.Y_P2] = x[2 * K + 1] if nch == 2 else Patm
+    y[L.Y_P3] = Patm
+    if nch == 2:
+        phi, d1, d2 = _phi_of(x, par, K, nch)
+        pd = np.empty(2)
+        pressure_rates(x, uin, par, pd)
+        y[L.Y_GAMMA] = phi + om
+        y[L.Y_GAMMA_DOT] = d1 * pd[0] + d2 * pd[1] + omd
+    else:
+        y[L.Y_GAMMA] = 0.0
+        y[L.Y_GAMMA_DOT] = 0.0
+
+
+@njit(cache=True)
+def energy(x, par):
+    """Stored energy ``1/2 q'^T M q' + k/2 sum q^2 + sum_chambers W(theta, P)``.
+
+    Conserved by the model when damping, flows and disturbances are off (the test
+    of ``tests/test_model.py``), non-increasing with damping alone.
+    """
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
+    q = x[0:K]
+    qd = x[K:2 * K]
+    M = np.empty((K, K))
+    c = np.empty(K)
+    tau = np.empty(K)
+    chain_terms(q, np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau, make_work(K))
+    E = 0.0
+    for i in range(K):
+        for j in range(K):
+            E += 0.5 * qd[i] * M[i, j] * qd[j]
+        E += 0.5 * par[L.K] * q[i] * q[i]
+    theta = 0.0
+    for i in range(n):
+        theta += q[i]
+    for ch in range(nch):
+        E += gas_storage(theta, x[2 * K + ch], par)
+    return E
+
+
+def stored_energy(par: np.ndarray, x: np.ndarray) -> float:
+    """Python entry to :func:`energy`."""
+    return float(energy(np.asarray(x, float), par))
+
+
+def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
+    """RK4 sub-steps per control period so that ``|lambda_max| h <= courant``.
+
+    ``lambda_max`` is the spectral radius of the mechanical part linearised at rest
+    (stiffness and linear damping over the inertia); RK4 is stable to about 2.8.
+    """
+    K, _ = plant_sizes(par)
+    M = np.zeros((K, K))
+    c = np.zeros(K)
+    tau = np.zeros(K)
+    # a slightly bent configuration: M at q = 0 is representative and always SPD
+    chain_terms(np.full(K, 1e-3), np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau, make_work(K))
+    Minv = np.linalg.inv(M)
+    Asys = np.block([[np.zeros((K, K)), np.eye(K)],
+                     [-par[L.K] * Minv, -par[L.D0] * Minv]])
+    lam = float(np.max(np.abs(np.linalg.eigvals(Asys))))
+    return max(1, int(math.ceil(lam * dt / courant)))
+
+
+@njit(cache=True)
+def actuate(u, x, servo, par, dt, uin):
+    """Turn the controller's command into the plant input held over the next period.
+
+    Ideal flow: the command clipped to ``[u_min, u_max]``. Servo needle valve: the
+    servo position that would deliver the demanded flow at the present pressure,
+    reached through the servo's dead band and slew limit (``servo`` is its state).
+    Pressure regulator: the pressure command itself.
+    """
+    K, nch = plant_sizes(par)
+    act = par[L.ACT]
+    for ch in range(nch):
+        if act > 1.5:
+            uin[ch] = u[ch]
+        elif act > 0.5:
+            servo[ch] = servo_move(servo[ch], servo_target(u[ch], x[2 * K + ch], par), dt, par)
+            uin[ch] = servo[ch]
+        else:
+            uin[ch] = clip_flow(u[ch], par)
+    for ch in range(nch, 2):
+        uin[ch] = 0.0
+
+
+INTEGRATORS = ("ros2", "rk4")
+
+
+@dataclass
+class Plant:
+    """A plant stepper on virtual time: the ``io`` of the closed loop for offline runs.
+
+    ``integrator`` is ``ros2`` (L-stable, second order, one step per control period
+    by default) or ``rk4`` (explicit, sub-stepped to the fastest mechanical mode).
+    """
+
+    params: Params
+    spatial: bool = False
+    integrator: str = "ros2"
+    substeps: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
+        self.par = self.params.to_array(self.spatial)
+        self.K, self.nch = plant_sizes(self.par)
+        self.x = self.initial_state()
+        self.t = 0.0
+        self.uin = np.zeros(2)
+        self.servo = np.zeros(2)
+        self.sc = make_scratch(self.K, self.x.shape[0])
+        self.method = INTEGRATORS.index(self.integrator)
+
+    def initial_state(self) -> np.ndarray:
+        """At rest, straight, chambers at atmospheric pressure (Section 5.1)."""
+        x = np.zeros(2 * self.K + self.nch)
+        x[2 * self.K:] = self.params.Patm
+        return x
+
+    def nsub(self, dt: float) -> int:
+        if self.substeps is not None:
+            return self.substeps
+        return 1 if self.integrator == "ros2" else substeps_for(self.par, dt)
+
+    def read(self) -> np.ndarray:
+        y = np.empty(L.NY)
+        measure(self.t, self.x, self.uin, self.par, y)
+        return y
+
+    def write(self, u: np.ndarray, dt: float) -> None:
+        """Apply command ``u`` through the actuator and integrate one period ``dt``."""
+        actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin)
+        nsub = self.nsub(dt)
+        advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
+        self.t += dt

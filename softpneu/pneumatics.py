@@ -1,0 +1,101 @@
+"""Pneumatics: pressure dynamics (3), exhaust outflow and the supply valve.
+
+Flows are mass flows in the paper's units: a flow ``u`` changes a closed chamber's
+pressure at ``u R_s T / V`` (3). The circuit of Fig. 1c can only add air, so every
+flow command is clipped to ``[u_min, u_max]`` (reading note 10).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from . import _layout as L
+
+__all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "clip_flow", "servo_target", "servo_move"]
+
+
+@njit(cache=True)
+def flow_ratio(down: float, up: float, b: float) -> float:
+    """Fraction of the choked flow through an orifice, ``psi`` (ISO 6358 form).
+
+    1 while ``down / up <= b`` (choked, Assumption 1), falling elliptically to 0 as
+    the pressure ratio approaches 1, and 0 when the downstream pressure is not lower.
+    """
+    if up <= 0.0:
+        return 0.0
+    ratio = down / up
+    if ratio <= b:
+        return 1.0
+    if ratio >= 1.0:
+        return 0.0
+    s = (ratio - b) / (1.0 - b)
+    return math.sqrt(max(1.0 - s * s, 0.0))
+
+
+@njit(cache=True)
+def exhaust_flow(P: float, par) -> float:
+    """Outflow ``delta'`` through the fixed exhaust restrictor.
+
+    ``constant``: the constant outflow of Assumption 4, faded linearly to zero over
+    the last ``exhaust_band`` bar above atmospheric, since a vent cannot pull the
+    chamber below the atmosphere (reading note 9). ``orifice``: ``C P psi(Patm/P)``,
+    an outflow that grows with pressure (model mismatch for the observers).
+    """
+    Patm = par[L.PATM]
+    if par[L.EXH_MODEL] < 0.5:
+        fade = (P - Patm) / par[L.EXH_BAND]
+        if fade >= 1.0:
+            return par[L.EXH_FLOW]
+        if fade <= 0.0:
+            return 0.0
+        return par[L.EXH_FLOW] * fade
+    return par[L.EXH_C] * P * flow_ratio(Patm, P, par[L.CRIT])
+
+
+@njit(cache=True)
+def valve_flow(s: float, P: float, par) -> float:
+    """Inflow through the needle valve at servo position ``s`` in [0, 1] (Section 5.2).
+
+    ``Q = C P0 rho0 psi(P / P0)`` with conductance ``C = C0 s``: choked while the
+    chamber is below the critical ratio of the supply, less above it, none at or
+    above the supply pressure.
+    """
+    return par[L.VALVE_C0] * s * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
+
+
+@njit(cache=True)
+def clip_flow(u: float, par) -> float:
+    """Clip a flow command to the circuit's limits ``[u_min, u_max]``."""
+    if u < par[L.UMIN]:
+        return par[L.UMIN]
+    if u > par[L.UMAX]:
+        return par[L.UMAX]
+    return u
+
+
+@njit(cache=True)
+def servo_target(u: float, P: float, par) -> float:
+    """Servo position that makes the valve deliver flow ``u`` at chamber pressure ``P``."""
+    full = par[L.VALVE_C0] * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
+    if full <= 0.0 or u <= 0.0:
+        return 0.0
+    s = u / full
+    return 1.0 if s > 1.0 else s
+
+
+@njit(cache=True)
+def servo_move(s: float, target: float, dt: float, par) -> float:
+    """Advance the RC servo by one period: dead band, then slew-rate limited motion."""
+    err = target - s
+    if abs(err) <= par[L.DEADBAND]:
+        return s
+    step = par[L.SLEW] * dt
+    if err > step:
+        s += step
+    elif err < -step:
+        s -= step
+    else:
+        s = target
+    return min(max(s, 0.0), 1.0)
