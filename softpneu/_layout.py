@@ -40,7 +40,8 @@ SPATIAL = 29  # 0 planar (one chamber), 1 spatial (two chambers, (48))
 PHI_REG = 30  # regularising gauge pressure in the orientation map (1)
 CRIT = 31  # critical pressure ratio b (0.528 for air)
 EXH_BAND = 32  # pressure band above Patm over which a vent fades out
-NPAR = 33
+PHI_TAU = 33  # time constant of the bending-plane orientation
+NPAR = 34
 
 # --- measurement vector y (what a rig measures) -------------------------------
 Y_T = 0

@@ -86,6 +86,8 @@ class Params:
     # spatial model details (reading note 11)
     phi_reg: float = _p(0.05, "gauge pressure regularising the orientation map (1) near zero bending",
                         positive=True)
+    phi_tau: float = _p(0.05, "time constant with which the bending plane follows the orientation (1) (s)",
+                        positive=True)
     crit_ratio: float = _p(0.528, "critical pressure ratio of air", positive=True, hi=0.99)
 
     def __post_init__(self) -> None:
@@ -211,6 +213,7 @@ class Params:
         a[L.PHI_REG] = self.phi_reg
         a[L.CRIT] = self.crit_ratio
         a[L.EXH_BAND] = self.exhaust_band
+        a[L.PHI_TAU] = self.phi_tau
         return a
 
 

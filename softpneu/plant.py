@@ -1,8 +1,10 @@
 """The plant: state, right-hand side of (4)/(48), integration between control ticks.
 
 State vector ``x = [q (K), q' (K), P (nch)]`` with ``K = n`` and one chamber (planar,
-Assumption 5: ``P2 = P3 = Patm``) or ``K = 2n`` and two chambers (spatial, (48),
-``P3 = Patm``). The actuator input ``uin`` per chamber is a flow (ideal actuator,
+Assumption 5: ``P2 = P3 = Patm``), or ``x = [q (K), q' (K), P1, P2, phi]`` with
+``K = 2n`` and two chambers (spatial, (48), ``P3 = Patm``); ``phi`` is the bending-plane
+orientation, which follows the orientation (1) of the pressures with the time
+constant ``phi_tau`` (reading note 11, docs/model.md). The actuator input ``uin`` per chamber is a flow (ideal actuator,
 already clipped), a servo position (needle valve) or a pressure command (regulator).
 The command is held constant over a control period (zero-order hold).
 """
@@ -20,7 +22,7 @@ from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation
 from .params import Params
 from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow
 
-__all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for"]
+__all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
 
 @njit(cache=True)
@@ -33,10 +35,24 @@ def plant_sizes(par) -> tuple[int, int]:
 
 
 @njit(cache=True)
-def _phi_of(x, par, K, nch):
+def state_len(par) -> int:
+    K, nch = plant_sizes(par)
+    return 2 * K + nch + (1 if nch == 2 else 0)
+
+
+@njit(cache=True)
+def _phi_of(x, K, nch):
+    """The bending-plane orientation state (0 on the planar plant)."""
     if nch < 2:
-        return 0.0, 0.0, 0.0
-    return orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
+        return 0.0
+    return x[2 * K + 2]
+
+
+@njit(cache=True)
+def phi_rate(x, par, K):
+    """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1)."""
+    phis, _, _ = orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
+    return (phis - x[2 * K + 2]) / par[L.PHI_TAU]
 
 
 @njit(cache=True)
@@ -125,7 +141,7 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
     torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
     # gravity along -x of the base frame, seen from the bending plane turned by phi
     g = par[L.GRAV]
-    phi, _, _ = _phi_of(x, par, K, nch)
+    phi = _phi_of(x, K, nch)
     grav = work[K + 18]
     ftip = work[K + 19]
     grav[0] = -g * math.cos(phi)
@@ -151,6 +167,8 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
                 Mk[i, j] = M[i, j]
     _solve_spd(M, b, dx[K:2 * K])
     pressure_rates(x, uin, par, dx[2 * K:2 * K + nch])
+    if nch == 2:
+        dx[2 * K + 2] = phi_rate(x, par, K)
 
 
 @njit(cache=True)
@@ -205,8 +223,8 @@ def _w_solve(x, par, h, Wm, Mk, rvec, out, tmp):
     _solve_spd(Wm, tmp[0:K], out[K:2 * K])
     for i in range(K):
         out[i] = rvec[i] + g * out[K + i]
-    for ch in range(nch):
-        out[2 * K + ch] = rvec[2 * K + ch]
+    for i in range(2 * K, x.shape[0]):
+        out[i] = rvec[i]
 
 
 @njit(cache=True)
@@ -277,11 +295,8 @@ def measure(t, x, uin, par, y):
     y[L.Y_P2] = x[2 * K + 1] if nch == 2 else Patm
     y[L.Y_P3] = Patm
     if nch == 2:
-        phi, d1, d2 = _phi_of(x, par, K, nch)
-        pd = np.empty(2)
-        pressure_rates(x, uin, par, pd)
-        y[L.Y_GAMMA] = phi + om
-        y[L.Y_GAMMA_DOT] = d1 * pd[0] + d2 * pd[1] + omd
+        y[L.Y_GAMMA] = x[2 * K + 2] + om
+        y[L.Y_GAMMA_DOT] = phi_rate(x, par, K) + omd
     else:
         y[L.Y_GAMMA] = 0.0
         y[L.Y_GAMMA_DOT] = 0.0
@@ -392,8 +407,8 @@ class Plant:
 
     def initial_state(self) -> np.ndarray:
         """At rest, straight, chambers at atmospheric pressure (Section 5.1)."""
-        x = np.zeros(2 * self.K + self.nch)
-        x[2 * self.K:] = self.params.Patm
+        x = np.zeros(state_len(self.par))
+        x[2 * self.K:2 * self.K + self.nch] = self.params.Patm
         return x
 
     def nsub(self, dt: float) -> int:
