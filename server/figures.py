@@ -6,7 +6,7 @@ import csv
 import math
 import os
 from collections import defaultdict
-from typing import Callable
+from collections.abc import Callable
 
 import matplotlib
 

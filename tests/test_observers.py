@@ -24,4 +24,5 @@ def test_outflow_observer_error_decays_at_alpha_prime(alpha_p):
     rate = -np.polyfit(t, np.log(np.abs(z)), 1)[0]
     assert rate == pytest.approx(alpha_p, rel=0.01)
     # exactly the discrete form of exp(-alpha' t): (1 - alpha' dt)^k with the command held
-    np.testing.assert_allclose(z, z[0] * (1.0 - alpha_p * 1e-3) ** np.arange(t.size), rtol=1e-3)
+    np.testing.assert_allclose(z, z[0] * (1.0 - alpha_p * 1e-3) ** np.arange(t.size), rtol=1e-3,
+                               atol=1e-4 * p.delta_e)  # the integrator conserves P V to ~1e-5
