@@ -115,10 +115,3 @@ def check_setpoint(params: Params, spatial: bool, theta: float, gamma: float = 0
         raise SetpointError("theta", f"{theta:g} rad needs {eq.peak_pressure:.3g} bar, above the supply "
                             f"P0 = {params.P0:g} bar")
     return eq
-
-
-def needs_pressure(params: Params, theta: float) -> float:
-    """Absolute pressure that holds the planar plant at ``theta`` with no disturbance."""
-    return params.Patm + params.k * theta / params.n / (params.A * params.r * h_of_theta(theta, params.A, params.r, params.V0))
-
-

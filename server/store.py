@@ -1,0 +1,443 @@
+"""The run store: one SQLite file (``experiments.db``) via sqlite-utils, in WAL mode.
+
+Tables (plain SQLite, readable in Datasette or the ``sqlite3`` shell):
+
+``runs``
+    one row per run: ``id, rig, plant, controller, gains (JSON), setpoint (JSON {theta, gamma}),
+    parameters (JSON), preset, sensors (JSON), scenario, rate, duration, realtime, status, error,
+    metrics (JSON), tags (JSON list), notes, channels (JSON list), ticks, skipped, overruns,
+    created, started, ended`` (timestamps ISO 8601, UTC).
+``samples``
+    one row per control tick: ``run_id, t`` and one REAL column per channel (``theta, gamma,
+    theta_ref, gamma_ref, P1, P2, u1, u2`` and the controllers' estimates, added as new
+    controllers appear); index on ``(run_id, t)``. A non-finite value is stored as NULL.
+``events``
+    ``id, run_id, t`` (run time, s), ``kind`` (``start, setpoint, overrun, stop, fault, end``),
+    ``data`` (JSON), ``at`` (wall time).
+
+Every write goes through one writer thread fed by a queue. Samples are queued in chunks and
+written in batches, at the latest ``flush_interval`` (0.25 s) after they were queued, so a
+crash loses at most that much. Any other write (create, finish, tag, delete) first flushes
+the pending samples, so the order of operations is kept. Reads open their own connection:
+WAL lets them run while the writer writes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import re
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Future
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+import sqlite_utils
+
+__all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "BASE_SAMPLE_COLUMNS", "RUN_STATUSES"]
+
+log = logging.getLogger("softpneu.store")
+
+#: Channels every ``samples`` table has from the start (the core's BASE_CHANNELS).
+BASE_SAMPLE_COLUMNS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
+#: ``runs.status`` values. ``running`` while a session runs; the others are final.
+RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
+FINAL_STATUSES = RUN_STATUSES[1:]
+JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info")
+
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+
+RUNS_SCHEMA: dict[str, Any] = {
+    "id": int, "rig": str, "plant": str, "controller": str, "gains": str, "setpoint": str,
+    "parameters": str, "preset": str, "sensors": str, "rig_info": str, "scenario": str,
+    "rate": float, "duration": float, "realtime": int, "status": str, "error": str, "metrics": str,
+    "tags": str, "notes": str, "channels": str, "ticks": int, "skipped": int, "overruns": int,
+    "created": str, "started": str, "ended": str,
+}
+EVENTS_SCHEMA: dict[str, Any] = {"id": int, "run_id": int, "t": float, "kind": str, "data": str, "at": str}
+
+
+class StoreError(RuntimeError):
+    """The store is not running, or a write failed."""
+
+
+def now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def jsonsafe(obj: Any) -> Any:
+    """Plain JSON data: NaN becomes null, +-inf the strings "inf"/"-inf", numpy scalars numbers."""
+    if isinstance(obj, dict):
+        return {str(k): jsonsafe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonsafe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [jsonsafe(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        if math.isnan(v):
+            return None
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return v
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(jsonsafe(obj), allow_nan=False)
+
+
+def _q(name: str) -> str:
+    if not _IDENT.match(name):
+        raise StoreError(f"invalid channel name {name!r}")
+    return f'"{name}"'
+
+
+class Store:
+    """The run store of one SQLite file. ``start()`` before use, ``stop()`` to flush and close."""
+
+    def __init__(self, path: str, flush_interval: float = 0.25, max_pending: int = 50_000) -> None:
+        self.path = str(path)
+        self.flush_interval = float(flush_interval)
+        self.max_pending = int(max_pending)
+        self._q: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._columns: set[str] = set()
+        self.interrupted: list[int] = []  # runs found 'running' at start-up
+        self.rows_written = 0
+        self.write_errors = 0
+
+    # -- life cycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        """Create the schema, mark runs left running as interrupted, start the writer."""
+        if self._thread is not None:
+            return
+        db = sqlite_utils.Database(self.path)
+        try:
+            db.enable_wal()
+            self._ensure_schema(db)
+            rows = db.execute("SELECT id FROM runs WHERE status = 'running'").fetchall()
+            self.interrupted = [r[0] for r in rows]
+            if self.interrupted:
+                db.execute("UPDATE runs SET status = 'interrupted', ended = COALESCE(ended, ?), "
+                           "error = COALESCE(error, 'the server stopped during the run') "
+                           "WHERE status = 'running'", [now_iso()])
+                log.warning("marked %d run(s) interrupted: %s", len(self.interrupted), self.interrupted)
+            self._columns = set(db["samples"].columns_dict)
+        finally:
+            db.close()
+        self._thread = threading.Thread(target=self._writer, name="softpneu-store-writer", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Write everything queued, then stop the writer thread."""
+        if self._thread is None:
+            return
+        self._q.put(("stop", None, None))
+        self._thread.join(timeout)
+        self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @staticmethod
+    def _ensure_schema(db: sqlite_utils.Database) -> None:
+        runs = db["runs"]
+        if not runs.exists():
+            runs.create(RUNS_SCHEMA, pk="id", not_null=["status", "created"],
+                        defaults={"tags": "[]", "notes": "", "ticks": 0, "skipped": 0, "overruns": 0})
+        else:
+            have = set(runs.columns_dict)
+            for name, kind in RUNS_SCHEMA.items():
+                if name not in have:
+                    runs.add_column(name, kind)
+        runs.create_index(["status"], if_not_exists=True)
+        runs.create_index(["controller"], if_not_exists=True)
+        samples = db["samples"]
+        if not samples.exists():
+            cols: dict[str, Any] = {"run_id": int}
+            cols.update({c: float for c in BASE_SAMPLE_COLUMNS})
+            samples.create(cols, not_null=["run_id", "t"], foreign_keys=[("run_id", "runs", "id")])
+        samples.create_index(["run_id", "t"], if_not_exists=True)
+        events = db["events"]
+        if not events.exists():
+            events.create(EVENTS_SCHEMA, pk="id", not_null=["run_id", "kind"],
+                          foreign_keys=[("run_id", "runs", "id")])
+        events.create_index(["run_id", "t"], if_not_exists=True)
+
+    # -- the writer ---------------------------------------------------------------------------
+    def _writer(self) -> None:
+        db = sqlite_utils.Database(self.path)
+        db.execute("PRAGMA synchronous = NORMAL")
+        pending: list[tuple[int, tuple[str, ...], list]] = []
+        npending = 0
+        oldest = 0.0
+        try:
+            while True:
+                timeout = None
+                if pending:
+                    timeout = max(0.0, oldest + self.flush_interval - time.monotonic())
+                try:
+                    kind, a, b = self._q.get(timeout=timeout)
+                except queue.Empty:
+                    self._flush(db, pending)
+                    pending, npending = [], 0
+                    continue
+                if kind == "samples":
+                    if not pending:
+                        oldest = time.monotonic()
+                    pending.append(a)
+                    npending += len(a[2])
+                    if npending >= self.max_pending or time.monotonic() - oldest >= self.flush_interval:
+                        self._flush(db, pending)
+                        pending, npending = [], 0
+                    continue
+                if pending:
+                    self._flush(db, pending)
+                    pending, npending = [], 0
+                if kind == "stop":
+                    break
+                fn, fut = a, b
+                try:
+                    result = fn(db)
+                except Exception as exc:  # a failed write must not kill the writer
+                    self.write_errors += 1
+                    log.exception("store write failed")
+                    if fut is not None:
+                        fut.set_exception(exc)
+                else:
+                    if fut is not None:
+                        fut.set_result(result)
+        finally:
+            db.close()
+
+    def _flush(self, db: sqlite_utils.Database, pending: list) -> None:
+        if not pending:
+            return
+        try:
+            conn = db.conn
+            for run_id, cols, rows in pending:
+                self._ensure_columns(db, cols)
+                sql = (f"INSERT INTO samples (run_id, {', '.join(_q(c) for c in cols)}) "
+                       f"VALUES ({', '.join('?' * (len(cols) + 1))})")
+                conn.executemany(sql, ([run_id, *r] for r in rows))
+                self.rows_written += len(rows)
+            conn.commit()
+        except Exception:
+            self.write_errors += 1
+            log.exception("writing samples failed")
+            try:
+                db.conn.rollback()
+            except sqlite3.Error:
+                pass
+
+    def _ensure_columns(self, db: sqlite_utils.Database, cols: Iterable[str]) -> None:
+        for c in cols:
+            if c not in self._columns:
+                _q(c)
+                if db.conn.in_transaction:
+                    db.conn.commit()
+                db["samples"].add_column(c, float)
+                self._columns.add(c)
+
+    def _submit(self, fn: Callable[[sqlite_utils.Database], Any], wait: bool = True) -> Any:
+        if not self.running:
+            raise StoreError("the store is not running")
+        fut: Future | None = Future() if wait else None
+        self._q.put(("call", fn, fut))
+        if fut is None:
+            return None
+        return fut.result(timeout=30)
+
+    def barrier(self) -> None:
+        """Return once everything queued before has been written."""
+        self._submit(lambda db: None)
+
+    # -- writes -------------------------------------------------------------------------------------
+    def create_run(self, **fields: Any) -> int:
+        """Insert a run (status ``running`` unless given) and return its id."""
+        row = self._encode(fields)
+        row.setdefault("status", "running")
+        row.setdefault("created", now_iso())
+        row.setdefault("tags", "[]")
+        row.setdefault("notes", "")
+
+        def op(db: sqlite_utils.Database) -> int:
+            return int(db["runs"].insert(row).last_pk)
+
+        return self._submit(op)
+
+    def update_run(self, run_id: int, wait: bool = True, **fields: Any) -> None:
+        row = self._encode(fields)
+
+        def op(db: sqlite_utils.Database) -> None:
+            db["runs"].update(run_id, row)
+
+        self._submit(op, wait)
+
+    def finish_run(self, run_id: int, status: str, error: str | None = None, **fields: Any) -> None:
+        """Set the final status (after every sample queued before has been written)."""
+        if status not in FINAL_STATUSES:
+            raise ValueError(f"status must be one of {FINAL_STATUSES}, got {status!r}")
+        fields.setdefault("ended", now_iso())
+        self.update_run(run_id, status=status, error=error, **fields)
+
+    def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list) -> None:
+        """Queue sample rows (one per tick, columns in ``channels`` order); written in batches."""
+        if isinstance(rows, np.ndarray):
+            if rows.size == 0:
+                return
+            rows = np.where(np.isfinite(rows), rows, np.nan).tolist()
+        elif not rows:
+            return
+        if not self.running:
+            raise StoreError("the store is not running")
+        self._q.put(("samples", (int(run_id), tuple(channels), rows), None))
+
+    def add_event(self, run_id: int, t: float | None, kind: str, data: Any = None, wait: bool = False) -> None:
+        row = dict(run_id=int(run_id), t=None if t is None else float(t), kind=kind,
+                   data=None if data is None else _dumps(data), at=now_iso())
+
+        def op(db: sqlite_utils.Database) -> None:
+            db["events"].insert(row)
+
+        self._submit(op, wait)
+
+    def set_tags_notes(self, run_id: int, tags: list[str] | None = None, notes: str | None = None) -> bool:
+        fields: dict[str, Any] = {}
+        if tags is not None:
+            fields["tags"] = _dumps(list(tags))
+        if notes is not None:
+            fields["notes"] = notes
+
+        def op(db: sqlite_utils.Database) -> bool:
+            if db.execute("SELECT 1 FROM runs WHERE id = ?", [run_id]).fetchone() is None:
+                return False
+            if fields:
+                db["runs"].update(run_id, fields)
+            return True
+
+        return self._submit(op)
+
+    def delete_run(self, run_id: int) -> bool:
+        def op(db: sqlite_utils.Database) -> bool:
+            with db.conn:
+                db.conn.execute("DELETE FROM samples WHERE run_id = ?", [run_id])
+                db.conn.execute("DELETE FROM events WHERE run_id = ?", [run_id])
+                cur = db.conn.execute("DELETE FROM runs WHERE id = ?", [run_id])
+            return cur.rowcount > 0
+
+        return self._submit(op)
+
+    @staticmethod
+    def _encode(fields: dict[str, Any]) -> dict[str, Any]:
+        out = {}
+        for k, v in fields.items():
+            if k not in RUNS_SCHEMA:
+                raise StoreError(f"runs has no column {k!r}")
+            if k in JSON_COLUMNS and v is not None and not isinstance(v, str):
+                v = _dumps(v)
+            elif isinstance(v, bool):
+                v = int(v)
+            elif isinstance(v, (float, np.floating)):
+                v = float(v) if math.isfinite(v) else None
+            out[k] = v
+        return out
+
+    # -- reads ------------------------------------------------------------------------------------
+    @contextmanager
+    def _read(self):
+        conn = sqlite3.connect(self.path, timeout=10)
+        conn.row_factory = sqlite3.Row
+        try:
+            yield conn
+        finally:
+            conn.close()
+
+    @staticmethod
+    def _decode(row: sqlite3.Row) -> dict[str, Any]:
+        d = dict(row)
+        for k in JSON_COLUMNS:
+            if k in d and isinstance(d[k], str):
+                try:
+                    d[k] = json.loads(d[k])
+                except ValueError:
+                    pass
+        if "realtime" in d and d["realtime"] is not None:
+            d["realtime"] = bool(d["realtime"])
+        return d
+
+    def get_run(self, run_id: int) -> dict[str, Any] | None:
+        with self._read() as conn:
+            row = conn.execute("SELECT * FROM runs WHERE id = ?", [run_id]).fetchone()
+            if row is None:
+                return None
+            run = self._decode(row)
+            run["samples"] = conn.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", [run_id]).fetchone()[0]
+        return run
+
+    def list_runs(self, *, controller: str | None = None, status: str | None = None, tag: str | None = None,
+                  plant: str | None = None, since: str | None = None, until: str | None = None,
+                  limit: int = 50, offset: int = 0) -> tuple[int, list[dict[str, Any]]]:
+        where, args = [], []
+        if controller:
+            where.append("controller = ?")
+            args.append(controller)
+        if status:
+            where.append("status = ?")
+            args.append(status)
+        if plant:
+            where.append("plant = ?")
+            args.append(plant)
+        if tag:
+            where.append("EXISTS (SELECT 1 FROM json_each(runs.tags) WHERE value = ?)")
+            args.append(tag)
+        if since:
+            where.append("created >= ?")
+            args.append(since)
+        if until:
+            where.append("created < ?")
+            args.append(until)
+        clause = f"WHERE {' AND '.join(where)}" if where else ""
+        with self._read() as conn:
+            total = conn.execute(f"SELECT COUNT(*) FROM runs {clause}", args).fetchone()[0]
+            rows = conn.execute(f"SELECT * FROM runs {clause} ORDER BY id DESC LIMIT ? OFFSET ?",
+                                [*args, limit, offset]).fetchall()
+        return total, [self._decode(r) for r in rows]
+
+    def events(self, run_id: int) -> list[dict[str, Any]]:
+        with self._read() as conn:
+            rows = conn.execute("SELECT t, kind, data, at FROM events WHERE run_id = ? ORDER BY id",
+                                [run_id]).fetchall()
+        out = []
+        for r in rows:
+            d = dict(r)
+            d["data"] = json.loads(d["data"]) if d["data"] else None
+            out.append(d)
+        return out
+
+    def samples(self, run_id: int, channels: Sequence[str], every: int = 1) -> np.ndarray:
+        """Samples of a run as a float64 array ``(rows, channels)``, every ``every``-th tick (NULL: NaN)."""
+        cols = ", ".join(_q(c) for c in channels)
+        with self._read() as conn:
+            if every <= 1:
+                rows = conn.execute(f"SELECT {cols} FROM samples WHERE run_id = ? ORDER BY t", [run_id]).fetchall()
+            else:
+                rows = conn.execute(
+                    f"SELECT {cols} FROM (SELECT *, ROW_NUMBER() OVER (ORDER BY t) - 1 AS rn_ FROM samples "
+                    f"WHERE run_id = ?) WHERE rn_ % ? = 0 ORDER BY t", [run_id, int(every)]).fetchall()
+        if not rows:
+            return np.zeros((0, len(channels)))
+        return np.array([tuple(r) for r in rows], dtype=float)
