@@ -40,7 +40,7 @@ def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
     return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, float, float]:
     """Bending-plane orientation ``phi`` from (1) with ``P3 = Patm``, and its pressure gradient.
 
@@ -67,14 +67,14 @@ def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, f
     return phi, d1, d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rot_local(R, axis, angle, out):
     """``out = R @ Rot(axis_local, angle)`` for axis 1 (y) or -0 (minus x, coded as 3)."""
     c = math.cos(angle)
@@ -93,7 +93,7 @@ def _rot_local(R, axis, angle, out):
             out[i, 2] = s * r1 + c * r2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def chain_terms(q, qd, par, grav, ftip, M, c, tau, work):
     """Inertia matrix, velocity terms and external generalised forces of the link chain.
 
@@ -224,13 +224,75 @@ def chain_terms(q, qd, par, grav, ftip, M, c, tau, work):
             M[a_, b_] = M[b_, a_]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
+def planar_terms(q, qd, par, grav, ftip, M, c, tau, work):
+    """:func:`chain_terms` for the planar chain, in the x-z plane with scalar arithmetic.
+
+    With absolute angles ``phi_k = sum_{j<=k} q_j`` and ``e(phi) = (sin phi, cos phi)``, a
+    point at distance ``s`` along link ``i`` has ``d r / d q_j = sum_{k=j..i} w_k e'(phi_k)``
+    (``w_k = l`` before link ``i``, ``s`` on it) and, at ``q'' = 0``, the acceleration
+    ``-sum_{k<=i} w_k phi_k'^2 e(phi_k)``. Same results as the general recursion (tested),
+    about four times faster.
+    """
+    n = q.shape[0]
+    lk = par[L.LT] / n
+    mk = par[L.MT] / n
+    m_tip = par[L.TIP_MASS]
+    sw = mk if par[L.SELF_WEIGHT] > 0.5 else 0.0
+    # columns of work: 0 cos(phi_k), 1 sin(phi_k), 2-3 the Jacobian column of the point
+    phi = 0.0
+    for i in range(n):
+        phi += q[i]
+        work[i, 0] = math.cos(phi)
+        work[i, 1] = math.sin(phi)
+        c[i] = 0.0
+        tau[i] = 0.0
+        for j in range(n):
+            M[i, j] = 0.0
+    acc_x = 0.0  # velocity-product acceleration of the current link's base joint
+    acc_z = 0.0
+    phid = 0.0
+    for i in range(n):
+        phid += qd[i]
+        w2 = phid * phid
+        for last in range(2):
+            s = 0.5 * lk if last == 0 else lk
+            ax = acc_x - s * w2 * work[i, 1]
+            az = acc_z - s * w2 * work[i, 0]
+            if last == 1 and i < n - 1:
+                acc_x = ax
+                acc_z = az
+                continue
+            if last == 1:
+                mass = m_tip
+                fx = ftip[0] + m_tip * grav[0]
+                fz = ftip[2] + m_tip * grav[2]
+            else:
+                mass = mk
+                fx = sw * grav[0]
+                fz = sw * grav[2]
+            work[i, 2] = s * work[i, 0]
+            work[i, 3] = -s * work[i, 1]
+            for j in range(i - 1, -1, -1):
+                work[j, 2] = work[j + 1, 2] + lk * work[j, 0]
+                work[j, 3] = work[j + 1, 3] - lk * work[j, 1]
+            for j in range(i + 1):
+                c[j] += mass * (work[j, 2] * ax + work[j, 3] * az)
+                tau[j] += work[j, 2] * fx + work[j, 3] * fz
+                for k in range(j + 1):
+                    M[j, k] += mass * (work[j, 2] * work[k, 2] + work[j, 3] * work[k, 3])
+    for j in range(n):
+        for k in range(j + 1, n):
+            M[j, k] = M[k, j]
+
+
+@njit(cache=True, error_model="numpy")
 def make_work(K: int) -> np.ndarray:
     """Scratch array for :func:`chain_terms`."""
     return np.zeros((K + 24, 9))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gas_storage(theta: float, P: float, par) -> float:
     """Energy stored in one closed chamber, relative to the atmosphere.
 

@@ -18,14 +18,14 @@ import numpy as np
 from numba import njit
 
 from . import _layout as L
-from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation
+from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_terms
 from .params import Params
 from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow
 
 __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def plant_sizes(par) -> tuple[int, int]:
     """``(K, nch)``: number of dynamic joints and of pressurised chambers."""
     n = int(par[L.N])
@@ -34,13 +34,13 @@ def plant_sizes(par) -> tuple[int, int]:
     return n, 1
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def state_len(par) -> int:
     K, nch = plant_sizes(par)
     return 2 * K + nch + (1 if nch == 2 else 0)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _phi_of(x, K, nch):
     """The bending-plane orientation state (0 on the planar plant)."""
     if nch < 2:
@@ -48,14 +48,14 @@ def _phi_of(x, K, nch):
     return x[2 * K + 2]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def phi_rate(x, par, K):
     """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1)."""
     phis, _, _ = orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
     return (phis - x[2 * K + 2]) / par[L.PHI_TAU]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def pressure_rates(x, uin, par, out):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
     K, nch = plant_sizes(par)
@@ -81,10 +81,10 @@ def pressure_rates(x, uin, par, out):
         out[ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
 
 
-@njit(cache=True)
-def _solve_spd(M, b, out):
-    """Solve ``M out = b`` for small symmetric positive definite ``M`` (Cholesky, in place)."""
-    K = b.shape[0]
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _chol(M):
+    """Cholesky factor of a small SPD matrix, in place (lower triangle)."""
+    K = M.shape[0]
     for j in range(K):
         s = M[j, j]
         for k in range(j):
@@ -98,32 +98,45 @@ def _solve_spd(M, b, out):
             for k in range(j):
                 s -= M[i, k] * M[j, k]
             M[i, j] = s / d
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _chol_solve(Lf, b, out):
+    """Solve ``L L^T out = b`` with the factor from :func:`_chol`."""
+    K = b.shape[0]
     for i in range(K):
         s = b[i]
         for k in range(i):
-            s -= M[i, k] * out[k]
-        out[i] = s / M[i, i]
+            s -= Lf[i, k] * out[k]
+        out[i] = s / Lf[i, i]
     for i in range(K - 1, -1, -1):
         s = out[i]
         for k in range(i + 1, K):
-            s -= M[k, i] * out[k]
-        out[i] = s / M[i, i]
+            s -= Lf[k, i] * out[k]
+        out[i] = s / Lf[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _solve_spd(M, b, out):
+    """Solve ``M out = b`` for small symmetric positive definite ``M`` (destroys ``M``)."""
+    _chol(M)
+    _chol_solve(M, b, out)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
 def make_scratch(K: int, N: int):
     """Work arrays for :func:`rhs` and the steppers, allocated once per run."""
     return (np.empty((K, K)), np.empty(K), np.empty(K), make_work(K), np.empty(K),
-            np.empty((8, N)), np.empty((K, K)), np.empty(3))
+            np.empty((8, N)), np.empty((K, K)), np.empty((K, K)))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rhs(t, x, uin, par, dx, sc, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
     With ``keep_m`` the inertia matrix is left in ``sc[6]`` for the implicit stepper.
     """
-    M, c, tau, work, b, _, Mk, v3 = sc
+    M, c, tau, work, b, _, Mk, _ = sc
     K, nch = plant_sizes(par)
     n = int(par[L.N])
     q = x[0:K]
@@ -141,16 +154,23 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
     torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
     # gravity along -x of the base frame, seen from the bending plane turned by phi
     g = par[L.GRAV]
-    phi = _phi_of(x, K, nch)
     grav = work[K + 18]
     ftip = work[K + 19]
-    grav[0] = -g * math.cos(phi)
-    grav[1] = g * math.sin(phi)
+    if nch == 2:
+        phi = _phi_of(x, K, nch)
+        grav[0] = -g * math.cos(phi)
+        grav[1] = g * math.sin(phi)
+    else:
+        grav[0] = -g
+        grav[1] = 0.0
     grav[2] = 0.0
     ftip[0] = 0.0
     ftip[1] = 0.0
     ftip[2] = par[L.F0]  # along the rest axis: a moment against positive theta
-    chain_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
+    if nch == 1:
+        planar_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
+    else:
+        chain_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
     amp = par[L.SIG_AMP]
     w = 2.0 * math.pi * par[L.SIG_FREQ]
     for i in range(K):
@@ -171,7 +191,7 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
         dx[2 * K + 2] = phi_rate(x, par, K)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rk4_advance(t, x, uin, par, h, nsub, sc):
     """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
     N = x.shape[0]
@@ -200,34 +220,45 @@ def rk4_advance(t, x, uin, par, h, nsub, sc):
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _w_factor(x, par, h, Wm, Mk):
+    """Factor ``M + gamma h D_lin + gamma^2 h^2 k`` (see :func:`_w_solve`) into ``Wm``."""
+    K, _ = plant_sizes(par)
+    g = ROS2_GAMMA * h
+    for i in range(K):
+        for j in range(K):
+            Wm[i, j] = Mk[i, j]
+        qd = x[K + i]
+        Wm[i, i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * par[L.K]
+    _chol(Wm)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _w_solve(x, par, h, Wm, Mk, rvec, out, tmp):
     """Solve ``(I - gamma h J) out = rvec`` with ``J`` the linear mechanical part.
 
     ``J = [[0, I, 0], [-M^-1 k, -M^-1 D_lin, 0], [0, 0, 0]]`` with
     ``D_lin = D0 + 3 D1 q'^2`` (the derivative of the damping force), ``M`` at the
     step's start. Eliminating the position block leaves the SPD system
-    ``(M + gamma h D_lin + gamma^2 h^2 k) b = M r_b - gamma h k r_a``.
+    ``(M + gamma h D_lin + gamma^2 h^2 k) b = M r_b - gamma h k r_a``, factored once per
+    step into ``Wm`` by :func:`_w_factor`.
     """
-    K, nch = plant_sizes(par)
+    K, _ = plant_sizes(par)
     g = ROS2_GAMMA * h
     kst = par[L.K]
     for i in range(K):
         s = 0.0
         for j in range(K):
-            Wm[i, j] = Mk[i, j]
             s += Mk[i, j] * rvec[K + j]
-        qd = x[K + i]
-        Wm[i, i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * kst
         tmp[i] = s - g * kst * rvec[i]
-    _solve_spd(Wm, tmp[0:K], out[K:2 * K])
+    _chol_solve(Wm, tmp[0:K], out[K:2 * K])
     for i in range(K):
         out[i] = rvec[i] + g * out[K + i]
     for i in range(2 * K, x.shape[0]):
         out[i] = rvec[i]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def ros2_advance(t, x, uin, par, h, nsub, sc):
     """Advance ``x`` in place by ``nsub`` steps of the L-stable ROS2 W-method.
 
@@ -243,10 +274,11 @@ def ros2_advance(t, x, uin, par, h, nsub, sc):
     f = st[2]
     xt = st[3]
     tmp = st[4]
-    Wm = sc[0]  # free between the rhs calls: their own solves overwrite it anyway
+    Wm = sc[7]
     for s in range(nsub):
         ts = t + s * h
         rhs(ts, x, uin, par, f, sc, True)
+        _w_factor(x, par, h, Wm, Mk)
         _w_solve(x, par, h, Wm, Mk, f, k1, tmp)
         for i in range(N):
             xt[i] = x[i] + h * k1[i]
@@ -258,7 +290,7 @@ def ros2_advance(t, x, uin, par, h, nsub, sc):
             x[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def advance(t, x, uin, par, h, nsub, sc, method):
     """One control period: ``method`` 0 = ROS2 (default), 1 = RK4."""
     if method == 0:
@@ -267,7 +299,7 @@ def advance(t, x, uin, par, h, nsub, sc, method):
         rk4_advance(t, x, uin, par, h, nsub, sc)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def measure(t, x, uin, par, y):
     """What a rig measures: ``t, theta, gamma, theta', gamma', P1, P2, P3`` (absolute).
 
@@ -302,7 +334,7 @@ def measure(t, x, uin, par, y):
         y[L.Y_GAMMA_DOT] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def energy(x, par):
     """Stored energy ``1/2 q'^T M q' + k/2 sum q^2 + sum_chambers W(theta, P)``.
 
@@ -354,7 +386,7 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
     return max(1, int(math.ceil(lam * dt / courant)))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def actuate(u, x, servo, par, dt, uin):
     """Turn the controller's command into the plant input held over the next period.
 

@@ -114,3 +114,14 @@ def test_gain_validation_names_the_gain():
         Controller("idapbc", gains={"alpha": float("nan")})
     with pytest.raises(ControllerError, match="planar plant only"):
         Controller("backstepping", "spatial")
+
+
+def test_a_run_that_blows_up_ends_failed_with_its_samples():
+    from softpneu.params import preset
+
+    p = preset("paper-sim").replace(u_min=-1e9, u_max=1e9)
+    r = simulate(p, Controller("pid", gains={"Kp": 1e6, "Kd": 0.0, "Ki": 0.0}), (0.5, 0.0), 5.0)
+    assert r.status == "failed"
+    assert "non-finite" in r.message
+    assert 0 < r.data.shape[0] < 5000
+    assert np.all(np.isfinite(r.data[:-1, 1]))

@@ -87,3 +87,20 @@ def test_supply_limited_rig_refuses_a_setpoint_above_the_supply():
     with pytest.raises(SetpointError) as e:
         check_setpoint(p, True, 0.2, 1.2)
     assert e.value.field == "gamma"
+
+
+@pytest.mark.parametrize("n", [1, 3, 10])
+def test_planar_fast_path_equals_the_general_chain(n, rng):
+    from softpneu.model import chain_terms, make_work, planar_terms
+
+    par = Params(n=n, tip_mass=0.3, self_weight=True, f0=1.5).to_array(False)
+    for _ in range(5):
+        q, qd = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+        g, f = np.array([-9.81, 0.0, 0.0]), np.array([0.0, 0.0, 1.5])
+        outs = []
+        for fn in (chain_terms, planar_terms):
+            M, c, tau = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+            fn(q, qd, par, g, f, M, c, tau, make_work(n))
+            outs.append((M, c, tau))
+        for a, b in zip(*outs, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-14)

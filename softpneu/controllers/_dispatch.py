@@ -9,7 +9,7 @@ from . import backstepping, idapbc, idapbc3d, pid, regulator, smc
 IDAPBC, BACKSTEPPING, PID, SMC, REGULATOR, IDAPBC3D = range(6)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ctrl_init(cid, y, g, par, cs):
     for i in range(cs.shape[0]):
         cs[i] = 0.0
@@ -27,7 +27,7 @@ def ctrl_init(cid, y, g, par, cs):
         idapbc3d.init(y, g, par, cs)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ctrl_step(cid, y, sp, g, par, cs, dt, u, est):
     if cid == IDAPBC:
         idapbc.step(y, sp, g, par, cs, dt, u, est)

@@ -14,7 +14,7 @@ KP, KM, KI, ALPHA, ALPHA_P = range(5)
 init = idapbc.init
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (40), read as ``u' = delta_tilde + P A r theta'/(R_s T)
     + V/(R_s T) (dP*/dt - k_i (P - P*) - theta' A r h / k_m)``.

@@ -13,14 +13,14 @@ from ..pneumatics import clip_flow
 KP, KM, KI, ALPHA, ALPHA_P = range(5)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
     cs[0] = 0.0  # G^dagger delta0_hat
     # delta_hat such that delta_tilde = delta_hat + beta' starts at zero
     cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (16).
 

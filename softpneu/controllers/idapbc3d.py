@@ -12,7 +12,7 @@ from ..pneumatics import clip_flow
 KP, KM, KI, KII, ALPHA, ALPHA_P = range(6)  # KII is k_I of (49)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
     cs[0] = 0.0
     cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
@@ -20,7 +20,7 @@ def init(y, g, par, cs):
     cs[3] = y[L.Y_P2] / (y[L.Y_P1] + y[L.Y_P2])  # eta_hat of (49), logged
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (63), re-derived from (57)-(61) (reading note 5).
 

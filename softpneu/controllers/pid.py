@@ -10,20 +10,20 @@ from ..pneumatics import clip_flow
 KP, KD, KI = range(3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
     cs[0] = 0.0
     cs[1] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _axis(e, xd, integ, g, par, dt):
     # as printed: no anti-windup (conditional integration was tried and left a
     # steady-state offset with the flow clipped at zero; docs/model.md)
     return clip_flow(g[KP] * e - g[KD] * xd + g[KI] * integ, par), integ + e * dt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """``u'' = K_p (theta* - theta) - K_d theta' + K_i int (theta* - theta)`` (44), clipped."""
     est[0] = cs[0]

@@ -11,12 +11,12 @@ from ..observers import disturbance_target, disturbance_update
 KP, KM, KV, ALPHA = range(4)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
     cs[0] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """``u = k/n theta + k_p (theta* - theta) - k_v/k_m theta' + G^dagger delta0_hat``.
 

@@ -12,13 +12,13 @@ from ..pneumatics import clip_flow
 KE, KI, MU, BETA0 = range(4)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
     cs[0] = 0.0
     cs[1] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _axis(x, xd, xs, integ, g, par):
     e = xs - x
     # Reading note 6: the printed S = x' - K_e e - K_i int e gives the switching term
@@ -30,7 +30,7 @@ def _axis(x, xd, xs, integ, g, par):
     return clip_flow(uc, par), S
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
     """``u = -k x* - K_e x' + K_i (x* - x) + tanh(S/mu) (D0 |x'| + k |x* - x| + beta0)``."""
     u[0], est[0] = _axis(y[L.Y_THETA], y[L.Y_THETA_DOT], sp[L.SP_THETA], cs[0], g, par)
