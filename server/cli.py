@@ -1,4 +1,4 @@
-"""The ``softpneu`` command line: simulate, reproduce, check (and serve, runs)."""
+"""The ``softpneu`` command line: simulate, reproduce, check, serve."""
 
 from __future__ import annotations
 
@@ -168,6 +168,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if report.holds else 1
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from .main import InsecureBindError, serve
+
+    if not 0 < args.port < 65536:
+        raise CliError("--port", f"must be between 1 and 65535, got {args.port}")
+    try:
+        serve(args.host, args.port, args.db, log_level=args.log_level)
+    except InsecureBindError as e:
+        raise CliError("--host", str(e)) from None
+    return 0
+
+
 def _common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> None:
     p.add_argument("--plant", choices=("planar", "spatial"), default="planar")
     p.add_argument("--controller", required=True,
@@ -207,6 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-local", action="store_true", help="skip the linearised closed-loop analysis")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=cmd_check)
+
+    v = sub.add_parser("serve", help="the experiment server: REST API, live stream, run store")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (loopback unless SOFTPNEU_TOKEN is set)")
+    v.add_argument("--port", type=int, default=8000)
+    v.add_argument("--db", default="experiments.db", metavar="PATH", help="SQLite file of the run store")
+    v.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
+    v.set_defaults(func=cmd_serve)
     return ap
 
 

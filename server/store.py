@@ -432,6 +432,7 @@ class Store:
         """Samples of a run as a float64 array ``(rows, channels)``, every ``every``-th tick (NULL: NaN)."""
         cols = ", ".join(_q(c) for c in channels)
         with self._read() as conn:
+            conn.row_factory = None  # plain tuples: far faster to turn into an array
             if every <= 1:
                 rows = conn.execute(f"SELECT {cols} FROM samples WHERE run_id = ? ORDER BY t", [run_id]).fetchall()
             else:
@@ -440,4 +441,4 @@ class Store:
                     f"WHERE run_id = ?) WHERE rn_ % ? = 0 ORDER BY t", [run_id, int(every)]).fetchall()
         if not rows:
             return np.zeros((0, len(channels)))
-        return np.array([tuple(r) for r in rows], dtype=float)
+        return np.array(rows, dtype=float)

@@ -1,0 +1,42 @@
+"""Fuzz every operation of the OpenAPI schema: no request may produce a server error.
+
+Every 4xx body has the shape ``{"detail": [{"loc": [...], "msg": ...}, ...]}``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+
+import schemathesis  # noqa: E402  (a test dependency: pyproject [test])
+from fastapi.testclient import TestClient  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from server.app import create_app  # noqa: E402
+
+_DIR = Path(tempfile.mkdtemp(prefix="softpneu-fuzz-"))
+app = create_app(str(_DIR / "fuzz.db"))
+schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _lifespan():
+    with TestClient(app) as client:
+        yield
+        client.post("/api/stop")
+    shutil.rmtree(_DIR, ignore_errors=True)
+
+
+@schema.parametrize()
+@settings(max_examples=30, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+def test_no_server_errors(case):
+    if isinstance(case.body, dict) and case.body.get("wait"):
+        case.body["wait"] = False  # a fuzzed real-time run could last hours
+    r = case.call()
+    assert r.status_code < 500, (r.status_code, r.text[:300], case.as_curl_command())
+    if 400 <= r.status_code < 500:
+        body = r.json()["detail"]
+        assert isinstance(body, list) and all("loc" in d and "msg" in d for d in body), r.text
