@@ -150,21 +150,34 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_check(args: argparse.Namespace) -> int:
-    from softpneu.stability import check
+_CHECK_FLAGS = {"sigma0": "--sigma0", "c1": "--c1", "c2": "--c2", "setpoint": "--setpoint",
+                "params": "--set", "actuator": "--set", "rate": "--set", "integrator": "--set"}
 
-    _finite("--sigma0", args.sigma0)
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from softpneu.equilibrium import SetpointError
+    from softpneu.stability import StabilityError, check
+
+    for flag, v in (("--sigma0", args.sigma0), ("--c1", args.c1), ("--c2", args.c2)):
+        _finite(flag, v)
     if args.sigma0 < 0:
         raise CliError("--sigma0", f"must not be negative, got {args.sigma0:g}")
     params = _params(args)
     ctrl = _controller(args)
-    report = check(ctrl.name, args.plant, ctrl.gains, params, sigma0=args.sigma0, c1=args.c1, c2=args.c2,
-                   setpoint=(args.setpoint, args.setpoint_gamma), local=not args.no_local)
+    try:
+        report = check(ctrl.name, args.plant, ctrl.gains, params, sigma0=args.sigma0, c1=args.c1, c2=args.c2,
+                       setpoint=(args.setpoint, args.setpoint_gamma), local=not args.no_local)
+    except SetpointError as e:
+        raise CliError("--setpoint-gamma" if e.field == "gamma" else "--setpoint", e.message) from None
+    except StabilityError as e:
+        if e.field == "equilibrium":  # the local analysis found no fixed point: say so, exit 1
+            print(f"softpneu check: no equilibrium for the local analysis: {e.message}", file=sys.stderr)
+            return 1
+        raise CliError(_CHECK_FLAGS.get(e.field, "--controller"), e.message) from None
     if args.json:
         print(json.dumps(report.as_dict(), indent=2, default=_json_default))
     else:
-        print(report.summary() if hasattr(report, "summary") else json.dumps(report.as_dict(), indent=2,
-                                                                             default=_json_default))
+        print(report.summary())
     return 0 if report.holds else 1
 
 

@@ -10,6 +10,7 @@ from scipy.optimize import fsolve
 
 from .model import chain_terms, h_of_theta, make_work
 from .params import Params
+from .pneumatics import exhaust_flow
 
 __all__ = ["Equilibrium", "SetpointError", "equilibrium", "check_setpoint", "THETA_MAX"]
 
@@ -111,6 +112,13 @@ def check_setpoint(params: Params, spatial: bool, theta: float, gamma: float = 0
     eq = equilibrium(params, spatial, theta, gamma)
     if spatial and np.min(eq.P) < params.Patm - 1e-12:
         raise SetpointError("gamma", f"{gamma:g} rad needs a chamber below atmospheric pressure at theta={theta:g}")
+    if params.actuator == "flow":
+        par = params.to_array(spatial)
+        for P in eq.P:
+            need = exhaust_flow(float(P), par)
+            if need > params.u_max:
+                raise SetpointError("theta", f"{theta:g} rad needs an inflow of {need:.3g} to balance the exhaust "
+                                    f"at {P:.3g} bar, above the valve's maximum u_max = {params.u_max:g}")
     if params.actuator != "flow" and eq.peak_pressure > params.P0:
         raise SetpointError("theta", f"{theta:g} rad needs {eq.peak_pressure:.3g} bar, above the supply "
                             f"P0 = {params.P0:g} bar")

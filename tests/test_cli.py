@@ -99,3 +99,30 @@ def test_console_script_runs_as_a_process():
                           "--duration", "0.5", "--json"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["status"] == "completed"
+
+
+def test_check_reports_the_paper_conditions_and_exits_by_them(capsys):
+    code, out, _ = run(capsys, "check", "--controller", "idapbc", "--no-local", "--json")
+    rep = json.loads(out)
+    by_eq = {c["equation"]: c for c in rep["conditions"]}
+    assert all(by_eq[e]["holds"] for e in ("(32a)", "(32b)", "(32c)"))
+    assert not by_eq["(25)"]["holds"]  # the full matrix with the model's c1, c2 fails
+    assert code == 1
+    # the paper's claim: Theta (31) > 0 for sigma0 <= D0/15, and where it stops
+    assert rep["sigma0_limits"]["Theta(31)"] > 0.03 / 15
+    code, out, _ = run(capsys, "check", "--controller", "regulator", "--setpoint", "0.2", "--set", "f0=0")
+    assert code == 0 and "stable" in out
+    code, out, _ = run(capsys, "check", "--controller", "pid", "--preset", "paper-sim-clipped")
+    assert code == 1 and "UNSTABLE" in out
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["--c1", "-1"], "--c1"),
+    (["--sigma0", "-0.1"], "--sigma0"),
+    (["--setpoint", "-1"], "--setpoint"),
+    (["--gain", "alpha=0"], "--gain"),
+])
+def test_check_bad_input_exits_2(capsys, argv, flag):
+    code, out, err = run(capsys, "check", "--controller", "idapbc", "--no-local", *argv)
+    assert code == 2 and out == ""
+    assert err.strip().startswith(f"softpneu check: error: {flag}:") and len(err.strip().splitlines()) == 1

@@ -104,3 +104,9 @@ def test_planar_fast_path_equals_the_general_chain(n, rng):
             outs.append((M, c, tau))
         for a, b in zip(*outs, strict=True):
             np.testing.assert_allclose(a, b, atol=1e-14)
+
+
+def test_flow_limit_below_the_exhaust_makes_every_setpoint_unreachable():
+    p = Params(u_max=1e-4, delta_e=2e-4)
+    with pytest.raises(SetpointError, match="balance the exhaust"):
+        check_setpoint(p, False, 0.3)
