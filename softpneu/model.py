@@ -34,13 +34,13 @@ __all__ = [
 ]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, inline="always")
 def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
     """``h(theta) = 1 + log(1 + A r theta / V0)``, the factor of the pressure torque in (5)."""
     return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, float, float]:
     """Bending-plane orientation ``phi`` from (1) with ``P3 = Patm``, and its pressure gradient.
 
@@ -67,7 +67,7 @@ def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, f
     return phi, d1, d2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
@@ -224,7 +224,7 @@ def chain_terms(q, qd, par, grav, ftip, M, c, tau, work):
             M[a_, b_] = M[b_, a_]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def planar_terms(q, qd, par, grav, ftip, M, c, tau, work):
     """:func:`chain_terms` for the planar chain, in the x-z plane with scalar arithmetic.
 

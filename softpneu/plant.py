@@ -25,7 +25,7 @@ from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve
 __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def plant_sizes(par) -> tuple[int, int]:
     """``(K, nch)``: number of dynamic joints and of pressurised chambers."""
     n = int(par[L.N])
@@ -34,13 +34,13 @@ def plant_sizes(par) -> tuple[int, int]:
     return n, 1
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def state_len(par) -> int:
     K, nch = plant_sizes(par)
     return 2 * K + nch + (1 if nch == 2 else 0)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _phi_of(x, K, nch):
     """The bending-plane orientation state (0 on the planar plant)."""
     if nch < 2:
@@ -48,14 +48,14 @@ def _phi_of(x, K, nch):
     return x[2 * K + 2]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def phi_rate(x, par, K):
     """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1)."""
     phis, _, _ = orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
     return (phis - x[2 * K + 2]) / par[L.PHI_TAU]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pressure_rates(x, uin, par, out):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
     K, nch = plant_sizes(par)
@@ -81,7 +81,7 @@ def pressure_rates(x, uin, par, out):
         out[ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _chol(M):
     """Cholesky factor of a small SPD matrix, in place (lower triangle)."""
     K = M.shape[0]
@@ -100,7 +100,7 @@ def _chol(M):
             M[i, j] = s / d
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _chol_solve(Lf, b, out):
     """Solve ``L L^T out = b`` with the factor from :func:`_chol`."""
     K = b.shape[0]
@@ -116,21 +116,21 @@ def _chol_solve(Lf, b, out):
         out[i] = s / Lf[i, i]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _solve_spd(M, b, out):
     """Solve ``M out = b`` for small symmetric positive definite ``M`` (destroys ``M``)."""
     _chol(M)
     _chol_solve(M, b, out)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def make_scratch(K: int, N: int):
     """Work arrays for :func:`rhs` and the steppers, allocated once per run."""
     return (np.empty((K, K)), np.empty(K), np.empty(K), make_work(K), np.empty(K),
-            np.empty((8, N)), np.empty((K, K)), np.empty((K, K)))
+            np.empty((8, max(N, 8))), np.empty((K, K)), np.empty((K, K)))
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def rhs(t, x, uin, par, dx, sc, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
@@ -191,7 +191,7 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
         dx[2 * K + 2] = phi_rate(x, par, K)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def rk4_advance(t, x, uin, par, h, nsub, sc):
     """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
     N = x.shape[0]
@@ -220,51 +220,103 @@ def rk4_advance(t, x, uin, par, h, nsub, sc):
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _w_factor(x, par, h, Wm, Mk):
-    """Factor ``M + gamma h D_lin + gamma^2 h^2 k`` (see :func:`_w_solve`) into ``Wm``."""
-    K, _ = plant_sizes(par)
+@njit(cache=True, error_model="numpy", inline="always")
+def _pressure_partials(x, uin, par, K, ch, theta, thetad, V):
+    """``(d P_ch' / d P_ch, d P_ch' / d theta')`` of (3) with the actuator and the exhaust."""
+    P = x[2 * K + ch]
+    act = par[L.ACT]
+    if act > 1.5:
+        return -1.0 / par[L.REG_TAU], 0.0
+    A = par[L.AREA]
+    r = par[L.RAD]
+    eps = 1e-6 * max(P, 1.0)
+    dout = (exhaust_flow(P + eps, par) - exhaust_flow(P - eps, par)) / (2.0 * eps)
+    din = 0.0
+    if act > 0.5:
+        din = (valve_flow(uin[ch], P + eps, par) - valve_flow(uin[ch], P - eps, par)) / (2.0 * eps)
+    return (-A * r * thetad + (din - dout) * par[L.RST]) / V, -P * A * r / V
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _w_factor(x, uin, par, h, Wm, Mk, wv):
+    """Factor the W-matrix of :func:`_w_solve` into ``Wm``; per-chamber terms into ``wv``."""
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
     g = ROS2_GAMMA * h
+    A = par[L.AREA]
+    r = par[L.RAD]
+    theta = 0.0
+    thetad = 0.0
+    for i in range(n):
+        theta += x[i]
+        thetad += x[K + i]
+    V = par[L.V0] + A * r * theta
+    arh = A * r * h_of_theta(theta, A, r, par[L.V0])
+    s_e = 0.0
+    for ch in range(nch):
+        d, e = _pressure_partials(x, uin, par, K, ch, theta, thetad, V)
+        wv[ch] = 1.0 / (1.0 - g * d)
+        wv[2 + ch] = e
+        s_e += e * wv[ch]
+    wv[4] = arh
+    beta = -g * g * arh * s_e  # >= 0: the pressure feedback adds a rank-one block on the bending joints
     for i in range(K):
         for j in range(K):
             Wm[i, j] = Mk[i, j]
+            if i < n and j < n:
+                Wm[i, j] += beta
         qd = x[K + i]
         Wm[i, i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * par[L.K]
     _chol(Wm)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _w_solve(x, par, h, Wm, Mk, rvec, out, tmp):
-    """Solve ``(I - gamma h J) out = rvec`` with ``J`` the linear mechanical part.
+@njit(cache=True, error_model="numpy", inline="always")
+def _w_solve(x, par, h, Wm, Mk, wv, rvec, out, tmp):
+    """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages.
 
-    ``J = [[0, I, 0], [-M^-1 k, -M^-1 D_lin, 0], [0, 0, 0]]`` with
-    ``D_lin = D0 + 3 D1 q'^2`` (the derivative of the damping force), ``M`` at the
-    step's start. Eliminating the position block leaves the SPD system
-    ``(M + gamma h D_lin + gamma^2 h^2 k) b = M r_b - gamma h k r_a``, factored once per
-    step into ``Wm`` by :func:`_w_factor`.
+    ``J`` keeps the parts of the Jacobian that matter at 1 kHz: the mechanical
+    stiffness and damping over the inertia (``-M^-1 k``, ``-M^-1 D_lin`` with
+    ``D_lin = D0 + 3 D1 q'^2``), the pressure torque ``M^-1 G A r h`` per chamber, and
+    in (3) the terms ``d P'/d P`` (exhaust, valve, ``-A r theta'/V``) and
+    ``d P'/d theta' = -P A r / V``. Eliminating positions and pressures leaves the SPD
+    system ``(M + gamma h D_lin + gamma^2 h^2 (k + beta G G^T)) b = ...`` for the
+    velocity stage, factored once per step by :func:`_w_factor`.
     """
-    K, _ = plant_sizes(par)
+    K, nch = plant_sizes(par)
+    n = int(par[L.N])
     g = ROS2_GAMMA * h
     kst = par[L.K]
+    arh = wv[4]
+    s_r = 0.0
+    for ch in range(nch):
+        s_r += rvec[2 * K + ch] * wv[ch]
     for i in range(K):
         s = 0.0
         for j in range(K):
             s += Mk[i, j] * rvec[K + j]
         tmp[i] = s - g * kst * rvec[i]
+        if i < n:
+            tmp[i] += g * arh * s_r
     _chol_solve(Wm, tmp[0:K], out[K:2 * K])
+    gb = 0.0
+    for i in range(n):
+        gb += out[K + i]
     for i in range(K):
         out[i] = rvec[i] + g * out[K + i]
-    for i in range(2 * K, x.shape[0]):
+    for ch in range(nch):
+        out[2 * K + ch] = (rvec[2 * K + ch] + g * wv[2 + ch] * gb) * wv[ch]
+    for i in range(2 * K + nch, x.shape[0]):
         out[i] = rvec[i]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def ros2_advance(t, x, uin, par, h, nsub, sc):
     """Advance ``x`` in place by ``nsub`` steps of the L-stable ROS2 W-method.
 
-    Verwer et al. (1999): second order for any approximation of the Jacobian, so the
-    cheap linear mechanical part (stiffness and damping over the inertia) is enough
-    to make the stiff, over-damped modes of short links harmless at 1 kHz.
+    Verwer et al. (1999): second order for any approximation of the Jacobian; the one of
+    :func:`_w_solve` (mechanical stiffness and damping, the pressure torque and the
+    pressure feedback of (3)) makes the stiff, over-damped modes of short links harmless
+    at 1 kHz and keeps the pressure coupling accurate.
     """
     N = x.shape[0]
     st = sc[5]
@@ -275,22 +327,23 @@ def ros2_advance(t, x, uin, par, h, nsub, sc):
     xt = st[3]
     tmp = st[4]
     Wm = sc[7]
+    wv = st[5]
     for s in range(nsub):
         ts = t + s * h
         rhs(ts, x, uin, par, f, sc, True)
-        _w_factor(x, par, h, Wm, Mk)
-        _w_solve(x, par, h, Wm, Mk, f, k1, tmp)
+        _w_factor(x, uin, par, h, Wm, Mk, wv)
+        _w_solve(x, par, h, Wm, Mk, wv, f, k1, tmp)
         for i in range(N):
             xt[i] = x[i] + h * k1[i]
         rhs(ts + h, xt, uin, par, f, sc, False)
         for i in range(N):
             f[i] -= 2.0 * k1[i]
-        _w_solve(x, par, h, Wm, Mk, f, k2, tmp)
+        _w_solve(x, par, h, Wm, Mk, wv, f, k2, tmp)
         for i in range(N):
             x[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def advance(t, x, uin, par, h, nsub, sc, method):
     """One control period: ``method`` 0 = ROS2 (default), 1 = RK4."""
     if method == 0:
@@ -299,7 +352,7 @@ def advance(t, x, uin, par, h, nsub, sc, method):
         rk4_advance(t, x, uin, par, h, nsub, sc)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def measure(t, x, uin, par, y):
     """What a rig measures: ``t, theta, gamma, theta', gamma', P1, P2, P3`` (absolute).
 
@@ -334,7 +387,7 @@ def measure(t, x, uin, par, y):
         y[L.Y_GAMMA_DOT] = 0.0
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def energy(x, par):
     """Stored energy ``1/2 q'^T M q' + k/2 sum q^2 + sum_chambers W(theta, P)``.
 
@@ -386,7 +439,7 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
     return max(1, int(math.ceil(lam * dt / courant)))
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def actuate(u, x, servo, par, dt, uin):
     """Turn the controller's command into the plant input held over the next period.
 

@@ -16,7 +16,7 @@ from . import _layout as L
 __all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "clip_flow", "servo_target", "servo_move"]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def flow_ratio(down: float, up: float, b: float) -> float:
     """Fraction of the choked flow through an orifice, ``psi`` (ISO 6358 form).
 
@@ -34,7 +34,7 @@ def flow_ratio(down: float, up: float, b: float) -> float:
     return math.sqrt(max(1.0 - s * s, 0.0))
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def exhaust_flow(P: float, par) -> float:
     """Outflow ``delta'`` through the fixed exhaust restrictor.
 
@@ -54,7 +54,7 @@ def exhaust_flow(P: float, par) -> float:
     return par[L.EXH_C] * P * flow_ratio(Patm, P, par[L.CRIT])
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def valve_flow(s: float, P: float, par) -> float:
     """Inflow through the needle valve at servo position ``s`` in [0, 1] (Section 5.2).
 
@@ -65,7 +65,7 @@ def valve_flow(s: float, P: float, par) -> float:
     return par[L.VALVE_C0] * s * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def clip_flow(u: float, par) -> float:
     """Clip a flow command to the circuit's limits ``[u_min, u_max]``."""
     if u < par[L.UMIN]:
@@ -75,7 +75,7 @@ def clip_flow(u: float, par) -> float:
     return u
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def servo_target(u: float, P: float, par) -> float:
     """Servo position that makes the valve deliver flow ``u`` at chamber pressure ``P``."""
     full = par[L.VALVE_C0] * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
@@ -85,7 +85,7 @@ def servo_target(u: float, P: float, par) -> float:
     return 1.0 if s > 1.0 else s
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def servo_move(s: float, target: float, dt: float, par) -> float:
     """Advance the RC servo by one period: dead band, then slew-rate limited motion."""
     err = target - s
