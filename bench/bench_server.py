@@ -17,6 +17,14 @@ send (at most one control period old: the stream sends the newest sample), the e
 socket and the client's event loop. The clients run in this process, the server in its own
 (both on the same machine; on 2 cores they compete for the CPU).
 
+The machine's own floor, measured in the same run: the same loop (``server.sessions.drive`` on
+the simulated rig, same law) in a bare process with no server, at normal and at real-time
+priority. On a virtual machine shared with other work, stalls of a millisecond or more happen
+to any process; the floor shows how many of the missed ticks the server is not responsible for.
+
+Server configurations (``--configs``, default all four): ``SOFTPNEU_LOOP`` thread or process,
+``SOFTPNEU_RT_PRIORITY`` 0 (normal) or 50 (SCHED_FIFO; needs the right to, else it says so).
+
 Optional load scenario (``--load``): 20 viewers plus a ``GET /api/compare`` of 10 stored runs
 every second, the heaviest request a panel makes, to show what other work in the server process
 does to the control loop.
@@ -55,14 +63,14 @@ def free_port() -> int:
 class ServerProcess:
     """``serve('127.0.0.1', port, db)`` in a child process (stopped with SIGTERM at the end)."""
 
-    def __init__(self, db: str, extra_env: dict[str, str] | None = None) -> None:
+    def __init__(self, db: str, extra_env: dict[str, str] | None = None, tree: Path = ROOT) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws = f"ws://127.0.0.1:{self.port}"
         code = f"from server.main import serve; serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')"
-        env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT), os.environ.get("PYTHONPATH", "")]),
                **(extra_env or {})}
-        self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(ROOT), env=env)
+        self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(tree), env=env)
 
     def __enter__(self) -> ServerProcess:
         deadline = time.monotonic() + 60
@@ -165,6 +173,44 @@ def seed_runs(srv: ServerProcess, n: int, duration: float) -> list[int]:
     return ids
 
 
+FLOOR_CODE = """
+import gc, json, select, sys, time
+import numpy as np
+from server.sessions import RIGS, LoopCounters, build_spec, drive, open_loop, set_fifo
+duration, prio = float(sys.argv[1]), int(sys.argv[2])
+spec = build_spec(controller="idapbc", setpoint={"theta": 0.5}, duration=duration, rate=1000.0, realtime=True)
+rig, loop = open_loop(spec, RIGS["sim"])
+gc.collect()
+gc.freeze()
+sched = set_fifo(prio) if prio else "normal"
+late = []
+class IO:
+    def started(self, t0): pass
+    def stop_reason(self): return None
+    def take_setpoint(self): return None
+    def wait(self, timeout):
+        select.select([], [], [], timeout)
+        return False
+    def sample(self, row, lateness): late.append(lateness)
+    def event(self, t, kind, data): pass
+c = LoopCounters()
+drive(spec, loop, rig, IO(), c)
+a = np.array(late) * 1e3
+p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
+print(json.dumps(dict(scheduling=sched, ticks=c.ticks, skipped=c.skipped, overruns=c.overruns,
+                      lateness=dict(p50=p50, p99=p99, p999=p999, max=a.max()))))
+"""
+
+
+def floor(duration: float, prio: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", FLOOR_CODE, str(duration), str(prio)], cwd=str(ROOT), env=env,
+                         capture_output=True, text=True, check=True, timeout=duration + 120)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return dict(r, viewers="-", status="completed", scheduling=f"bare loop, no server, {r['scheduling']}",
+                compare_s=np.zeros(0), latency_ms=np.zeros(0))
+
+
 def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
@@ -183,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     duration = args.duration or (5.0 if args.quick else 60.0)
     counts = [int(x) for x in args.viewers.split(",") if x.strip()]
     configs = [tuple(c.split(":")) for c in args.configs.split(",") if c.strip()]
-    results = []
+    results = [floor(duration, prio) for prio in (0, 50)]
     with tempfile.TemporaryDirectory(prefix="softpneu-bench-") as tmp:
         for loop_kind, prio in configs:
             env = {"SOFTPNEU_RT_PRIORITY": prio, "SOFTPNEU_LOOP": loop_kind}
@@ -210,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| loop scheduling | viewers | frames | median (ms) | p90 (ms) | p99 (ms) | max (ms) | frames/viewer/s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
-        if not r["viewers"]:
+        if not isinstance(r["viewers"], int) or not r["viewers"]:
             continue
         lat = r["latency_ms"]
         label = f"{r['viewers']}" + (" + compare/s" if r["compare_s"].size else "")

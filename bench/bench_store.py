@@ -14,6 +14,9 @@
    file: the read code of the first slice (index scan, ``fetchall`` into ``np.array``, and
    ``ROW_NUMBER()`` decimation). Target <= 300 ms.
 
+``--baseline-tree DIR``: also time ``GET /api/compare`` of an older server on the same file (DIR is
+a checkout of it, e.g. ``git worktree add /tmp/first-slice 5965305``; it must read the file as it is).
+
 ``python bench/bench_store.py [--quick]`` prints Markdown tables (``--quick``: 10 runs of 10 s).
 """
 
@@ -112,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="10 runs of 10 s instead of 60 s, fewer repetitions")
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--seconds", type=float, default=None, help="length of each run (s) at 1 kHz")
+    ap.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
+                    help="a checkout of an older server to time GET /api/compare with, side by side")
     args = ap.parse_args(argv)
     seconds = args.seconds or (10.0 if args.quick else 60.0)
     n = int(seconds * 1000)
@@ -147,6 +152,15 @@ def main(argv: list[str] | None = None) -> int:
                                            params={"every": 30}).raise_for_status(), rep)
             results.append(row("`GET /api/runs/{id}/samples?every=30` (1 run, all channels)", ms,
                                f"{n // 30} rows x {len(chans)} channels"))
+        if args.baseline_tree is not None:
+            with ServerProcess(path, tree=args.baseline_tree) as srv, \
+                    httpx.Client(base_url=srv.url, timeout=600) as http:
+                r = http.get("/api/compare", params={"runs": runs_q})
+                r.raise_for_status()
+                ms, _ = timed(lambda: http.get("/api/compare", params={"runs": runs_q}).raise_for_status(),
+                              max(2, rep // 3))
+                results.insert(1, row(f"`GET /api/compare`, the server of {args.baseline_tree}", ms,
+                                      f"{len(r.json()['t'])} points; before"))
         ms, out = timed(lambda: build_comparison(store, runs_q, None, "start", None), rep)
         results.append(row("store API: `build_comparison` (what the endpoint runs)", ms, f"{len(out['t'])} points"))
         ms, _ = timed(lambda: [store.samples(i, ["t", "theta", "theta_ref"], 30) for i in ids], rep)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import hmac
-import io
 import logging
 import math
+import os
 import re
 from contextlib import asynccontextmanager
 from datetime import UTC, datetime
@@ -31,16 +31,31 @@ from softpneu.params import PRESETS, Params
 from softpneu.scenarios import SCENARIOS
 
 from .errors import Conflict, FieldError, NotFound, detail
-from .sessions import DISTURBANCES, MAX_RATE, RIGS, Session, SessionManager, build_params, build_spec, fits_float
-from .store import RUN_STATUSES, Store, jsonsafe
+from .runs import differing, metrics_side_by_side, samples_csv
+from .sessions import (
+    DISTURBANCES,
+    LOOPS,
+    MAX_RATE,
+    RIGS,
+    Session,
+    SessionManager,
+    build_params,
+    build_spec,
+    fits_float,
+)
+from .store import RUN_STATUSES, Store, float_list, jsonsafe
 
-__all__ = ["create_app"]
+__all__ = ["create_app", "build_comparison", "RT_PRIORITY_ENV", "LOOP_ENV"]
 
 log = logging.getLogger("softpneu.server")
 
 API_VERSION = "0.1"
 MAX_ID = 2**62
 MAX_COMPARE = 20
+#: Environment variable: real-time priority (SCHED_FIFO, 1..99) for real-time sessions' loops.
+RT_PRIORITY_ENV = "SOFTPNEU_RT_PRIORITY"
+#: Environment variable: where real-time sessions' loops run, ``thread`` or ``process``.
+LOOP_ENV = "SOFTPNEU_LOOP"
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Tag = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64)]
@@ -202,35 +217,6 @@ def _parse_time(text: str | None, loc: tuple) -> str | None:
     return dt.isoformat(timespec="milliseconds")
 
 
-def _column_json(data: np.ndarray, channels: list[str]) -> dict[str, list]:
-    out = {}
-    for i, c in enumerate(channels):
-        col = data[:, i]
-        out[c] = [v if math.isfinite(v) else None for v in col.tolist()]
-    return out
-
-
-def _csv(data: np.ndarray, channels: list[str]) -> str:
-    buf = io.StringIO()
-    buf.write(",".join(channels) + "\n")
-    if data.size:
-        np.savetxt(buf, data, delimiter=",", fmt="%.9g")
-    return buf.getvalue()
-
-
-def _flatten(run: dict[str, Any]) -> dict[str, Any]:
-    """The settings of a run as flat ``name -> value`` (for the comparison's differences)."""
-    flat: dict[str, Any] = {}
-    for k in ("rig", "plant", "controller", "preset", "scenario", "rate", "duration", "realtime"):
-        flat[k] = run.get(k)
-    for k, v in (run.get("setpoint") or {}).items():
-        flat[f"setpoint.{k}"] = v
-    for part in ("gains", "parameters", "sensors"):
-        for k, v in (run.get(part) or {}).items():
-            flat[f"{'params' if part == 'parameters' else part}.{k}"] = v
-    return flat
-
-
 def scenario_case(name: str, case: Any) -> dict[str, Any]:
     """A case of a paper scenario, with the session request that runs it (all parameters given)."""
     setpoint = dict(theta=case.setpoint[0], gamma=case.setpoint[1])
@@ -265,7 +251,13 @@ def run_check(body: CheckIn) -> dict[str, Any]:
 
 
 def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None) -> dict[str, Any]:
-    """Runs on a common time base, metrics side by side and the settings that differ (GET /api/compare)."""
+    """Runs on a common time base, metrics side by side and the settings that differ (GET /api/compare).
+
+    Each run's series are read decimated in SQL: every ``floor(dt * rate)``-th sample, phased so
+    that the sample at the run's offset (its setpoint change for ``align=setpoint``) is one of
+    them, then linearly interpolated onto the common base. The answer is JSON-ready (series are
+    lists with ``None`` for NaN) and built without any per-value Python work but the lists.
+    """
     ids: list[int] = []
     for part in runs.split(","):
         part = part.strip()
@@ -286,12 +278,15 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
             raise NotFound(("query", "runs"), f"no run {rid}")
         recs.append(run)
     if channels:
-        want = [c.strip() for c in channels.split(",") if c.strip() and c.strip() != "t"]
+        want = list(dict.fromkeys(c.strip() for c in channels.split(",") if c.strip() and c.strip() != "t"))
     else:
         want = ["theta", "theta_ref"]
         if any(r.get("plant") == "spatial" for r in recs):
             want += ["gamma", "gamma_ref"]
-    # time offsets
+    for r in recs:
+        missing = [c for c in want if c not in (r.get("channels") or [])]
+        if missing:
+            raise FieldError(("query", "channels"), f"run {r['id']} has no channel {missing[0]!r}")
     offsets = []
     for r in recs:
         t0 = 0.0
@@ -305,58 +300,86 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
     spans = [max(0.0, float(r.get("duration") or 0.0) - o) for r, o in zip(recs, offsets, strict=True)]
     span = max(spans) if spans else 0.0
     step = dt if dt is not None else max(max(1.0 / x for x in rates), span / 2000.0 if span > 0 else 0.01)
-    npts = int(math.floor(span / step)) + 1
+    npts = int(math.floor(span / step + 1e-9)) + 1
     if npts > 200_000:
         raise FieldError(("query", "dt"), f"{npts} points on the common base; use a larger dt")
     tb = np.arange(npts) * step
     series: dict[str, dict[str, list]] = {}
     for r, off, rate in zip(recs, offsets, rates, strict=True):
-        have = r.get("channels") or []
-        missing = [c for c in want if c not in have]
-        if missing:
-            raise FieldError(("query", "channels"), f"run {r['id']} has no channel {missing[0]!r}")
-        every = max(1, int(step * rate / 2))
-        data = store.samples(r["id"], ["t", *want], every)
+        every = max(1, int(step * rate + 1e-9))
+        phase = int(round(off * rate)) % every
+        data = store.samples(r["id"], ["t", *want], every, start=phase)
         s: dict[str, list] = {}
-        if data.shape[0]:
-            t = data[:, 0] - off
-            for i, c in enumerate(want):
-                y = data[:, i + 1]
-                ok = np.isfinite(y)
-                vals = np.interp(tb, t[ok], y[ok], left=np.nan, right=np.nan) if ok.any() else np.full(npts, np.nan)
-                s[c] = vals
-        else:
-            s = {c: np.full(npts, np.nan) for c in want}
-        series[str(r["id"])] = {c: [v if math.isfinite(v) else None for v in vals.tolist()] for c, vals in s.items()}
-    flats = [_flatten(r) for r in recs]
-    keys = list(dict.fromkeys(k for f in flats for k in f))
-    differ = {k: {str(r["id"]): f.get(k) for r, f in zip(recs, flats, strict=True)} for k in keys
-              if len({repr(jsonsafe(f.get(k))) for f in flats}) > 1}
-    mkeys = list(dict.fromkeys(k for r in recs for k in (r.get("metrics") or {})))
-    metrics = {k: {str(r["id"]): (r.get("metrics") or {}).get(k) for r in recs} for k in mkeys}
+        t = data[:, 0] - off
+        # outside the run: null; within half a control period of its ends (the rig's clock sums dt, so a
+        # sample's t drifts by ~1e-13 s from k/rate): the end value
+        outside = np.ones(npts, dtype=bool)
+        if t.size:
+            outside = (tb < t[0] - 0.5 / rate) | (tb > t[-1] + 0.5 / rate)
+        for i, c in enumerate(want):
+            y = data[:, i + 1]
+            ok = np.isfinite(y) & np.isfinite(t)
+            vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
+            vals[outside] = np.nan
+            s[c] = float_list(vals)
+        series[str(r["id"])] = s
     summary = [dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"), gains=r.get("gains"),
                     setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),
                     tags=r.get("tags"), rate=r.get("rate"), duration=r.get("duration"),
                     metrics=r.get("metrics"), t0=o) for r, o in zip(recs, offsets, strict=True)]
-    return jsonsafe(dict(runs=summary, align=align, dt=step, channels=want, t=tb, series=series,
-                         metrics=metrics, differ=differ))
+    out = jsonsafe(dict(runs=summary, align=align, dt=step, channels=want, metrics=metrics_side_by_side(recs),
+                        differ=differing(recs)))
+    out["t"] = float_list(tb)
+    out["series"] = series
+    return out
 
 
 # -- the app ------------------------------------------------------------------------------------------
-def create_app(db_path: str = "experiments.db", *, token: str | None = None) -> FastAPI:
+def _rt_priority(value: int | str | None) -> int | None:
+    if value is None:
+        value = os.environ.get(RT_PRIORITY_ENV) or None
+    if value is None:
+        return None
+    try:
+        prio = int(value)
+    except ValueError:
+        raise ValueError(f"{RT_PRIORITY_ENV}: must be an integer 1..99, got {value!r}") from None
+    if not 0 <= prio <= 99:
+        raise ValueError(f"{RT_PRIORITY_ENV}: must be an integer 1..99 (0: off), got {prio}")
+    return prio or None
+
+
+def _loop_kind(value: str | None) -> str:
+    value = value or os.environ.get(LOOP_ENV) or "thread"
+    if value not in LOOPS:
+        raise ValueError(f"{LOOP_ENV}: must be one of {', '.join(LOOPS)}, got {value!r}")
+    return value
+
+
+def create_app(db_path: str = "experiments.db", *, token: str | None = None,
+               rt_priority: int | None = None, loop: str | None = None) -> FastAPI:
     """The FastAPI app on the run store at ``db_path``.
 
     ``token``: when given, every request that starts, changes or stops anything (POST, PATCH,
     DELETE) and the live stream must carry it (``Authorization: Bearer TOKEN``, the header
     ``X-Softpneu-Token`` or, for the stream, ``?token=``).
+
+    ``rt_priority`` (default: the environment variable ``SOFTPNEU_RT_PRIORITY``, unset: off):
+    real-time sessions ask for ``SCHED_FIFO`` at this priority (1..99), see server.sessions.
+
+    ``loop`` (default: the environment variable ``SOFTPNEU_LOOP``, unset: ``thread``): where a
+    real-time session's loop runs, ``thread`` (a thread of the server process) or ``process``
+    (its own process, out of reach of the server's GIL). Scripted runs always run in a thread.
     """
+    rt_prio = _rt_priority(rt_priority)
+    loop_kind = _loop_kind(loop)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         store = Store(db_path)
         store.start()
         app.state.store = store
-        app.state.sessions = SessionManager(store)
+        app.state.sessions = SessionManager(store, rt_priority=rt_prio, loop=loop_kind)
         try:
             yield
         finally:
@@ -537,12 +560,12 @@ def create_app(db_path: str = "experiments.db", *, token: str | None = None) -> 
         store = _store(request)
         run = _run_or_404(store, id)
         chans = _parse_channels(run, channels, ("query", "channels"))
-        data = store.samples(id, chans, every)
+        data = store.samples(id, chans, min(every, 2**32))
         if format == "csv":
-            return Response(_csv(data, chans), media_type="text/csv",
+            return Response(samples_csv(data, chans), media_type="text/csv",
                             headers={"Content-Disposition": f'attachment; filename="run-{id}.csv"'})
         return JSONResponse(dict(run=id, channels=chans, every=every, count=int(data.shape[0]),
-                                 samples=_column_json(data, chans)))
+                                 samples={c: float_list(data[:, i]) for i, c in enumerate(chans)}))
 
     @app.get("/api/compare", tags=["runs"])
     def compare(
@@ -555,7 +578,7 @@ def create_app(db_path: str = "experiments.db", *, token: str | None = None) -> 
     ) -> dict[str, Any]:
         """Several runs on a common time base (since start or since the first setpoint change),
         their metrics side by side and the settings that differ between them."""
-        return build_comparison(_store(request), runs, channels, align, dt)
+        return JSONResponse(build_comparison(_store(request), runs, channels, align, dt))
 
     # -- live stream ---------------------------------------------------------------------------------
     @app.websocket("/api/sessions/{id}/stream")

@@ -1,13 +1,16 @@
-"""The ``softpneu`` command line: simulate, reproduce, check, serve."""
+"""The ``softpneu`` command line: simulate, reproduce, check, serve, runs."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
+
+from .errors import FieldError
 
 __all__ = ["main", "build_parser"]
 
@@ -186,6 +189,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if not 0 < args.port < 65536:
         raise CliError("--port", f"must be between 1 and 65535, got {args.port}")
+    if args.rt_priority is not None:
+        if not 0 <= args.rt_priority <= 99:
+            raise CliError("--rt-priority", f"must be between 0 and 99, got {args.rt_priority}")
+        os.environ["SOFTPNEU_RT_PRIORITY"] = str(args.rt_priority)
+    if args.loop is not None:
+        os.environ["SOFTPNEU_LOOP"] = args.loop
     try:
         serve(args.host, args.port, args.db, log_level=args.log_level)
     except InsecureBindError as e:
@@ -238,7 +247,17 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default="experiments.db", metavar="PATH", help="SQLite file of the run store")
     v.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
+    v.add_argument("--loop", choices=("thread", "process"), default=None,
+                   help="where real-time control loops run (default thread; SOFTPNEU_LOOP)")
+    v.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="SCHED_FIFO priority 1..99 for real-time loops, best effort (SOFTPNEU_RT_PRIORITY)")
     v.set_defaults(func=cmd_serve)
+
+    from .runs import add_runs_parser
+
+    rs = sub.add_parser("runs", help="list, show, export, compare, delete, tag and annotate stored runs")
+    add_runs_parser(rs.add_subparsers(dest="runs_command", required=True, metavar="SUBCOMMAND",
+                                      parser_class=_Parser))
     return ap
 
 
@@ -249,6 +268,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except CliError as e:
         print(f"softpneu {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except FieldError as e:  # softpneu runs: the message starts with the flag or argument
+        print(f"softpneu {args.command} {getattr(args, 'runs_command', '')}".rstrip() + f": error: {e}",
+              file=sys.stderr)
         return 2
 
 

@@ -1,8 +1,8 @@
-"""Live sessions: one closed loop on one rig, in its own thread, stored as a run.
+"""Live sessions: one closed loop on one rig, stored as a run.
 
 A session is built from a validated :class:`SessionSpec` (:func:`build_spec` turns every bad
 input into a :class:`~server.errors.FieldError` naming the field), then runs
-:class:`softpneu.simulate.ClosedLoop` on its rig:
+:class:`softpneu.simulate.ClosedLoop` on its rig (:func:`drive`, the one loop implementation):
 
 - ``realtime=True``: tick ``k`` starts at the absolute deadline ``t0 + k*dt`` (``time.perf_counter``).
   A tick that starts a full period or more late skips the ticks it missed (the simulated rig
@@ -10,6 +10,24 @@ input into a :class:`~server.errors.FieldError` naming the field), then runs
   clock); skipped ticks and overruns are counted and logged as ``overrun`` events, never
   caught up in a burst.
 - ``realtime=False``: as fast as the CPU allows (scripted runs).
+
+Tick lateness (``Session.lateness()``) is how long after its deadline the loop got to the tick
+that was due, before any skip: a stall of 3.4 ms at 1 kHz records 3.4 ms and skips 3 ticks.
+
+Where a real-time loop runs (``SessionManager(loop=...)``, ``SOFTPNEU_LOOP`` for the app):
+
+- ``thread``: a thread of the server process, sharing the interpreter and its GIL with the web
+  server, the stream and the store's writer;
+- ``process``: its own Python process (:func:`_loop_process_main`), out of reach of the server's
+  GIL and garbage collector. It sends its samples every ``PUBLISH_INTERVAL`` through a
+  non-blocking pipe and waits for each deadline on a command pipe (stop, setpoint); when the
+  server dies, the command pipe closes and the loop stops and disarms the rig by itself.
+
+With ``rt_priority`` (``SessionManager(rt_priority=N)``, or the environment variable
+``SOFTPNEU_RT_PRIORITY`` read by :func:`server.app.create_app`), the loop asks the operating
+system for the real-time policy ``SCHED_FIFO`` at priority N (Linux; needs the right to do so,
+e.g. ``CAP_SYS_NICE`` or an ``rtprio`` limit); without the right it runs at normal priority and
+says so in ``scheduling``.
 
 The session ends ``completed`` (duration reached), ``stopped`` (stop, stop-all, server
 shutdown), ``aborted`` (the rig reported a fault: :class:`hardware.rig.RigError`) or
@@ -19,9 +37,18 @@ exception stays inside the session's thread: one session failing never affects a
 
 from __future__ import annotations
 
+import gc
+import importlib
 import importlib.util
+import json
 import logging
 import math
+import os
+import pickle
+import select
+import struct
+import subprocess
+import sys
 import threading
 import time
 import traceback
@@ -40,10 +67,10 @@ from softpneu.params import preset as get_preset
 from softpneu.simulate import BASE_CHANNELS, SimulationError, prepare
 
 from .errors import Conflict, FieldError
-from .store import Store, now_iso
+from .store import Store, jsonsafe, now_iso
 
-__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "DISTURBANCES",
-           "MAX_TICKS", "MAX_RATE"]
+__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "DISTURBANCES", "LOOPS",
+           "MAX_TICKS", "MAX_RATE", "drive"]
 
 log = logging.getLogger("softpneu.sessions")
 
@@ -53,6 +80,8 @@ DISTURBANCES = ("f0", "tip_mass", "self_weight", "g", "sigma_amp", "sigma_freq")
 MAX_TICKS = 20_000_000
 MAX_RATE = 10_000.0
 LATENESS_WINDOW = 65_536
+#: A session keeps up to this many sample rows in memory for its end metrics (more: read back).
+KEEP_ROWS = 300_000
 
 
 def _make_sim_rig(spec: SessionSpec) -> Rig:
@@ -245,10 +274,135 @@ def warm_up(spec: SessionSpec) -> None:
         _warmed.add(key)
 
 
-class Session:
-    """One closed loop on one rig, in its own thread. Its id is its run id in the store."""
+# -- the loop (one implementation for both the thread and the process) ------------------------------
+@dataclass
+class LoopCounters:
+    ticks: int = 0  # ticks run (= samples)
+    skipped: int = 0  # ticks skipped by overruns
+    overruns: int = 0
+    t: float = 0.0  # time of the newest sample
 
-    def __init__(self, sid: int, spec: SessionSpec, store: Store, chunk_seconds: float = 0.1) -> None:
+
+def drive(spec: SessionSpec, loop: Any, rig: Rig, io: Any, counters: LoopCounters) -> tuple[str, str | None]:
+    """Run the ticks of one session on an open, armed rig; the same code in a thread or a process.
+
+    ``io`` connects the loop to its session: ``started(t0_wall)``, ``stop_reason() -> str | None``,
+    ``take_setpoint() -> (theta, gamma) | None``, ``wait(timeout) -> bool`` (True: woken early by a
+    command), ``sample(row, late)`` (``late``: seconds, NaN when not real time) and
+    ``event(t, kind, data)``. Returns ``(status, error)``: completed, stopped, or failed on a
+    non-finite sample; a rig fault or any other exception propagates.
+    """
+    dt = 1.0 / spec.rate
+    nticks = spec.ticks
+    realtime = spec.realtime
+    last_overrun_log = -math.inf
+    unlogged_skips = 0
+    status, error = "completed", None
+    k = 0
+    t0 = time.perf_counter()
+    io.started(time.time())
+    while k < nticks:
+        late = math.nan
+        if realtime:
+            deadline = t0 + k * dt
+            now = time.perf_counter()
+            while now < deadline:
+                if io.wait(deadline - now) and io.stop_reason() is not None:
+                    break
+                now = time.perf_counter()
+            late = now - deadline
+        reason = io.stop_reason()
+        if reason is not None:
+            status = "stopped"
+            io.event(counters.t, "stop", dict(reason=reason))
+            break
+        new_sp = io.take_setpoint()
+        if new_sp is not None:
+            loop.setpoint[:] = new_sp
+        if late >= dt:  # a stall: skip the ticks it missed, never catch up in a burst
+            skip = min(int(late // dt), nticks - k)
+            rig.hold(dt, skip)
+            k += skip
+            counters.skipped += skip
+            counters.overruns += 1
+            unlogged_skips += skip
+            if now - last_overrun_log >= 1.0:
+                io.event(k * dt, "overrun", dict(skipped=unlogged_skips))
+                last_overrun_log, unlogged_skips = now, 0
+            if k >= nticks:
+                break
+        row = loop.tick()
+        k += 1
+        counters.ticks += 1
+        counters.t = float(row[0])
+        io.sample(row, late)
+        if new_sp is not None:  # logged at the time of the first sample that has it
+            io.event(counters.t, "setpoint", dict(theta=new_sp[0], gamma=new_sp[1]))
+        if not np.all(np.isfinite(row)):
+            status = "failed"
+            error = f"non-finite measurement or command at t = {counters.t:.6g} s"
+            io.event(counters.t, "fault", dict(message=error))
+            break
+    if unlogged_skips:
+        io.event(counters.t, "overrun", dict(skipped=unlogged_skips))
+    return status, error
+
+
+def open_loop(spec: SessionSpec, factory: Callable[[SessionSpec], Rig]) -> tuple[Rig, Any]:
+    """Warm the kernels up, build, open and arm the rig, and the ClosedLoop on it."""
+    from softpneu.simulate import ClosedLoop
+
+    warm_up(spec)
+    rig = factory(spec)
+    rig.open()
+    rig.arm()
+    return rig, ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial), spec.setpoint, spec.rate)
+
+
+def close_rig(rig: Rig | None, status: str, error: str | None, sid: Any) -> tuple[str, str | None]:
+    """Disarm and close; a rig that fails to do so turns a clean end into ``aborted``."""
+    if rig is not None:
+        for step in (rig.disarm, rig.close):
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("session %s: %s failed: %s", sid, step.__name__, exc)
+                if status in ("completed", "stopped"):
+                    status, error = "aborted", f"rig fault on {step.__name__}: {exc}"
+    return status, error
+
+
+def set_fifo(priority: int | None) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread (None: back to normal); best effort.
+
+    Returns what the thread runs with: ``fifo:N``, ``normal`` or ``normal (SCHED_FIFO refused: ...)``.
+    """
+    try:
+        if priority is None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            return "normal"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return f"fifo:{int(priority)}"
+    except (AttributeError, OSError, ValueError) as exc:
+        if priority is None:
+            return "normal"
+        log.warning("no real-time priority (%s); running at normal priority", exc)
+        return f"normal (SCHED_FIFO refused: {exc})"
+
+
+class Session:
+    """One closed loop on one rig, stored as a run. Its id is its run id in the store.
+
+    ``loop="thread"``: the loop runs in a thread of this process. ``loop="process"`` (real-time
+    sessions only; scripted ones always run in a thread): the loop runs in its own Python
+    process (``python -c``, its settings pickled on its stdin, two pipes) and a thread here
+    receives its samples and events; see :func:`_loop_process_main`.
+    """
+
+    def __init__(self, sid: int, spec: SessionSpec, store: Store, chunk_seconds: float = 0.1,
+                 rt_priority: int | None = None, loop: str = "thread") -> None:
+        if loop not in LOOPS:
+            raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
         self.id = sid
         self.spec = spec
         self.store = store
@@ -261,11 +415,17 @@ class Session:
         self.started: str | None = None
         self.ended: str | None = None
         self.t0_wall: float | None = None  # time.time() at tick 0
-        self.ticks = 0
-        self.skipped = 0
-        self.overruns = 0
+        self.counters = LoopCounters()
         self.setpoint = tuple(spec.setpoint)
         self.rig: Rig | None = None
+        self.rt_priority = rt_priority
+        self.loop = loop if spec.realtime else "thread"
+        self.scheduling = "normal"
+        self.pid: int | None = None  # the loop's process (loop="process")
+        self._buf: list[np.ndarray] = []
+        self._last_push = time.perf_counter()
+        self._kept: list[np.ndarray] | None = []  # every chunk pushed, None once past KEEP_ROWS
+        self._nkept = 0
         self._lock = threading.Lock()
         self._pending_sp: tuple[float, float] | None = None
         self._stop_reason: str | None = None
@@ -274,10 +434,29 @@ class Session:
         self._nlate = 0
         self._done = threading.Event()
         self._wake = threading.Event()  # set by stop(): ends a real-time wait at once
-        self._thread = threading.Thread(target=self._run, name=f"softpneu-session-{sid}", daemon=True)
+        self._cmd: Any = None  # process loop: the command pipe's sending end
+        target = self._run_process if self.loop == "process" else self._run
+        self._thread = threading.Thread(target=target, name=f"softpneu-session-{sid}", daemon=True)
+
+    # -- counters (the loop's, kept in one place) ----------------------------------------------------
+    @property
+    def ticks(self) -> int:
+        return self.counters.ticks
+
+    @property
+    def skipped(self) -> int:
+        return self.counters.skipped
+
+    @property
+    def overruns(self) -> int:
+        return self.counters.overruns
 
     # -- control from other threads -------------------------------------------------------------
     def start(self) -> None:
+        if self.loop == "process":
+            # the pipes first: stop() and set_setpoint() may write to them before the process is up
+            self._data_r, self._data_w = os.pipe()
+            self._cmd_r, self._cmd = os.pipe()
         self._thread.start()
 
     @property
@@ -297,6 +476,7 @@ class Session:
             if self.done or self._stop_reason is not None:
                 return False
             self._stop_reason = reason
+            self._send(_CMD_STOP, reason.encode())
         self._wake.set()
         return True
 
@@ -312,19 +492,32 @@ class Session:
             if self.done:
                 raise Conflict(("path", "id"), f"session {self.id} has ended ({self.status})")
             self._pending_sp = (theta, gamma)
+            self._send(_CMD_SETPOINT, struct.pack("<dd", theta, gamma))
         return theta, gamma
+
+    def _send(self, kind: bytes, payload: bytes) -> None:
+        """A command to the loop's process (called with ``_lock`` held); nothing for a thread loop."""
+        if self._cmd is None:
+            return
+        try:
+            os.write(self._cmd, _frame(kind, payload))
+        except OSError:  # the process has ended; its end is reported by the data pipe
+            pass
 
     def latest(self) -> tuple[int, np.ndarray | None]:
         """``(sequence number, newest sample row)``; the number grows by one per tick."""
         return self._latest
 
     def lateness(self) -> dict[str, float] | None:
-        """Tick start lateness over the last ticks (ms): p50, p99, max (real-time sessions)."""
+        """Tick start lateness over the last ticks (ms): p50, p99, p999, max, n (real-time sessions).
+
+        The lateness of a tick is measured before any skip (see the module's docstring)."""
         n = min(self._nlate, LATENESS_WINDOW)
         if n == 0:
             return None
         a = self._lateness[:n] * 1e3
-        return dict(p50=float(np.percentile(a, 50)), p99=float(np.percentile(a, 99)), max=float(a.max()), n=n)
+        p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
+        return dict(p50=float(p50), p99=float(p99), p999=float(p999), max=float(a.max()), n=n)
 
     def snapshot(self) -> dict[str, Any]:
         seq, row = self._latest
@@ -337,99 +530,57 @@ class Session:
             rate=spec.rate, realtime=spec.realtime, t=None if row is None else float(row[0]), ticks=self.ticks,
             skipped=self.skipped, overruns=self.overruns, lateness_ms=self.lateness(), channels=list(self.channels),
             latest=latest, created=self.created, started=self.started, ended=self.ended, metrics=self.metrics,
-            started_wall=self.t0_wall)
+            started_wall=self.t0_wall, loop=self.loop, scheduling=self.scheduling, loop_pid=self.pid)
 
-    # -- the loop ---------------------------------------------------------------------------------
+    # -- what the loop reports (the thread loop calls these directly, the process loop through the pipe) --
+    def _on_started(self, t0_wall: float, rig_info: dict[str, Any] | None) -> None:
+        self.t0_wall = t0_wall
+        self.status = "running"
+        self.started = now_iso()
+        self.store.update_run(self.id, wait=False, started=self.started, rig_info=rig_info)
+
+    def _on_rows(self, rows: np.ndarray, late: np.ndarray | float | None) -> None:
+        """New sample rows (and their ticks' lateness, seconds: one float per row) in tick order."""
+        self._buf.append(rows)
+        if isinstance(late, float):
+            self._lateness[self._nlate % LATENESS_WINDOW] = late
+            self._nlate += 1
+        elif late is not None and late.size:
+            idx = (self._nlate + np.arange(late.shape[0])) % LATENESS_WINDOW
+            self._lateness[idx] = late
+            self._nlate += late.shape[0]
+        self._latest = (self._latest[0] + rows.shape[0], rows[-1])
+
+    def _on_event(self, t: float | None, kind: str, data: Any) -> None:
+        if kind == "setpoint":
+            self.setpoint = (data["theta"], data["gamma"])
+        self.store.add_event(self.id, t, kind, data)
+
+    def _push(self) -> None:
+        """Queue the buffered rows to the store (and keep them for the end metrics)."""
+        if self._buf:
+            chunk = self._buf[0] if len(self._buf) == 1 else np.vstack(self._buf)
+            self._buf = []
+            self.store.add_samples(self.id, self.channels, chunk)
+            self._nkept += chunk.shape[0]
+            if self._kept is not None:
+                if self._nkept <= KEEP_ROWS:
+                    self._kept.append(chunk)
+                else:
+                    self._kept = None
+        self._last_push = time.perf_counter()
+
+    # -- the thread loop ------------------------------------------------------------------------------
     def _run(self) -> None:
-        spec, store = self.spec, self.store
+        spec = self.spec
         status, error = "failed", None
-        buf: list[np.ndarray] = []
-        last_push = time.perf_counter()
-        t_now = 0.0
-
-        def push() -> None:
-            nonlocal buf, last_push
-            if buf:
-                store.add_samples(self.id, self.channels, np.vstack(buf))
-                buf = []
-            last_push = time.perf_counter()
-
+        rig = None
         try:
-            from softpneu.simulate import ClosedLoop
-
-            warm_up(spec)
-            self.rig = rig = RIGS[spec.rig](spec)
-            rig.open()
-            rig.arm()
-            loop = ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial), spec.setpoint, spec.rate)
-            self.status = "running"
-            self.started = now_iso()
-            store.update_run(self.id, wait=False, started=self.started, rig_info=rig.describe())
-            store.add_event(self.id, 0.0, "start", dict(setpoint=dict(theta=spec.setpoint[0], gamma=spec.setpoint[1])))
-            dt = 1.0 / spec.rate
-            nticks = spec.ticks
-            realtime = spec.realtime
-            last_overrun_log = -math.inf
-            unlogged_skips = 0
-            k = 0
-            seq = 0
-            t0 = time.perf_counter()
-            self.t0_wall = time.time()
-            while k < nticks:
-                if self._stop_reason is not None:
-                    status = "stopped"
-                    store.add_event(self.id, t_now, "stop", dict(reason=self._stop_reason))
-                    break
-                new_sp = None
-                if self._pending_sp is not None:
-                    with self._lock:
-                        new_sp, self._pending_sp = self._pending_sp, None
-                    loop.setpoint[:] = new_sp
-                    self.setpoint = new_sp
-                if realtime:
-                    deadline = t0 + k * dt
-                    now = time.perf_counter()
-                    if now < deadline:
-                        if self._wake.wait(deadline - now):  # woken by stop()
-                            continue
-                        now = time.perf_counter()
-                    late = now - deadline
-                    if late >= dt:
-                        skip = min(int(late // dt), nticks - k)
-                        rig.hold(dt, skip)
-                        k += skip
-                        self.skipped += skip
-                        self.overruns += 1
-                        unlogged_skips += skip
-                        if now - last_overrun_log >= 1.0:
-                            store.add_event(self.id, k * dt, "overrun", dict(skipped=unlogged_skips))
-                            last_overrun_log, unlogged_skips = now, 0
-                        if k >= nticks:
-                            status = "completed"
-                            break
-                        late -= skip * dt
-                    self._lateness[self._nlate % LATENESS_WINDOW] = late
-                    self._nlate += 1
-                row = loop.tick()
-                k += 1
-                seq += 1
-                self.ticks = seq
-                t_now = float(row[0])
-                buf.append(row)
-                if new_sp is not None:  # logged at the time of the first sample that has it
-                    store.add_event(self.id, t_now, "setpoint", dict(theta=new_sp[0], gamma=new_sp[1]))
-                self._latest = (seq, row)
-                if not np.all(np.isfinite(row)):
-                    status = "failed"
-                    error = f"non-finite measurement or command at t = {t_now:.6g} s"
-                    store.add_event(self.id, t_now, "fault", dict(message=error))
-                    break
-                if (realtime or len(buf) >= 4096) and time.perf_counter() - last_push >= self.chunk_seconds:
-                    push()
-            else:
-                status = "completed"
-            if unlogged_skips:
-                store.add_event(self.id, t_now, "overrun", dict(skipped=unlogged_skips))
+            rig, loop = open_loop(spec, RIGS[spec.rig])
+            self.rig = rig
+            if spec.realtime and self.rt_priority:
+                self.scheduling = set_fifo(self.rt_priority)
+            status, error = drive(spec, loop, rig, _ThreadIO(self, rig), self.counters)
         except RigError as exc:
             status, error = "aborted", f"rig fault: {exc}"
             self._log_fault(error)
@@ -438,31 +589,121 @@ class Session:
             log.warning("session %s failed:\n%s", self.id, traceback.format_exc())
             self._log_fault(error)
         finally:
-            self._finish(status, error, push)
+            if self.scheduling.startswith("fifo"):
+                set_fifo(None)  # ``scheduling`` keeps saying what the loop ran with
+            status, error = close_rig(rig, status, error, self.id)
+            self._finish(status, error)
+
+    # -- the process loop -----------------------------------------------------------------------------
+    def _run_process(self) -> None:
+        """Start the loop's process, then store what it sends until it ends."""
+        status, error = "failed", None
+        proc: subprocess.Popen | None = None
+        end: dict[str, Any] | None = None
+        try:
+            warm_up(self.spec)  # compiles (and caches) the kernels here if needed: the process then loads them
+            root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+            code = f"from server.sessions import _loop_process_entry as e; e({self._data_w}, {self._cmd_r})"
+            factory = RIGS[self.spec.rig]
+            settings = pickle.dumps((self.spec, getattr(factory, "__module__", None), self.rt_priority))
+            proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(self._data_w, self._cmd_r), env=env,
+                                    stdin=subprocess.PIPE, close_fds=True)
+            self.pid = proc.pid
+            os.close(self._data_w)
+            os.close(self._cmd_r)
+            assert proc.stdin is not None
+            with proc.stdin:  # the loop's settings, then end of file
+                proc.stdin.write(pickle.dumps((list(sys.path), settings)))
+            fd = self._data_r
+            frames = _FrameReader()
+            ncol = len(self.channels)
+            while end is None:
+                ready, _, _ = select.select([fd], [], [], self.chunk_seconds / 2)
+                if ready:
+                    data = os.read(fd, 1 << 20)
+                    if not data:
+                        break  # the process is gone without its end message
+                    for kind, payload in frames.feed(data):
+                        if kind == _MSG_ROWS:
+                            a = np.frombuffer(payload, dtype=np.float64).reshape(-1, ncol + 1)
+                            late = a[:, ncol]
+                            self._on_rows(a[:, :ncol].copy(), late[np.isfinite(late)].copy())
+                            self.counters.ticks += a.shape[0]
+                            self.counters.t = float(a[-1, 0])
+                        elif kind == _MSG_EVENT:
+                            ev = json.loads(payload)
+                            self._on_event(ev["t"], ev["kind"], ev["data"])
+                        elif kind == _MSG_STARTED:
+                            info = json.loads(payload)
+                            self.scheduling = info["scheduling"]
+                            self._on_started(info["t0_wall"], info["rig_info"])
+                        elif kind == _MSG_END:
+                            end = json.loads(payload)
+                if self._buf and time.perf_counter() - self._last_push >= self.chunk_seconds:
+                    self._push()
+            if end is None:
+                try:
+                    code_ = proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    code_ = None
+                status = "failed"
+                error = f"the session's loop process ended without reporting (exit code {code_})"
+                self._log_fault(error)
+            else:
+                status, error = end["status"], end["error"]
+                self.counters.skipped, self.counters.overruns = end["skipped"], end["overruns"]
+        except Exception as exc:  # noqa: BLE001 - a session's error stays in the session
+            status, error = "failed", f"{type(exc).__name__}: {exc}"
+            log.warning("session %s failed:\n%s", self.id, traceback.format_exc())
+            self._log_fault(error)
+        finally:
+            with self._lock:
+                cmd, self._cmd = self._cmd, None
+            if proc is not None:
+                if end is None and proc.poll() is None:
+                    try:
+                        os.write(cmd, _frame(_CMD_STOP, b"the session's supervisor failed"))
+                    except OSError:
+                        pass
+                try:
+                    proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    log.error("session %s: the loop process %s does not end; killing it", self.id, proc.pid)
+                    proc.kill()
+                    proc.wait(5.0)
+            for fd_ in (cmd, self._data_r) if proc is not None else (cmd, self._data_r, self._data_w, self._cmd_r):
+                try:
+                    os.close(fd_)
+                except OSError:
+                    pass
+            self._finish(status, error)
+
+    # -- the end ----------------------------------------------------------------------------------------
+    def _all_samples(self) -> np.ndarray:
+        """Every sample of the run, from memory if it kept them all (as stored: non-finite as NaN)."""
+        kept, self._kept = self._kept, None
+        if kept is not None:
+            if not kept:
+                return np.zeros((0, len(self.channels)))
+            data = np.vstack(kept)
+            data[~np.isfinite(data)] = np.nan
+            return data
+        self.store.barrier()
+        return self.store.samples(self.id, self.channels)
 
     def _log_fault(self, message: str) -> None:
         try:
-            seq, row = self._latest
-            self.store.add_event(self.id, None if row is None else float(row[0]), "fault", dict(message=message))
+            self.store.add_event(self.id, self._t_latest(), "fault", dict(message=message))
         except Exception:  # noqa: BLE001
             log.exception("logging the fault of session %s failed", self.id)
 
-    def _finish(self, status: str, error: str | None, push: Callable[[], None]) -> None:
-        rig = self.rig
-        if rig is not None:
-            for step in (rig.disarm, rig.close):
-                try:
-                    step()
-                except Exception as exc:  # noqa: BLE001
-                    log.warning("session %s: %s failed: %s", self.id, step.__name__, exc)
-                    if status in ("completed", "stopped"):
-                        status, error = "aborted", f"rig fault on {step.__name__}: {exc}"
+    def _finish(self, status: str, error: str | None) -> None:
         try:
-            push()
+            self._push()
             metrics = None
             if metrics_available():
-                self.store.barrier()
-                data = self.store.samples(self.id, self.channels)
+                data = self._all_samples()
                 try:
                     metrics = compute_metrics(self.spec, data, status, error or "")
                 except Exception as exc:  # noqa: BLE001
@@ -485,11 +726,271 @@ class Session:
         return None if row is None else float(row[0])
 
 
+class _ThreadIO:
+    """The loop's io in a thread: straight into the session."""
+
+    def __init__(self, session: Session, rig: Rig) -> None:
+        self.s = session
+        self.rig = rig
+
+    def started(self, t0_wall: float) -> None:
+        self.s._on_started(t0_wall, self.rig.describe())
+        self.s.store.add_event(self.s.id, 0.0, "start", dict(setpoint=dict(theta=self.s.spec.setpoint[0],
+                                                                           gamma=self.s.spec.setpoint[1])))
+
+    def stop_reason(self) -> str | None:
+        return self.s._stop_reason
+
+    def take_setpoint(self) -> tuple[float, float] | None:
+        s = self.s
+        if s._pending_sp is None:
+            return None
+        with s._lock:
+            sp, s._pending_sp = s._pending_sp, None
+        return sp
+
+    def wait(self, timeout: float) -> bool:
+        woken = self.s._wake.wait(timeout)
+        if woken:
+            self.s._wake.clear()
+        return woken
+
+    def sample(self, row: np.ndarray, late: float) -> None:
+        s = self.s
+        s._on_rows(row[None, :], None if late != late else late)
+        if (s.spec.realtime or len(s._buf) >= 4096) and time.perf_counter() - s._last_push >= s.chunk_seconds:
+            s._push()
+
+    def event(self, t: float | None, kind: str, data: Any) -> None:
+        self.s._on_event(t, kind, data)
+
+
+# -- the process loop: framing, the child's io, its main ---------------------------------------------------
+#: Where a real-time session's loop runs: ``thread`` (this process) or ``process`` (its own).
+LOOPS = ("thread", "process")
+#: The loop's process sends its newest rows at least this often (s).
+PUBLISH_INTERVAL = 0.002
+_HDR = struct.Struct("<cI")
+_MSG_STARTED, _MSG_ROWS, _MSG_EVENT, _MSG_END = b"S", b"R", b"E", b"D"
+_CMD_STOP, _CMD_SETPOINT = b"X", b"P"
+
+
+def _frame(kind: bytes, payload: bytes) -> bytes:
+    return _HDR.pack(kind, len(payload)) + payload
+
+
+class _FrameReader:
+    """Reassembles ``kind, payload`` frames from a byte stream (pipe reads may split them)."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> list[tuple[bytes, bytes]]:
+        self._buf += data
+        out = []
+        pos = 0
+        while len(self._buf) - pos >= _HDR.size:
+            kind, n = _HDR.unpack_from(self._buf, pos)
+            if len(self._buf) - pos - _HDR.size < n:
+                break
+            start = pos + _HDR.size
+            out.append((kind, bytes(self._buf[start:start + n])))
+            pos = start + n
+        del self._buf[:pos]
+        return out
+
+
+class _ChildIO:
+    """The loop's io in its own process: never blocks the loop on the server.
+
+    Samples go out in frames every PUBLISH_INTERVAL through a non-blocking pipe (what the pipe
+    cannot take now waits in memory for the next try); commands come in on the other pipe,
+    which the loop waits on (``select``) until each tick's deadline. End of file on it, or a
+    failed write, means the server has gone: the loop stops and disarms the rig.
+    """
+
+    def __init__(self, out_fd: int, cmd_fd: int, ncol: int) -> None:
+        self.out_fd, self.cmd_fd = out_fd, cmd_fd
+        os.set_blocking(out_fd, False)
+        os.set_blocking(cmd_fd, False)
+        self.pending = bytearray()
+        self.rows = np.empty((256, ncol + 1))
+        self.nrows = 0
+        self.last_publish = time.perf_counter()
+        self.stop: str | None = None
+        self.setpoint: tuple[float, float] | None = None
+        self.cmds = _FrameReader()
+        self.gone = False
+        self.on_started: Callable[[float], None] | None = None
+
+    # commands
+    def _read_commands(self) -> None:
+        while True:
+            try:
+                data = os.read(self.cmd_fd, 65536)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self.gone = True
+                self.stop = self.stop or "the server went away"
+                return
+            self.apply(self.cmds.feed(data))
+
+    def apply(self, commands: list[tuple[bytes, bytes]]) -> None:
+        for kind, payload in commands:
+            if kind == _CMD_STOP:
+                self.stop = self.stop or payload.decode(errors="replace")
+            elif kind == _CMD_SETPOINT:
+                self.setpoint = struct.unpack("<dd", payload)
+
+    def stop_reason(self) -> str | None:
+        return self.stop
+
+    def take_setpoint(self) -> tuple[float, float] | None:
+        sp, self.setpoint = self.setpoint, None
+        return sp
+
+    def wait(self, timeout: float) -> bool:
+        ready, _, _ = select.select([self.cmd_fd], [], [], max(0.0, timeout))
+        if ready:
+            self._read_commands()
+            return True
+        return False
+
+    # output
+    def _pack_rows(self) -> None:
+        if self.nrows:
+            self.pending += _frame(_MSG_ROWS, self.rows[:self.nrows].tobytes())
+            self.nrows = 0
+
+    def publish(self) -> None:
+        self._pack_rows()
+        self.last_publish = time.perf_counter()
+        if self.pending and not self.gone:
+            try:
+                n = os.write(self.out_fd, self.pending)
+                del self.pending[:n]
+            except BlockingIOError:
+                pass
+            except OSError:  # broken pipe: the server has gone
+                self.gone = True
+                self.stop = self.stop or "the server went away"
+        self._read_commands()  # also when the loop is too late to wait
+
+    def send(self, kind: bytes, payload: bytes) -> None:
+        self._pack_rows()
+        self.pending += _frame(kind, payload)
+
+    def started(self, t0_wall: float) -> None:
+        if self.on_started is not None:
+            self.on_started(t0_wall)
+
+    def sample(self, row: np.ndarray, late: float) -> None:
+        if self.nrows == self.rows.shape[0]:
+            self._pack_rows()
+        r = self.rows[self.nrows]
+        r[:-1] = row
+        r[-1] = late
+        self.nrows += 1
+        if time.perf_counter() - self.last_publish >= PUBLISH_INTERVAL:
+            self.publish()
+
+    def event(self, t: float | None, kind: str, data: Any) -> None:
+        self.send(_MSG_EVENT, json.dumps(dict(t=t, kind=kind, data=data)).encode())
+
+    def finish(self) -> None:
+        """Everything left, blocking (the loop has ended)."""
+        self._pack_rows()
+        if self.gone:
+            return
+        try:
+            os.set_blocking(self.out_fd, True)
+            view = memoryview(self.pending)
+            while view:
+                n = os.write(self.out_fd, view)
+                view = view[n:]
+        except OSError:
+            pass
+
+
+def _loop_process_entry(out_fd: int, cmd_fd: int) -> None:
+    """``python -c`` entry of a loop process: its settings come pickled on stdin, then it runs."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C reaches the whole process group: the server stops us
+    blob = sys.stdin.buffer.read()
+    if not blob:
+        return  # the server went away before we started
+    path, settings = pickle.loads(blob)
+    sys.path[:] = list(dict.fromkeys([*path, *sys.path]))  # the server's: a rig's module imports as there
+    spec, factory_module, rt_priority = pickle.loads(settings)
+    _loop_process_main(spec, factory_module, rt_priority, out_fd, cmd_fd)
+
+
+def _loop_process_main(spec: SessionSpec, factory_module: str | None, rt_priority: int | None,
+                       out_fd: int, cmd_fd: int) -> None:
+    """A real-time session's loop in its own process: ``drive`` with :class:`_ChildIO`."""
+    import signal
+
+    io = _ChildIO(out_fd, cmd_fd, len(spec.channels))
+    io._read_commands()  # a stop or a setpoint sent while the process started
+
+    def on_term(signum: int, frame: Any) -> None:
+        io.stop = io.stop or "terminated"
+
+    signal.signal(signal.SIGTERM, on_term)
+    counters = LoopCounters()
+    status, error, rig = "failed", None, None
+    scheduling = "normal"
+    try:
+        if spec.rig not in RIGS and factory_module and factory_module != "__main__":
+            importlib.import_module(factory_module)
+        if spec.rig not in RIGS:
+            raise RuntimeError(f"rig {spec.rig!r} is not registered in a fresh process: register it in "
+                               f"server.sessions.RIGS when its module ({factory_module}) is imported")
+        rig, loop = open_loop(spec, RIGS[spec.rig])
+        gc.collect()
+        gc.freeze()  # what is loaded now is never scanned again: no long collection pauses in the loop
+        if rt_priority:
+            scheduling = set_fifo(rt_priority)
+        rig_info = rig.describe()
+
+        def started(t0_wall: float) -> None:  # before the first tick
+            io.send(_MSG_STARTED, json.dumps(dict(t0_wall=t0_wall, rig_info=jsonsafe(rig_info),
+                                                  scheduling=scheduling)).encode())
+            io.event(0.0, "start", dict(setpoint=dict(theta=spec.setpoint[0], gamma=spec.setpoint[1])))
+            io.publish()
+
+        io.on_started = started
+        status, error = drive(spec, loop, rig, io, counters)
+    except RigError as exc:
+        status, error = "aborted", f"rig fault: {exc}"
+        io.event(counters.t if counters.ticks else None, "fault", dict(message=error))
+    except Exception as exc:  # noqa: BLE001 - reported to the server
+        status, error = "failed", f"{type(exc).__name__}: {exc}"
+        log.warning("session loop failed:\n%s", traceback.format_exc())
+        io.event(counters.t if counters.ticks else None, "fault", dict(message=error))
+    finally:
+        if scheduling.startswith("fifo"):
+            set_fifo(None)
+        status, error = close_rig(rig, status, error, f"process {os.getpid()}")
+        io.send(_MSG_END, json.dumps(dict(status=status, error=error, skipped=counters.skipped,
+                                          overruns=counters.overruns, ticks=counters.ticks)).encode())
+        io.finish()
+
+
 class SessionManager:
     """Every session of the server: start, look up, stop, stop all."""
 
-    def __init__(self, store: Store, max_active: int = 32, keep: int = 200) -> None:
+    def __init__(self, store: Store, max_active: int = 32, keep: int = 200, rt_priority: int | None = None,
+                 loop: str = "thread") -> None:
+        if loop not in LOOPS:
+            raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
         self.store = store
+        self.rt_priority = rt_priority
+        self.loop = loop
         self.max_active = max_active
         self.keep = keep
         self._sessions: dict[int, Session] = {}
@@ -506,7 +1007,7 @@ class SessionManager:
                 preset=spec.preset, sensors=spec.sensors.as_dict(), scenario=spec.scenario, rate=spec.rate,
                 duration=spec.duration, realtime=spec.realtime, status="running", tags=spec.tags, notes=spec.notes,
                 channels=list(spec.channels))
-            session = Session(sid, spec, self.store)
+            session = Session(sid, spec, self.store, rt_priority=self.rt_priority, loop=self.loop)
             self._sessions[sid] = session
             self._prune()
         session.start()

@@ -11,22 +11,33 @@ Tables (plain SQLite, readable in Datasette or the ``sqlite3`` shell):
     one row per control tick: ``run_id, t`` and one REAL column per channel (``theta, gamma,
     theta_ref, gamma_ref, P1, P2, u1, u2`` and the controllers' estimates, added as new
     controllers appear); index on ``(run_id, t)``. A non-finite value is stored as NULL.
+    The k-th sample (from 0) of run r has the rowid ``r * 2**32 + k`` (:func:`sample_rowid`):
+    a run's samples are one contiguous range of the table's own b-tree, in time order, so a
+    run is read by a rowid range scan and "every N-th sample" is exact and cheap
+    (``(rowid - r * 2**32) % N = 0``, or point lookups for a large N). Any SQLite client can
+    ignore this and query ``WHERE run_id = ? ORDER BY t`` (the index serves it).
 ``events``
     ``id, run_id, t`` (run time, s), ``kind`` (``start, setpoint, overrun, stop, fault, end``),
     ``data`` (JSON), ``at`` (wall time).
 
 Every write goes through one writer thread fed by a queue. Samples are queued in chunks and
-written in batches, at the latest ``flush_interval`` (0.25 s) after they were queued, so a
-crash loses at most that much. Any other write (create, finish, tag, delete) first flushes
-the pending samples, so the order of operations is kept. Reads open their own connection:
-WAL lets them run while the writer writes.
+written in batches (one ``executemany`` per run and one transaction per batch), at the latest
+``flush_interval`` (0.25 s) after they were queued, so a crash loses at most that much. Any
+other write (create, finish, tag, delete) first flushes the pending samples, so the order of
+operations is kept. Reads open their own connection: WAL lets them run while the writer writes.
+
+``Store.open_direct(path)`` opens an existing file without a writer thread (the ``softpneu
+runs`` command line): reads as usual, each write in its own short transaction, and no run is
+marked interrupted (a server may be running on the same file).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
+import os
 import queue
 import re
 import sqlite3
@@ -41,7 +52,8 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-__all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "BASE_SAMPLE_COLUMNS", "RUN_STATUSES"]
+__all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "float_list", "sample_rowid", "BASE_SAMPLE_COLUMNS",
+           "RUN_STATUSES", "FINAL_STATUSES", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
 
 log = logging.getLogger("softpneu.store")
 
@@ -51,6 +63,16 @@ BASE_SAMPLE_COLUMNS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P
 RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 FINAL_STATUSES = RUN_STATUSES[1:]
 JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info")
+
+#: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).
+SAMPLE_ROWID_BITS = 32
+_RUN_SPAN = 1 << SAMPLE_ROWID_BITS
+#: The largest run id whose samples fit the layout (rowids are signed 64-bit).
+MAX_RUN_ID = (1 << (63 - SAMPLE_ROWID_BITS)) - 1
+#: ``every`` at and above which a decimated read looks rows up by rowid instead of scanning the range.
+_LOOKUP_EVERY = 8
+#: Readers memory-map up to this much of the file (SQLite's ``mmap_size``).
+MMAP_BYTES = 1 << 30
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 
@@ -94,6 +116,28 @@ def jsonsafe(obj: Any) -> Any:
     return obj
 
 
+def float_list(values: Any) -> list:
+    """A float array as a JSON-ready list: non-finite values become None (fast for large arrays)."""
+    a = np.asarray(values, dtype=float)
+    out = a.tolist()
+    bad = ~np.isfinite(a)
+    if bad.any():
+        if a.ndim == 1:
+            for i in np.flatnonzero(bad).tolist():
+                out[i] = None
+        else:
+            for i, j in zip(*np.nonzero(bad), strict=True):
+                out[int(i)][int(j)] = None
+    return out
+
+
+def sample_rowid(run_id: int, k: int = 0) -> int:
+    """The rowid of sample ``k`` (from 0) of run ``run_id`` in the ``samples`` table."""
+    if not 0 <= int(run_id) <= MAX_RUN_ID:
+        raise StoreError(f"run id {run_id} is outside 0..{MAX_RUN_ID}")
+    return (int(run_id) << SAMPLE_ROWID_BITS) + int(k)
+
+
 def _dumps(obj: Any) -> str:
     return json.dumps(jsonsafe(obj), allow_nan=False)
 
@@ -113,7 +157,9 @@ class Store:
         self.max_pending = int(max_pending)
         self._q: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
+        self._direct = False
         self._columns: set[str] = set()
+        self._next: dict[int, int] = {}  # writer thread only: index of the next sample of each run
         self.interrupted: list[int] = []  # runs found 'running' at start-up
         self.rows_written = 0
         self.write_errors = 0
@@ -127,18 +173,47 @@ class Store:
         try:
             db.enable_wal()
             self._ensure_schema(db)
+            self._migrate_rowids(db)
             rows = db.execute("SELECT id FROM runs WHERE status = 'running'").fetchall()
             self.interrupted = [r[0] for r in rows]
             if self.interrupted:
-                db.execute("UPDATE runs SET status = 'interrupted', ended = COALESCE(ended, ?), "
-                           "error = COALESCE(error, 'the server stopped during the run') "
-                           "WHERE status = 'running'", [now_iso()])
+                with db.conn:
+                    db.execute("UPDATE runs SET status = 'interrupted', ended = COALESCE(ended, ?), "
+                               "error = COALESCE(error, 'the server stopped during the run') "
+                               "WHERE status = 'running'", [now_iso()])
                 log.warning("marked %d run(s) interrupted: %s", len(self.interrupted), self.interrupted)
             self._columns = set(db["samples"].columns_dict)
         finally:
             db.close()
         self._thread = threading.Thread(target=self._writer, name="softpneu-store-writer", daemon=True)
         self._thread.start()
+
+    @classmethod
+    def open_direct(cls, path: str) -> Store:
+        """An existing store without a writer thread (the command line; a server may run on the same file).
+
+        Reads work as usual; writes run at once, each in its own transaction. Runs left ``running``
+        are not touched. :class:`StoreError` if ``path`` is not a run store.
+        """
+        path = str(path)
+        if not os.path.isfile(path):
+            raise StoreError(f"no such file: {path}")
+        store = cls(path)
+        try:
+            with store._read() as conn:
+                tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{path} is not an SQLite file ({exc})") from None
+        missing = {"runs", "samples", "events"} - tables
+        if missing:
+            raise StoreError(f"{path} is not a softpneu run store (no table {', '.join(sorted(missing))})")
+        with store._read() as conn:
+            if conn.execute("SELECT 1 FROM samples WHERE rowid < ? LIMIT 1", [_RUN_SPAN]).fetchone():
+                raise StoreError(f"{path} has the sample layout of an older server: start the server once "
+                                 "(softpneu serve) to convert it")
+            store._columns = {r[1] for r in conn.execute("PRAGMA table_info(samples)")}
+        store._direct = True
+        return store
 
     def stop(self, timeout: float = 10.0) -> None:
         """Write everything queued, then stop the writer thread."""
@@ -150,7 +225,7 @@ class Store:
 
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self._direct or (self._thread is not None and self._thread.is_alive())
 
     @staticmethod
     def _ensure_schema(db: sqlite_utils.Database) -> None:
@@ -177,11 +252,30 @@ class Store:
                           foreign_keys=[("run_id", "runs", "id")])
         events.create_index(["run_id", "t"], if_not_exists=True)
 
+    @staticmethod
+    def _migrate_rowids(db: sqlite_utils.Database) -> None:
+        """Give samples of a file written before the rowid layout their rowids ``run_id * 2**32 + k``."""
+        conn = db.conn
+        if conn.execute("SELECT 1 FROM samples WHERE rowid < ? LIMIT 1", [_RUN_SPAN]).fetchone() is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            with conn:
+                cur = conn.execute(
+                    f"UPDATE samples SET rowid = m.new FROM (SELECT rowid AS old, (run_id << {SAMPLE_ROWID_BITS}) "
+                    "+ ROW_NUMBER() OVER (PARTITION BY run_id ORDER BY t, rowid) - 1 AS new FROM samples "
+                    "WHERE rowid < ?) AS m WHERE samples.rowid = m.old", [_RUN_SPAN])
+        except sqlite3.IntegrityError as exc:  # a run with samples in both layouts: leave the file as it is
+            log.error("could not convert the samples to the rowid layout: %s", exc)
+            return
+        log.warning("gave %d samples the rowid layout run_id * 2**32 + k in %.1f s", cur.rowcount,
+                    time.perf_counter() - t0)
+
     # -- the writer ---------------------------------------------------------------------------
     def _writer(self) -> None:
         db = sqlite_utils.Database(self.path)
         db.execute("PRAGMA synchronous = NORMAL")
-        pending: list[tuple[int, tuple[str, ...], list]] = []
+        pending: list[tuple[int, tuple[str, ...], np.ndarray]] = []
         npending = 0
         oldest = 0.0
         try:
@@ -199,7 +293,7 @@ class Store:
                     if not pending:
                         oldest = time.monotonic()
                     pending.append(a)
-                    npending += len(a[2])
+                    npending += a[2].shape[0]
                     if npending >= self.max_pending or time.monotonic() - oldest >= self.flush_interval:
                         self._flush(db, pending)
                         pending, npending = [], 0
@@ -223,23 +317,43 @@ class Store:
         finally:
             db.close()
 
+    def _next_index(self, conn: sqlite3.Connection, run_id: int) -> int:
+        k = self._next.get(run_id)
+        if k is None:
+            lo = sample_rowid(run_id)
+            top = conn.execute("SELECT MAX(rowid) FROM samples WHERE rowid BETWEEN ? AND ?",
+                               [lo, lo + _RUN_SPAN - 1]).fetchone()[0]
+            k = 0 if top is None else top - lo + 1
+        return k
+
     def _flush(self, db: sqlite_utils.Database, pending: list) -> None:
+        """Write queued sample chunks: one executemany per chunk, one transaction for all of them."""
         if not pending:
             return
+        conn = db.conn
+        written = 0
         try:
-            conn = db.conn
-            for run_id, cols, rows in pending:
+            for run_id, cols, data in pending:
                 self._ensure_columns(db, cols)
-                sql = (f"INSERT INTO samples (run_id, {', '.join(_q(c) for c in cols)}) "
-                       f"VALUES ({', '.join('?' * (len(cols) + 1))})")
-                conn.executemany(sql, ([run_id, *r] for r in rows))
-                self.rows_written += len(rows)
+                n = data.shape[0]
+                k = self._next_index(conn, run_id)
+                lo = sample_rowid(run_id, k)
+                sql = (f"INSERT INTO samples (rowid, run_id, {', '.join(_q(c) for c in cols)}) "
+                       f"VALUES ({', '.join('?' * (len(cols) + 2))})")
+                # column lists zipped into row tuples in C; NaN binds as NULL
+                params = zip(range(lo, lo + n), itertools.repeat(run_id, n), *data.T.tolist(), strict=True)
+                conn.executemany(sql, params)
+                self._next[run_id] = k + n
+                written += n
             conn.commit()
+            self.rows_written += written
         except Exception:
             self.write_errors += 1
             log.exception("writing samples failed")
+            for run_id, _, _ in pending:  # recount from the file: the indices stay contiguous
+                self._next.pop(run_id, None)
             try:
-                db.conn.rollback()
+                conn.rollback()
             except sqlite3.Error:
                 pass
 
@@ -253,6 +367,16 @@ class Store:
                 self._columns.add(c)
 
     def _submit(self, fn: Callable[[sqlite_utils.Database], Any], wait: bool = True) -> Any:
+        if self._direct:
+            conn = sqlite3.connect(self.path, timeout=30)
+            db = sqlite_utils.Database(conn)
+            try:
+                result = fn(db)
+                if conn.in_transaction:
+                    conn.commit()
+                return result
+            finally:
+                conn.close()
         if not self.running:
             raise StoreError("the store is not running")
         fut: Future | None = Future() if wait else None
@@ -275,7 +399,13 @@ class Store:
         row.setdefault("notes", "")
 
         def op(db: sqlite_utils.Database) -> int:
-            return int(db["runs"].insert(row).last_pk)
+            with db.conn:
+                rid = int(db["runs"].insert(row).last_pk)
+                if rid > MAX_RUN_ID:  # only if another client inserted a huge id
+                    db.conn.execute("DELETE FROM runs WHERE id = ?", [rid])
+                    raise StoreError(f"run ids above {MAX_RUN_ID} cannot hold samples")
+            self._next.pop(rid, None)  # an id may be reused after a delete
+            return rid
 
         return self._submit(op)
 
@@ -295,16 +425,23 @@ class Store:
         self.update_run(run_id, status=status, error=error, **fields)
 
     def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list) -> None:
-        """Queue sample rows (one per tick, columns in ``channels`` order); written in batches."""
-        if isinstance(rows, np.ndarray):
-            if rows.size == 0:
-                return
-            rows = np.where(np.isfinite(rows), rows, np.nan).tolist()
-        elif not rows:
+        """Queue sample rows (one per tick, columns in ``channels`` order); written in batches.
+
+        Non-finite values are stored as NULL. The rows are copied: the caller may reuse its array.
+        """
+        if self._direct:
+            raise StoreError("samples are written by the server's store, not a direct one")
+        data = np.array(rows, dtype=float, ndmin=2)
+        if data.size == 0:
             return
+        if data.shape[1] != len(channels):
+            raise StoreError(f"{data.shape[1]} values per row for {len(channels)} channels")
+        for c in channels:
+            _q(c)
+        data[~np.isfinite(data)] = np.nan
         if not self.running:
             raise StoreError("the store is not running")
-        self._q.put(("samples", (int(run_id), tuple(channels), rows), None))
+        self._q.put(("samples", (int(run_id), tuple(channels), data), None))
 
     def add_event(self, run_id: int, t: float | None, kind: str, data: Any = None, wait: bool = False) -> None:
         row = dict(run_id=int(run_id), t=None if t is None else float(t), kind=kind,
@@ -322,6 +459,9 @@ class Store:
         if notes is not None:
             fields["notes"] = notes
 
+        if not 0 <= run_id <= MAX_RUN_ID:
+            return False
+
         def op(db: sqlite_utils.Database) -> bool:
             if db.execute("SELECT 1 FROM runs WHERE id = ?", [run_id]).fetchone() is None:
                 return False
@@ -332,11 +472,17 @@ class Store:
         return self._submit(op)
 
     def delete_run(self, run_id: int) -> bool:
+        if not 1 <= run_id <= MAX_RUN_ID:
+            return False
+
         def op(db: sqlite_utils.Database) -> bool:
+            lo = sample_rowid(run_id)
             with db.conn:
-                db.conn.execute("DELETE FROM samples WHERE run_id = ?", [run_id])
+                db.conn.execute("DELETE FROM samples WHERE rowid BETWEEN ? AND ?", [lo, lo + _RUN_SPAN - 1])
+                db.conn.execute("DELETE FROM samples WHERE run_id = ?", [run_id])  # rows another client added
                 db.conn.execute("DELETE FROM events WHERE run_id = ?", [run_id])
                 cur = db.conn.execute("DELETE FROM runs WHERE id = ?", [run_id])
+            self._next.pop(run_id, None)
             return cur.rowcount > 0
 
         return self._submit(op)
@@ -361,6 +507,7 @@ class Store:
     def _read(self):
         conn = sqlite3.connect(self.path, timeout=10)
         conn.row_factory = sqlite3.Row
+        conn.execute(f"PRAGMA mmap_size = {MMAP_BYTES}")  # reads map the file: no copy per page
         try:
             yield conn
         finally:
@@ -379,13 +526,25 @@ class Store:
             d["realtime"] = bool(d["realtime"])
         return d
 
+    @staticmethod
+    def _count(conn: sqlite3.Connection, run_id: int) -> int:
+        """Samples stored for a run: its rowids are contiguous from ``run_id * 2**32`` (one b-tree seek)."""
+        if not 0 <= run_id <= MAX_RUN_ID:
+            return 0
+        lo = sample_rowid(run_id)
+        top = conn.execute("SELECT MAX(rowid) FROM samples WHERE rowid BETWEEN ? AND ?",
+                           [lo, lo + _RUN_SPAN - 1]).fetchone()[0]
+        return 0 if top is None else int(top - lo + 1)
+
     def get_run(self, run_id: int) -> dict[str, Any] | None:
+        if not 0 <= run_id <= MAX_RUN_ID:
+            return None
         with self._read() as conn:
             row = conn.execute("SELECT * FROM runs WHERE id = ?", [run_id]).fetchone()
             if row is None:
                 return None
             run = self._decode(row)
-            run["samples"] = conn.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", [run_id]).fetchone()[0]
+            run["samples"] = self._count(conn, run_id)
         return run
 
     def list_runs(self, *, controller: str | None = None, status: str | None = None, tag: str | None = None,
@@ -415,7 +574,10 @@ class Store:
             total = conn.execute(f"SELECT COUNT(*) FROM runs {clause}", args).fetchone()[0]
             rows = conn.execute(f"SELECT * FROM runs {clause} ORDER BY id DESC LIMIT ? OFFSET ?",
                                 [*args, limit, offset]).fetchall()
-        return total, [self._decode(r) for r in rows]
+            runs = [self._decode(r) for r in rows]
+            for run in runs:
+                run["samples"] = self._count(conn, run["id"])
+        return total, runs
 
     def events(self, run_id: int) -> list[dict[str, Any]]:
         with self._read() as conn:
@@ -428,17 +590,36 @@ class Store:
             out.append(d)
         return out
 
-    def samples(self, run_id: int, channels: Sequence[str], every: int = 1) -> np.ndarray:
-        """Samples of a run as a float64 array ``(rows, channels)``, every ``every``-th tick (NULL: NaN)."""
+    def samples(self, run_id: int, channels: Sequence[str], every: int = 1, start: int = 0,
+                stop: int | None = None) -> np.ndarray:
+        """Samples ``start, start + every, ...`` (below ``stop``) of a run as float64 ``(rows, channels)``.
+
+        NULL reads as NaN. A rowid range scan straight into numpy (no per-row Python objects but
+        the cursor's tuples); for ``every >= 8`` the rows are looked up by rowid instead.
+        """
+        every, start = max(1, int(every)), max(0, int(start))
         cols = ", ".join(_q(c) for c in channels)
-        with self._read() as conn:
-            conn.row_factory = None  # plain tuples: far faster to turn into an array
-            if every <= 1:
-                rows = conn.execute(f"SELECT {cols} FROM samples WHERE run_id = ? ORDER BY t", [run_id]).fetchall()
-            else:
-                rows = conn.execute(
-                    f"SELECT {cols} FROM (SELECT *, ROW_NUMBER() OVER (ORDER BY t) - 1 AS rn_ FROM samples "
-                    f"WHERE run_id = ?) WHERE rn_ % ? = 0 ORDER BY t", [run_id, int(every)]).fetchall()
-        if not rows:
+        if not 0 <= run_id <= MAX_RUN_ID or start >= _RUN_SPAN:
             return np.zeros((0, len(channels)))
-        return np.array(rows, dtype=float)
+        lo = sample_rowid(run_id)
+        hi = lo + _RUN_SPAN - 1 if stop is None else lo + max(0, min(int(stop), _RUN_SPAN)) - 1
+        with self._read() as conn:
+            conn.row_factory = None  # plain tuples
+            if every == 1:
+                cur = conn.execute(f"SELECT {cols} FROM samples WHERE rowid BETWEEN ? AND ? ORDER BY rowid",
+                                   [lo + start, hi])
+            elif every < _LOOKUP_EVERY:
+                cur = conn.execute(f"SELECT {cols} FROM samples WHERE rowid BETWEEN ? AND ? "
+                                   f"AND (rowid - ?) % ? = 0 ORDER BY rowid", [lo + start, hi, lo + start, every])
+            else:
+                hi = min(hi, lo + self._count(conn, run_id) - 1)
+                cur = conn.execute(
+                    f"WITH RECURSIVE k(r) AS (SELECT ? WHERE ? <= ? UNION ALL SELECT r + ? FROM k WHERE r + ? <= ?) "
+                    f"SELECT {cols} FROM k JOIN samples ON samples.rowid = k.r ORDER BY k.r",
+                    [lo + start, lo + start, hi, every, every, hi])
+            flat = np.fromiter(itertools.chain.from_iterable(cur), dtype=float)
+        return flat.reshape(-1, len(channels))
+
+    def sample_count(self, run_id: int) -> int:
+        with self._read() as conn:
+            return self._count(conn, run_id)

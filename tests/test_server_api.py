@@ -219,6 +219,29 @@ def test_compare(client):
     assert set(c["metrics"]["theta_iae"]) == {str(a["id"]), str(b["id"])}
     r = client.get("/api/compare", params={"runs": f"{a['id']}", "align": "setpoint"})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "align"]
+    r = client.get("/api/compare", params={"runs": f"{a['id']}", "channels": "theta,warp"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "channels"]
+
+
+def test_compare_series_are_the_stored_samples_on_the_common_base(client):
+    a = scripted(client, gains={"kp": 0.5}, duration=2.0)
+    b = scripted(client, gains={"kp": 2.0}, duration=1.0, rate=500.0)
+    ids = f"{a['id']},{b['id']}"
+    c = client.get("/api/compare", params={"runs": ids, "channels": "theta,P1"}).json()
+    # default base: the coarsest control period, or span / 2000 -> 2 ms; 1001 points over 2 s
+    assert c["dt"] == pytest.approx(0.002) and len(c["t"]) == 1001 and c["channels"] == ["theta", "P1"]
+    sa = client.get(f"/api/runs/{a['id']}/samples", params={"channels": "theta,P1"}).json()["samples"]
+    sb = client.get(f"/api/runs/{b['id']}/samples", params={"channels": "theta,P1"}).json()["samples"]
+    np.testing.assert_allclose(c["series"][str(a["id"])]["theta"][:1000], sa["theta"][::2], rtol=1e-9)
+    np.testing.assert_allclose(c["series"][str(a["id"])]["P1"][:1000], sa["P1"][::2], rtol=1e-9)
+    theta_b = c["series"][str(b["id"])]["theta"]
+    np.testing.assert_allclose(theta_b[:500], sb["theta"], rtol=1e-9)  # 500 Hz: every sample of b
+    assert theta_b[500:] == [None] * 501  # b ended at 1 s: null outside it
+    assert c["differ"]["rate"] == {str(a["id"]): 1000.0, str(b["id"]): 500.0}
+    fine = client.get("/api/compare", params={"runs": ids, "dt": 0.0005}).json()  # finer than the samples
+    assert len(fine["t"]) == 4001
+    np.testing.assert_allclose(fine["series"][str(a["id"])]["theta"][1:4:2],
+                               np.add(sa["theta"][0:2], sa["theta"][1:3]) / 2, rtol=1e-9)  # interpolated
 
 
 class _FaultyRig(SimRig):
@@ -280,6 +303,11 @@ def test_live_setpoint_change_validated(client):
     theta_ref = client.get(f"/api/runs/{s['id']}/samples", params={"channels": "theta_ref"}).json()
     t, ref = np.array(theta_ref["samples"]["t"]), np.array(theta_ref["samples"]["theta_ref"])
     assert np.all(ref[t < sp[0]["t"]] == 0.5) and np.all(ref[t >= sp[0]["t"]] == 0.3) and (t >= sp[0]["t"]).any()
+    c = client.get("/api/compare", params={"runs": str(s["id"]), "align": "setpoint", "dt": 0.001,
+                                           "channels": "theta_ref"}).json()
+    assert c["runs"][0]["t0"] == sp[0]["t"]  # time since the setpoint change
+    series = np.array(c["series"][str(s["id"])]["theta_ref"], dtype=float)
+    assert series[0] == 0.3 and np.all(series[np.isfinite(series)] == 0.3)
 
 
 def test_token_protects_mutating_routes(tmp_path):

@@ -10,7 +10,6 @@ import tempfile
 from pathlib import Path
 
 import pytest
-
 import schemathesis  # noqa: E402  (a test dependency: pyproject [test])
 from fastapi.testclient import TestClient  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
@@ -31,7 +30,8 @@ def _lifespan():
 
 
 @schema.parametrize()
-@settings(max_examples=30, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=30, deadline=None, database=None, derandomize=True,  # CI must be repeatable
+          suppress_health_check=list(HealthCheck))
 def test_no_server_errors(case):
     if isinstance(case.body, dict) and case.body.get("wait"):
         case.body["wait"] = False  # a fuzzed real-time run could last hours

@@ -6,6 +6,7 @@ import json
 import socket
 import threading
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -150,7 +151,9 @@ def test_stream_refuses_unknown_session_and_bad_rate(live):
     assert conn.close_code == 4422
 
 
-def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path):
+@pytest.mark.parametrize("loop", ["thread", "process"])
+def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, loop):
+    import os
     import signal
     import subprocess
     import sys
@@ -160,7 +163,7 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path):
     db = str(tmp_path / "killed.db")
     port = _free_port()
     code = f"from server.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
-    proc = subprocess.Popen([sys.executable, "-c", code])
+    proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "SOFTPNEU_LOOP": loop})
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
             deadline = time.monotonic() + 30
@@ -172,6 +175,11 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path):
                     assert time.monotonic() < deadline and proc.poll() is None, "server did not start"
                     time.sleep(0.05)
             sid = _start(http, duration=60.0)
+            deadline = time.monotonic() + 90  # a loop process needs ~1 s to start (more with a cold numba cache)
+            while (snap := http.get(f"/api/sessions/{sid}").json())["status"] == "starting":
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            assert snap["loop"] == loop and (snap["loop_pid"] is not None) == (loop == "process")
             time.sleep(1.5)
             t_kill = http.get(f"/api/sessions/{sid}").json()["t"]
             proc.send_signal(signal.SIGKILL)
@@ -180,6 +188,19 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+    if loop == "process":  # the loop notices that the server has gone, disarms and ends by itself
+        pid = snap["loop_pid"]
+
+        def gone() -> bool:
+            try:
+                return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+            except FileNotFoundError:
+                return True
+
+        deadline = time.monotonic() + 5
+        while not gone():
+            assert time.monotonic() < deadline, "the loop process outlived the server"
+            time.sleep(0.02)
     store = Store(db)
     store.start()
     try:

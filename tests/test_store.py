@@ -6,8 +6,9 @@ import sqlite3
 import time
 
 import numpy as np
+import pytest
 
-from server.store import Store
+from server.store import Store, StoreError, float_list, sample_rowid
 
 CH = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2", "zeta")
 
@@ -77,3 +78,166 @@ def test_plain_sqlite_and_interrupted_runs(tmp_path):
         assert again.delete_run(rid) and again.get_run(rid) is None
     finally:
         again.stop()
+
+
+def _interleaved(store, n=1000, chunk=70):
+    """Two runs written as two concurrent sessions write them: chunks alternating in the queue."""
+    a = store.create_run(controller="idapbc", plant="planar", channels=list(CH))
+    b = store.create_run(controller="pid", plant="planar", channels=list(CH))
+    ra, rb = _rows(n), _rows(n)
+    rb[:, 1] = -rb[:, 1]
+    for k in range(0, n, chunk):
+        store.add_samples(a, CH, ra[k:k + chunk])
+        store.add_samples(b, CH, rb[k:k + chunk])
+    store.barrier()
+    return (a, ra), (b, rb)
+
+
+def test_rowid_layout_gives_exact_decimation_of_interleaved_runs(tmp_path):
+    path = str(tmp_path / "e.db")
+    store = Store(path)
+    store.start()
+    try:
+        (a, ra), (b, rb) = _interleaved(store)
+        conn = sqlite3.connect(path)
+        try:
+            ids = [r[0] for r in conn.execute("SELECT rowid FROM samples WHERE run_id = ? ORDER BY t", [a])]
+            assert ids == [sample_rowid(a, k) for k in range(1000)] and sample_rowid(a, 3) == (a << 32) + 3
+            # an SQLite client's natural query is served by the (run_id, t) index
+            plan = conn.execute("EXPLAIN QUERY PLAN SELECT theta FROM samples WHERE run_id = ? ORDER BY t",
+                                [a]).fetchall()
+            assert "USING INDEX idx_samples_run_id_t" in plan[0][-1]
+        finally:
+            conn.close()
+        for run, rows in ((a, ra), (b, rb)):
+            assert store.get_run(run)["samples"] == 1000 and store.sample_count(run) == 1000
+            np.testing.assert_array_equal(store.samples(run, CH), rows)
+            for every in (2, 7, 8, 30, 999, 1000, 5000):  # range scan below 8, rowid lookups from 8
+                for start in (0, 3):
+                    got = store.samples(run, ["t", "theta"], every, start=start)
+                    np.testing.assert_array_equal(got, rows[start::every, :2], err_msg=f"{every} {start}")
+            np.testing.assert_array_equal(store.samples(run, ["theta"], 10, start=5, stop=50),
+                                          rows[5:50:10, 1:2])
+        assert store.samples(a, ["t"], 10, start=2000).shape == (0, 1)
+        assert store.samples(987, ["t", "theta"]).shape == (0, 2)
+        total, runs = store.list_runs()
+        assert total == 2 and [r["samples"] for r in runs] == [1000, 1000]
+        assert store.delete_run(a) and store.sample_count(a) == 0 and store.sample_count(b) == 1000
+    finally:
+        store.stop()
+
+
+def test_a_failed_batch_keeps_sample_indices_contiguous(tmp_path, monkeypatch, caplog):
+    store = Store(str(tmp_path / "e.db"))
+    store.start()
+    try:
+        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+        store.add_samples(rid, CH, _rows(10))
+        store.barrier()
+        real = store._ensure_columns
+        calls = {"n": 0}
+
+        def fail_once(db, cols):
+            calls["n"] += 1
+            if calls["n"] == 1:
+                raise sqlite3.OperationalError("disk I/O error (injected)")
+            return real(db, cols)
+
+        monkeypatch.setattr(store, "_ensure_columns", fail_once)
+        with caplog.at_level("ERROR", logger="softpneu.store"):
+            store.add_samples(rid, CH, _rows(5, t0=1.0))  # lost with its batch
+            store.barrier()
+        assert store.write_errors == 1 and "writing samples failed" in caplog.text
+        store.add_samples(rid, CH, _rows(5, t0=2.0))
+        store.barrier()
+        t = store.samples(rid, ["t"])[:, 0]
+        assert t.size == 15 and store.sample_count(rid) == 15
+        np.testing.assert_allclose(t[10:], 2.0 + np.arange(5) * 1e-3)
+    finally:
+        store.stop()
+
+
+def test_a_file_of_the_first_layout_is_converted(tmp_path):
+    """Samples written before the rowid layout (plain auto rowids, runs interleaved) get it at start."""
+    path = str(tmp_path / "old.db")
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE runs (id INTEGER PRIMARY KEY, controller TEXT, status TEXT NOT NULL, "
+                 "created TEXT NOT NULL, channels TEXT)")
+    conn.execute("CREATE TABLE samples (run_id INTEGER NOT NULL, t FLOAT NOT NULL, theta FLOAT)")
+    conn.execute("CREATE TABLE events (id INTEGER PRIMARY KEY, run_id INTEGER NOT NULL, t FLOAT, kind TEXT NOT NULL,"
+                 " data TEXT, at TEXT)")
+    for rid in (1, 2):
+        conn.execute("INSERT INTO runs (id, controller, status, created, channels) VALUES (?, 'pid', 'completed', "
+                     "'2026-01-01', '[\"t\", \"theta\"]')", [rid])
+    for k in range(50):
+        for rid in (1, 2):
+            conn.execute("INSERT INTO samples (run_id, t, theta) VALUES (?, ?, ?)", [rid, k * 1e-3, rid * 10 + k])
+    conn.commit()
+    conn.close()
+    with pytest.raises(StoreError, match="older server"):
+        Store.open_direct(path)
+    store = Store(path)
+    store.start()
+    try:
+        for rid in (1, 2):
+            got = store.samples(rid, ["t", "theta"])
+            np.testing.assert_array_equal(got[:, 1], rid * 10 + np.arange(50))
+            np.testing.assert_array_equal(store.samples(rid, ["theta"], 10)[:, 0], rid * 10 + np.arange(0, 50, 10))
+        store.add_samples(2, ("t", "theta"), np.array([[0.05, 99.0]]))  # continues after the converted ones
+        store.barrier()
+        assert store.samples(2, ["theta"])[-1, 0] == 99.0 and store.sample_count(2) == 51
+    finally:
+        store.stop()
+    assert Store.open_direct(path).sample_count(1) == 50
+
+
+def test_direct_store_reads_and_writes_beside_a_running_server(tmp_path):
+    path = str(tmp_path / "e.db")
+    server = Store(path)
+    server.start()
+    try:
+        rid = server.create_run(controller="pid", plant="planar", channels=list(CH))  # status running
+        server.add_samples(rid, CH, _rows(20))
+        server.barrier()
+        cli = Store.open_direct(path)
+        assert cli.running and cli.interrupted == []
+        assert cli.get_run(rid)["status"] == "running" and cli.sample_count(rid) == 20
+        assert cli.set_tags_notes(rid, tags=["bench"], notes="from the shell")
+        assert not cli.set_tags_notes(999, tags=["x"])
+        with pytest.raises(StoreError):
+            cli.add_samples(rid, CH, _rows(2))
+        server.add_samples(rid, CH, _rows(5, t0=1.0))  # the server keeps writing
+        server.barrier()
+        run = server.get_run(rid)
+        assert run["tags"] == ["bench"] and run["notes"] == "from the shell" and run["samples"] == 25
+    finally:
+        server.stop()
+    with pytest.raises(StoreError, match="no such file"):
+        Store.open_direct(str(tmp_path / "missing.db"))
+    (tmp_path / "junk.db").write_bytes(b"not a database at all" * 100)
+    with pytest.raises(StoreError, match="not an SQLite file"):
+        Store.open_direct(str(tmp_path / "junk.db"))
+    sqlite3.connect(str(tmp_path / "other.db")).execute("CREATE TABLE x (a)").connection.close()
+    with pytest.raises(StoreError, match="not a softpneu run store"):
+        Store.open_direct(str(tmp_path / "other.db"))
+
+
+def test_float_list_and_bad_rows(tmp_path):
+    assert float_list(np.array([1.0, np.nan, np.inf, -2.5])) == [1.0, None, None, -2.5]
+    assert float_list(np.array([[1.0, np.nan], [np.nan, 2.0]])) == [[1.0, None], [None, 2.0]]
+    store = Store(str(tmp_path / "e.db"))
+    store.start()
+    try:
+        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+        with pytest.raises(StoreError, match="values per row"):
+            store.add_samples(rid, CH, np.zeros((3, 4)))
+        with pytest.raises(StoreError, match="invalid channel"):
+            store.add_samples(rid, ("t", "x; DROP TABLE runs"), np.zeros((1, 2)))
+        rows = _rows(3)
+        rows[1, 3] = np.inf
+        store.add_samples(rid, CH, rows)
+        store.barrier()
+        got = store.samples(rid, CH)
+        assert np.isnan(got[1, 3]) and got[2, 3] == rows[2, 3]
+    finally:
+        store.stop()

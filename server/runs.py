@@ -1,0 +1,385 @@
+"""``softpneu runs``: the run store from the command line, on the SQLite file itself (no server).
+
+Subcommands (each takes ``--db PATH``, default ``experiments.db``)::
+
+    softpneu runs list [--controller NAME] [--status S] [--tag T] [--limit N] [--json]
+    softpneu runs show ID [--json]
+    softpneu runs export ID [--format csv|json] [--out FILE] [--channels a,b] [--every N]
+    softpneu runs compare ID ID ... [--json]
+    softpneu runs delete ID [--force]
+    softpneu runs tag ID TAG ... [--remove]
+    softpneu runs note ID TEXT [--append]
+
+:func:`add_runs_parser` registers them on an argparse subparsers object; each handler is
+``func(args) -> int``. Bad input raises :class:`server.errors.FieldError` (a ``ValueError``)
+whose one-line message starts with the flag or argument it is about (``--status: ...``,
+``ID: no run 42 in experiments.db``); the command line prints it and exits with 2.
+
+The store is opened with :meth:`server.store.Store.open_direct`: no writer thread, and runs
+left ``running`` stay as they are (a server may be running on the same file; WAL lets both
+work). ``delete`` refuses a run whose status is ``running`` unless ``--force``.
+
+The helpers :func:`settings_of`, :func:`differing`, :func:`metrics_side_by_side` and
+:func:`samples_csv` are shared with the REST API (``GET /api/compare``, ``.../samples``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import re
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from .errors import FieldError, NotFound
+
+if TYPE_CHECKING:  # the store (numpy, sqlite-utils) is imported when a command runs, not to build the parser
+    import numpy as np
+
+    from .store import Store
+
+__all__ = ["add_runs_parser", "settings_of", "differing", "metrics_side_by_side", "samples_csv", "open_store",
+           "cmd_list", "cmd_show", "cmd_export", "cmd_compare", "cmd_delete", "cmd_tag", "cmd_note"]
+
+MAX_TAGS = 50
+TAG_MAX_LEN = 64
+#: ``server.store.RUN_STATUSES`` (spelled out here so that building the parser imports nothing heavy).
+RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
+
+
+def jsonsafe(obj: Any) -> Any:
+    from .store import jsonsafe as _jsonsafe
+
+    return _jsonsafe(obj)
+
+
+# -- shared with the REST API ----------------------------------------------------------------------
+def settings_of(run: dict[str, Any]) -> dict[str, Any]:
+    """The settings of a run as flat ``name -> value``: ``controller``, ``setpoint.theta``,
+    ``gains.kp``, ``params.D0``, ``sensors.seed``, ..."""
+    flat: dict[str, Any] = {}
+    for k in ("rig", "plant", "controller", "preset", "scenario", "rate", "duration", "realtime"):
+        flat[k] = run.get(k)
+    for k, v in (run.get("setpoint") or {}).items():
+        flat[f"setpoint.{k}"] = v
+    for part in ("gains", "parameters", "sensors"):
+        for k, v in (run.get(part) or {}).items():
+            flat[f"{'params' if part == 'parameters' else part}.{k}"] = v
+    return flat
+
+
+def differing(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The settings whose values are not all equal: ``{"gains.kp": {"<id>": value, ...}}``."""
+    flats = [settings_of(r) for r in runs]
+    keys = list(dict.fromkeys(k for f in flats for k in f))
+    return {k: {str(r["id"]): f.get(k) for r, f in zip(runs, flats, strict=True)} for k in keys
+            if len({repr(jsonsafe(f.get(k))) for f in flats}) > 1}
+
+
+def metrics_side_by_side(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``{"theta_iae": {"<id>": value, ...}, ...}`` over every metric any of the runs has."""
+    names = list(dict.fromkeys(k for r in runs for k in (r.get("metrics") or {})))
+    return {k: {str(r["id"]): (r.get("metrics") or {}).get(k) for r in runs} for k in names}
+
+
+def samples_csv(data: np.ndarray, channels: Sequence[str]) -> str:
+    """A header row of channel names, then one row per sample (``%.9g``, like ``softpneu simulate --out``)."""
+    import numpy as np
+
+    buf = io.StringIO()
+    buf.write(",".join(channels) + "\n")
+    if data.size:
+        np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    return buf.getvalue()
+
+
+# -- argument checks --------------------------------------------------------------------------------
+def open_store(path: str) -> Store:
+    from .store import Store, StoreError
+
+    try:
+        return Store.open_direct(path)
+    except StoreError as exc:
+        raise FieldError(("--db",), str(exc)) from None
+
+
+def _run_id(text: Any, loc: str = "ID") -> int:
+    s = str(text).strip()
+    if not re.fullmatch(r"[0-9]{1,18}", s) or int(s) < 1:
+        raise FieldError((loc,), f"{text!r} is not a run id (a positive integer)")
+    return int(s)
+
+
+def _get_run(store: Store, rid: int, loc: str = "ID") -> dict[str, Any]:
+    run = store.get_run(rid)
+    if run is None:
+        raise NotFound((loc,), f"no run {rid} in {store.path}")
+    return run
+
+
+def _positive(value: int | None, flag: str, top: int = 10**12) -> None:
+    if value is not None and not 1 <= value <= top:
+        raise FieldError((flag,), f"must be between 1 and {top}, got {value}")
+
+
+def _tags(items: Sequence[str]) -> list[str]:
+    out = []
+    for t in items:
+        t = t.strip()
+        if not t:
+            raise FieldError(("TAG",), "a tag must not be empty")
+        if len(t) > TAG_MAX_LEN:
+            raise FieldError(("TAG",), f"a tag has at most {TAG_MAX_LEN} characters, got {len(t)}")
+        out.append(t)
+    return out
+
+
+# -- output -----------------------------------------------------------------------------------------
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else str(v)
+    if isinstance(v, (dict, list)):
+        return json.dumps(jsonsafe(v), separators=(",", ":"))
+    return str(v)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], out: Any) -> None:
+    cells = [[_fmt(c) if not isinstance(c, str) else c for c in row] for row in rows]
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(header)]
+    out.write("  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)).rstrip() + "\n")
+    for r in cells:
+        out.write("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() + "\n")
+
+
+def _print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(jsonsafe(obj), indent=2, allow_nan=False) + "\n")
+
+
+def _short(text: str | None, n: int = 40) -> str:
+    text = " ".join((text or "").split())
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
+# -- handlers ----------------------------------------------------------------------------------------
+def cmd_list(args: argparse.Namespace) -> int:
+    """Runs, newest first, with filters."""
+    if args.status is not None and args.status not in RUN_STATUSES:
+        raise FieldError(("--status",), f"unknown status {args.status!r} (known: {', '.join(RUN_STATUSES)})")
+    _positive(args.limit, "--limit", 100_000)
+    store = open_store(args.db)
+    total, runs = store.list_runs(controller=args.controller, status=args.status, tag=args.tag, limit=args.limit)
+    if args.json:
+        _print_json(dict(total=total, runs=runs))
+        return 0
+    rows = [[r["id"], (r.get("created") or "")[:19].replace("T", " "), r.get("controller"), r.get("plant"),
+             r.get("status"), r.get("duration"), r.get("samples"),
+             ",".join(r.get("tags") or []), _short(r.get("notes"))] for r in runs]
+    _table(["id", "created (UTC)", "controller", "plant", "status", "duration", "samples", "tags", "notes"], rows,
+           sys.stdout)
+    shown = len(runs)
+    sys.stdout.write(f"{shown} of {total} run(s)" + (f" (--limit {args.limit})" if shown < total else "") + "\n")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """One run: its settings, status, metrics and events."""
+    rid = _run_id(args.id)
+    store = open_store(args.db)
+    run = _get_run(store, rid)
+    run["events"] = store.events(rid)
+    if args.json:
+        _print_json(run)
+        return 0
+    out = sys.stdout
+    sp = run.get("setpoint") or {}
+    out.write(f"run {rid}: {run.get('controller')} on the {run.get('plant')} plant, rig {run.get('rig')}: "
+              f"{run.get('status')}" + (f" ({run['error']})" if run.get("error") else "") + "\n")
+    fields = [("setpoint", f"theta={_fmt(sp.get('theta'))} gamma={_fmt(sp.get('gamma'))}"),
+              ("gains", " ".join(f"{k}={_fmt(v)}" for k, v in (run.get("gains") or {}).items()) or "-"),
+              ("preset", run.get("preset")), ("scenario", run.get("scenario")),
+              ("rate", f"{_fmt(run.get('rate'))} Hz"), ("duration", f"{_fmt(run.get('duration'))} s"),
+              ("realtime", run.get("realtime")), ("samples", run.get("samples")),
+              ("ticks", f"{run.get('ticks')} (skipped {run.get('skipped')}, overruns {run.get('overruns')})"),
+              ("created", run.get("created")), ("started", run.get("started")), ("ended", run.get("ended")),
+              ("tags", ", ".join(run.get("tags") or []) or "-"), ("notes", run.get("notes") or "-"),
+              ("channels", ", ".join(run.get("channels") or []))]
+    for k, v in fields:
+        out.write(f"  {k:10s} {_fmt(v) if not isinstance(v, str) else v}\n")
+    metrics = run.get("metrics") or {}
+    out.write("metrics\n" if metrics else "metrics    -\n")
+    for k, v in metrics.items():
+        out.write(f"  {k:28s} {_fmt(v)}\n")
+    out.write("events\n")
+    for e in run["events"]:
+        t = "-" if e.get("t") is None else f"{e['t']:.3f} s"
+        out.write(f"  {t:>10s}  {e['kind']:9s} {_fmt(e.get('data')) if e.get('data') is not None else ''}".rstrip()
+                  + "\n")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """A run's samples as CSV (the core's format) or JSON, to a file or stdout."""
+    rid = _run_id(args.id)
+    fmt = args.format
+    if fmt is None:
+        fmt = "json" if args.out and args.out.lower().endswith(".json") else "csv"
+    if fmt not in ("csv", "json"):
+        raise FieldError(("--format",), f"must be csv or json, got {fmt!r}")
+    _positive(args.every, "--every")
+    store = open_store(args.db)
+    run = _get_run(store, rid)
+    have = list(run.get("channels") or [])
+    chans = have
+    if args.channels:
+        want = [c.strip() for c in args.channels.split(",") if c.strip()]
+        for c in want:
+            if c not in have:
+                raise FieldError(("--channels",), f"run {rid} has no channel {c!r} (channels: {', '.join(have)})")
+        chans = list(dict.fromkeys(["t", *want]))
+    import numpy as np
+
+    from .store import float_list
+
+    data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
+    if fmt == "csv":
+        text = samples_csv(data, chans)
+    else:
+        text = json.dumps(dict(run=rid, channels=chans, every=args.every or 1, count=int(data.shape[0]),
+                               status=run.get("status"), metrics=jsonsafe(run.get("metrics")),
+                               samples=float_list(data)), allow_nan=False) + "\n"
+    if not args.out or args.out == "-":
+        sys.stdout.write(text)
+        return 0
+    try:
+        with open(args.out, "w", newline="") as fh:
+            fh.write(text)
+    except OSError as exc:
+        raise FieldError(("--out",), f"cannot write {args.out}: {exc.strerror or exc}") from None
+    sys.stderr.write(f"run {rid}: {data.shape[0]} samples x {len(chans)} channels -> {args.out}\n")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Metrics side by side and the settings (gains, parameters, ...) that differ."""
+    ids = list(dict.fromkeys(_run_id(x) for x in args.ids))
+    if len(ids) < 2:
+        raise FieldError(("ID",), "give at least two different run ids to compare")
+    store = open_store(args.db)
+    runs = [_get_run(store, rid) for rid in ids]
+    metrics, differ = metrics_side_by_side(runs), differing(runs)
+    if args.json:
+        _print_json(dict(runs=[dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"),
+                                    status=r.get("status"), gains=r.get("gains"), setpoint=r.get("setpoint"),
+                                    tags=r.get("tags")) for r in runs], metrics=metrics, differ=differ))
+        return 0
+    out = sys.stdout
+    header = ["", *[f"run {i}" for i in ids]]
+    out.write("settings that differ\n" if differ else "settings that differ: none\n")
+    if differ:
+        _table(header, [[k, *[v.get(str(i)) for i in ids]] for k, v in differ.items()], out)
+    out.write("\nmetrics\n" if metrics else "\nmetrics: none stored\n")
+    if metrics:
+        _table(header, [[k, *[v.get(str(i)) for i in ids]] for k, v in metrics.items()]
+               + [["status", *[r.get("status") for r in runs]]], out)
+    return 0
+
+
+def cmd_delete(args: argparse.Namespace) -> int:
+    """Delete a run with its samples and events."""
+    rid = _run_id(args.id)
+    store = open_store(args.db)
+    run = _get_run(store, rid)
+    if run.get("status") == "running" and not args.force:
+        raise FieldError(("ID",), f"run {rid} is running (a server may be writing it); stop its session first, "
+                                  "or --force")
+    store.delete_run(rid)
+    sys.stdout.write(f"deleted run {rid} ({run.get('samples')} samples)\n")
+    return 0
+
+
+def cmd_tag(args: argparse.Namespace) -> int:
+    """Add tags to a run (or remove them with --remove)."""
+    rid = _run_id(args.id)
+    tags = _tags(args.tags)
+    store = open_store(args.db)
+    run = _get_run(store, rid)
+    have = list(run.get("tags") or [])
+    new = [t for t in have if t not in tags] if args.remove else list(dict.fromkeys(have + tags))
+    if len(new) > MAX_TAGS:
+        raise FieldError(("TAG",), f"a run has at most {MAX_TAGS} tags, this would make {len(new)}")
+    store.set_tags_notes(rid, tags=new)
+    sys.stdout.write(f"run {rid}: tags {', '.join(new) or '(none)'}\n")
+    return 0
+
+
+def cmd_note(args: argparse.Namespace) -> int:
+    """Set (or --append to) a run's notes."""
+    rid = _run_id(args.id)
+    store = open_store(args.db)
+    run = _get_run(store, rid)
+    text = args.text
+    if args.append and run.get("notes"):
+        text = run["notes"].rstrip("\n") + "\n" + text
+    if len(text) > 20_000:
+        raise FieldError(("TEXT",), f"notes have at most 20000 characters, got {len(text)}")
+    store.set_tags_notes(rid, notes=text)
+    sys.stdout.write(f"run {rid}: notes set ({len(text)} characters)\n")
+    return 0
+
+
+# -- argparse ------------------------------------------------------------------------------------------
+def add_runs_parser(subparsers: Any) -> None:
+    """Register ``list, show, export, compare, delete, tag, note`` on an argparse subparsers object.
+
+    Each subcommand sets ``func`` (``func(args) -> int``) and takes ``--db PATH``.
+    """
+
+    def sub(name: str, help: str, func: Any) -> argparse.ArgumentParser:
+        p = subparsers.add_parser(name, help=help, description=help)
+        p.add_argument("--db", default="experiments.db", metavar="PATH", help="SQLite file of the run store")
+        p.set_defaults(func=func)
+        return p
+
+    p = sub("list", "list stored runs, newest first", cmd_list)
+    p.add_argument("--controller", metavar="NAME", help="only runs of this controller")
+    p.add_argument("--status", metavar="STATUS", help="only runs with this status: " + ", ".join(RUN_STATUSES))
+    p.add_argument("--tag", metavar="TAG", help="only runs with this tag")
+    p.add_argument("--limit", type=int, default=50, metavar="N", help="at most N runs (50)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+    p = sub("show", "one run: settings, status, metrics and events", cmd_show)
+    p.add_argument("id", metavar="ID")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+    p = sub("export", "a run's samples as CSV or JSON", cmd_export)
+    p.add_argument("id", metavar="ID")
+    p.add_argument("--format", default=None, metavar="csv|json",
+                   help="csv (the format of softpneu simulate --out) or json; default from --out, else csv")
+    p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
+    p.add_argument("--channels", metavar="a,b", help="comma-separated channels (t is always included)")
+    p.add_argument("--every", type=int, default=None, metavar="N", help="keep every N-th sample")
+
+    p = sub("compare", "metrics side by side and the settings that differ", cmd_compare)
+    p.add_argument("ids", nargs="+", metavar="ID")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+    p = sub("delete", "delete a run with its samples and events", cmd_delete)
+    p.add_argument("id", metavar="ID")
+    p.add_argument("--force", action="store_true", help="also a run whose status is running")
+
+    p = sub("tag", "add tags to a run", cmd_tag)
+    p.add_argument("id", metavar="ID")
+    p.add_argument("tags", nargs="+", metavar="TAG")
+    p.add_argument("--remove", action="store_true", help="remove these tags instead")
+
+    p = sub("note", "set a run's notes", cmd_note)
+    p.add_argument("id", metavar="ID")
+    p.add_argument("text", metavar="TEXT")
+    p.add_argument("--append", action="store_true", help="append a line to the notes instead")
