@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from softpneu import _layout as L
+from softpneu.errors import InputError
 from softpneu.params import Params
 from softpneu.plant import Plant
 
@@ -29,13 +30,8 @@ from .rig import Rig, RigError
 __all__ = ["SimRig", "SensorModel", "SensorError"]
 
 
-class SensorError(ValueError):
+class SensorError(InputError):
     """An invalid sensor-model setting; ``.field`` names it."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import fsolve
 
+from .errors import InputError
 from .model import chain_terms, h_of_theta, make_work
 from .params import Params
 from .pneumatics import exhaust_flow
@@ -17,13 +18,11 @@ __all__ = ["Equilibrium", "SetpointError", "equilibrium", "check_setpoint", "THE
 THETA_MAX = math.pi / 2
 
 
-class SetpointError(ValueError):
+class SetpointError(InputError):
     """A setpoint the plant cannot reach; ``.field`` is ``theta`` or ``gamma``."""
 
     def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"setpoint {field}: {message}")
-        self.field = field
-        self.message = message
+        super().__init__(field, message, text=f"setpoint {field}: {message}")
 
 
 @dataclass(frozen=True)

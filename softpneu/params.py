@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from . import _layout as L
+from .errors import InputError
 
 __all__ = ["Params", "ParamError", "PRESETS", "preset", "ACTUATORS", "EXHAUST_MODELS"]
 
@@ -26,13 +27,12 @@ ACTUATORS = ("flow", "servo", "regulator")
 EXHAUST_MODELS = ("constant", "orifice")
 
 
-class ParamError(ValueError):
-    """An invalid model parameter; ``.param`` names it."""
+class ParamError(InputError):
+    """An invalid model parameter; ``.param`` (= ``.field``) names it."""
 
     def __init__(self, param: str, message: str) -> None:
-        super().__init__(f"{param}: {message}")
+        super().__init__(param, message)
         self.param = param
-        self.message = message
 
 
 def _p(default: Any, doc: str, *, positive: bool = False, nonneg: bool = False,

@@ -21,6 +21,7 @@ from . import _layout as L
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init, ctrl_step
 from .equilibrium import check_setpoint
+from .errors import InputError
 from .params import Params
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes, substeps_for
 
@@ -34,13 +35,8 @@ _NB = len(BASE_CHANNELS)
 _NCOL = _NB + len(EXTRA_CHANNELS)
 
 
-class SimulationError(ValueError):
+class SimulationError(InputError):
     """Bad simulation settings (duration, rate, integrator); ``.field`` names the setting."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 #: A setpoint schedule: ``[(t, theta*, gamma*), ...]`` with the first entry at t = 0.

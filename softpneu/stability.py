@@ -38,6 +38,7 @@ from .controllers import Controller, controller_spec
 from .controllers import _dispatch as D
 from .controllers._dispatch import ctrl_init, ctrl_step
 from .equilibrium import THETA_MAX, SetpointError, check_setpoint
+from .errors import InputError
 from .model import h_of_theta, mass_matrix, orientation
 from .params import Params, preset
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes, substeps_for
@@ -71,13 +72,8 @@ __all__ = [
 VIBRATION_ZETA = 0.02
 
 
-class StabilityError(ValueError):
+class StabilityError(InputError):
     """An analysis that cannot be done as asked; ``.field`` names the culprit."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 # --------------------------------------------------------------------------------------------

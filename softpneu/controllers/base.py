@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import _layout as L
+from ..errors import InputError
 from . import _dispatch as D
 
 __all__ = ["GainSpec", "ControllerSpec", "Controller", "ControllerError", "GainError",
@@ -18,21 +19,19 @@ __all__ = ["GainSpec", "ControllerSpec", "Controller", "ControllerError", "GainE
 PLANTS = ("planar", "spatial")
 
 
-class ControllerError(ValueError):
-    """Unknown controller or one that does not fit the plant."""
+class ControllerError(InputError):
+    """Unknown controller or one that does not fit the plant (``.field``: controller or plant)."""
 
     def __init__(self, message: str, field: str = "controller") -> None:
-        super().__init__(message)
-        self.field = field
+        super().__init__(field, message, text=message)
 
 
-class GainError(ValueError):
-    """A gain that is unknown, malformed or out of its bounds; ``.gain`` names it."""
+class GainError(InputError):
+    """A gain that is unknown, malformed or out of its bounds; ``.gain`` (= ``.field``) names it."""
 
     def __init__(self, gain: str, message: str) -> None:
-        super().__init__(f"gain {gain}: {message}")
+        super().__init__(gain, message, text=f"gain {gain}: {message}")
         self.gain = gain
-        self.message = message
 
 
 @dataclass(frozen=True)
