@@ -1,0 +1,158 @@
+"""The browser panel (web/) on a real uvicorn server, driven by Playwright with Debian's Chromium."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright import sync_api  # the test extra; .ci/run installs Debian's Chromium
+
+from server.main import make_server
+
+CHROMIUM = Path("/usr/bin/chromium")
+assert CHROMIUM.exists(), "Debian's Chromium is missing: apt-get install -y chromium (.ci/run does)"
+
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    port = _free_port()
+    server = make_server("127.0.0.1", port, str(tmp_path_factory.mktemp("web") / "experiments.db"),
+                         log_level="warning")
+    thread = threading.Thread(target=server.run, name="uvicorn-web-test", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
+        time.sleep(0.01)
+    base = f"http://127.0.0.1:{port}"
+    with httpx.Client(base_url=base, timeout=10) as http:
+        yield base, http
+    server.should_exit = True
+    thread.join(15)
+    assert not thread.is_alive()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(live, browser):
+    base, http = live
+    ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(base + "/")
+    pg.wait_for_function("window.softpneu && window.softpneu.ready === true", timeout=10_000)
+    yield pg
+    http.post("/api/stop")
+    ctx.close()
+    assert not errors, errors
+
+
+def _js(page, expr: str):
+    return page.evaluate(expr)
+
+
+def test_page_and_static_files_are_served(live):
+    base, http = live
+    r = http.get("/")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    for path in ("/web/app.js", "/web/style.css", "/web/vendor/uPlot-1.6.32.iife.min.js",
+                 "/web/vendor/uPlot-1.6.32.min.css"):
+        assert http.get(path).status_code == 200, path
+    assert "/" not in http.get("/openapi.json").json()["paths"]
+    assert http.get("/api/nothing").json()["detail"][0]["loc"] == ["path"]
+
+
+def test_page_lists_the_controllers(page, live):
+    _, http = live
+    names = {c["name"] for c in http.get("/api/controllers").json()["controllers"] if c["plant"] == "planar"}
+    options = set(page.eval_on_selector_all("#controller option", "os => os.map(o => o.value)"))
+    assert options == names
+    assert page.input_value("#gain-kp") == "0.5"  # the schema's default
+    page.select_option("#plant", "spatial")
+    assert page.is_visible("#gamma")
+    page.select_option("#plant", "planar")
+    assert not page.is_visible("#gamma")
+
+
+def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page, live):
+    _, http = live
+    page.select_option("#controller", "idapbc")
+    page.fill("#theta", "0.5")
+    page.fill("#duration", "30")
+    page.click("#start")
+    page.wait_for_function("window.softpneu.frames > 5", timeout=10_000)
+    sid = _js(page, "window.softpneu.session")
+    assert http.get(f"/api/sessions/{sid}").json()["status"] == "running"
+    # theta rises towards theta* = 0.5 (about 0.25 after 1.5 s with the paper's gains)
+    page.wait_for_function("window.softpneu.latest.theta > 0.2", timeout=15_000)
+    latest = _js(page, "window.softpneu.latest")
+    assert latest["theta_ref"] == pytest.approx(0.5)
+    assert abs(latest["theta"] - 0.5) < 0.3
+    n = _js(page, "window.softpneu.buffers.theta.length")
+    assert n > 10 and _js(page, "window.softpneu.buffers.t.length") == n
+    page.click("#stop")
+    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    assert _js(page, "window.softpneu.end.status") == "stopped"
+    assert http.get(f"/api/sessions/{sid}").json()["status"] == "stopped"
+    row = page.locator(f'#runs tbody tr[data-run="{sid}"]')
+    row.wait_for(timeout=5_000)
+    assert "idapbc" in row.inner_text() and "stopped" in row.inner_text()
+
+
+def test_gain_out_of_bounds_shows_the_message_and_starts_nothing(page, live):
+    _, http = live
+    before = len(http.get("/api/sessions").json()["sessions"])
+    page.select_option("#controller", "idapbc")
+    page.fill("#gain-kp", "-1")
+    page.click("#start")
+    err = page.locator('[id="err-gains.kp"]')
+    err.wait_for(state="visible", timeout=5_000)
+    page.wait_for_function("window.softpneu.status === 'invalid'", timeout=5_000)
+    assert err.inner_text() == "-1 is outside (0, 100]"  # the server's own message (POST /api/check)
+    assert _js(page, "window.softpneu.session") is None
+    assert len(http.get("/api/sessions").json()["sessions"]) == before
+
+
+def test_server_422_is_shown_next_to_its_field(page, live):
+    _, http = live
+    before = len(http.get("/api/sessions").json()["sessions"])
+    page.fill("#theta", "5")  # unreachable: only the server knows
+    page.click("#start")
+    page.wait_for_function("window.softpneu.status === 'invalid'", timeout=5_000)
+    assert "outside" in page.locator('[id="err-setpoint.theta"]').inner_text()
+    assert len(http.get("/api/sessions").json()["sessions"]) == before
+
+
+def test_emergency_stop_ends_a_running_session(page, live):
+    _, http = live
+    page.fill("#duration", "30")
+    page.click("#start")
+    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    sid = _js(page, "window.softpneu.session")
+    page.click("#stop-all")
+    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    assert _js(page, "window.softpneu.end.status") == "stopped"
+    page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=10_000)
+    assert _js(page, "window.softpneu.stoppedAll") == [sid]
+    assert http.get("/api/sessions?active=true").json()["sessions"] == []
