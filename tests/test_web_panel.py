@@ -156,3 +156,72 @@ def test_emergency_stop_ends_a_running_session(page, live):
     page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=10_000)
     assert _js(page, "window.softpneu.stoppedAll") == [sid]
     assert http.get("/api/sessions?active=true").json()["sessions"] == []
+
+
+def test_setpoint_changes_while_the_run_goes(page, live):
+    _, http = live
+    page.select_option("#controller", "idapbc")
+    page.fill("#theta", "0.5")
+    page.fill("#duration", "30")
+    assert page.is_disabled("#set-theta")  # nothing running yet
+    page.click("#start")
+    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    assert _js(page, "window.softpneu.latest.theta_ref") == pytest.approx(0.5)
+    sid = _js(page, "window.softpneu.session")
+    page.fill("#theta", "0.3")
+    page.click("#set-theta")
+    page.wait_for_function("Math.abs(window.softpneu.latest.theta_ref - 0.3) < 1e-6", timeout=5_000)
+    assert _js(page, "window.softpneu.session") == sid  # the same run, not a new one
+    assert http.get(f"/api/sessions/{sid}").json()["setpoint"]["theta"] == pytest.approx(0.3)
+    page.click("#stop")
+    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    assert page.is_disabled("#set-theta")
+    kinds = [e["kind"] for e in http.get(f"/api/runs/{sid}").json()["events"]]
+    assert "setpoint" in kinds
+
+
+def test_stability_badge_follows_the_gains(page):
+    page.select_option("#controller", "idapbc")
+    page.fill("#theta", "0.5")
+    # the paper's gains: condition (25) fails (lambda_min(Theta(25)) < 0)
+    page.wait_for_function("""() => { const s = window.softpneu.stability;
+        return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=10_000)
+    badge = page.locator("#stability")
+    assert "(25)" in badge.inner_text() and "fails" in badge.inner_text()
+    assert "badge-fail" in badge.get_attribute("class")
+    assert "locally stable" in badge.inner_text()
+    page.select_option("#controller", "regulator")
+    page.fill("#theta", "0.2")
+    page.wait_for_function("""() => { const s = window.softpneu.stability;
+        return s && s.controller === 'regulator' && s.setpoint[0] === 0.2; }""", timeout=10_000)
+    assert "badge-ok" in badge.get_attribute("class")
+    assert badge.inner_text().startswith("stable")
+    # an invalid gain sends nothing and says which field to fix
+    page.fill("#gain-kp", "-1")
+    page.wait_for_function("window.softpneu.stability && window.softpneu.stability.invalid", timeout=5_000)
+    assert "gains.kp" in badge.inner_text()
+
+
+def test_compare_two_runs(page, live):
+    _, http = live
+    ids = []
+    for kp in (0.5, 1.0):
+        r = http.post("/api/sessions", json={"controller": "idapbc", "setpoint": {"theta": 0.3}, "duration": 0.5,
+                                             "realtime": False, "wait": True, "gains": {"kp": kp}})
+        assert r.status_code == 201, r.text
+        ids.append(r.json()["id"])
+    page.click("#refresh-runs")
+    for rid in ids:
+        cb = page.locator(f'#runs tbody tr[data-run="{rid}"] input.cmp')
+        cb.wait_for(timeout=5_000)
+        cb.check()
+    page.click("#compare-runs")
+    page.wait_for_function("window.softpneu.compare !== null", timeout=10_000)
+    assert _js(page, "window.softpneu.compare.runs") == ids
+    assert _js(page, "window.softpneu.compare.series.length") == 2
+    assert page.locator("#plot-compare canvas").count() == 1
+    differ = page.locator("#compare-differ tbody tr")
+    assert differ.count() == 1  # only the gain that differs
+    assert "gains.kp" in differ.first.inner_text()
+    assert "0.500" in differ.first.inner_text() and "1.000" in differ.first.inner_text()
+    assert page.locator('#compare-metrics tbody tr[data-name="theta_iae"]').count() == 1

@@ -16,6 +16,11 @@
     status: "idle",
     runs: [],           // last GET /api/runs answer's runs
     buffers: {},        // channel -> rolling array
+    stability: null,    // last POST /api/check answer shown in the badge ({holds, conditions, local, ...} or {error})
+    checks: 0,          // stability checks answered (and shown)
+    setpoints: [],      // PATCH answers of setpoint changes made from the page
+    selected: new Set(),// run ids ticked for comparison
+    compare: null,      // {runs, data (GET /api/compare answer), series (uPlot series labels)}
   };
   const $ = (id) => document.getElementById(id);
 
@@ -167,6 +172,64 @@
     watch(r.data.id, body.plant);
   }
 
+  // -- live stability badge (POST /api/check, debounced; only valid input is sent) --------------------
+  let checkTimer = null, checkSeq = 0;
+  function scheduleCheck() {
+    clearTimeout(checkTimer);
+    checkTimer = setTimeout(runCheck, 250);
+  }
+  function badge(cls, text, title) {
+    const el = $("stability");
+    el.className = "badge " + cls;
+    el.textContent = text;
+    if (title !== undefined) el.title = title;
+  }
+  function short(x) { return typeof x === "number" ? (Math.abs(x) >= 100 || (Math.abs(x) < 1e-2 && x !== 0) ? x.toExponential(2) : x.toFixed(3)) : String(x); }
+  async function runCheck() {
+    if (!S.catalogue) return;
+    const { body, bad } = readForm();
+    const seq = ++checkSeq;
+    const relevant = Object.keys(bad).filter((k) => k !== "duration");
+    if (relevant.length) {
+      S.stability = { invalid: relevant };
+      badge("badge-none", "stability: – (fix " + relevant.join(", ") + ")");
+      return;
+    }
+    $("stability").classList.add("badge-busy");
+    const r = await api("POST", "/api/check", {
+      plant: body.plant, controller: body.controller, gains: body.gains, setpoint: body.setpoint,
+      disturbances: body.disturbances, local: true,
+    });
+    if (seq !== checkSeq) return; // a newer check is under way
+    if (!r.ok) {
+      const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
+      const where = d ? (d.loc || []).slice(1).join(".") : "";
+      S.stability = { error: r.status, detail: r.data };
+      badge("badge-fail", "stability: cannot check" + (d ? ` (${where}: ${d.msg})` : ` (HTTP ${r.status})`));
+    } else {
+      const rep = r.data;
+      S.stability = rep;
+      const loc = rep.local ? (rep.local.stable ? " · locally stable" : " · locally unstable") : "";
+      const conds = rep.conditions || [];
+      const detail = conds.map((c) => `${c.equation} ${c.name}: margin ${short(c.margin)} ${c.holds ? "✓" : "✗"}`).join("\n");
+      if (rep.holds) {
+        let text = "stable: conditions hold";
+        if (conds.length) {
+          const min = conds.reduce((a, c) => (c.margin < a.margin ? c : a));
+          text += `, smallest margin ${short(min.margin)} ${min.equation}`;
+        } else {
+          text += " (the paper states none for this controller)";
+        }
+        badge("badge-ok", text + loc, detail || (rep.notes || []).join("; "));
+      } else {
+        const first = conds.find((c) => !c.holds);
+        const text = first ? `fails ${first.equation}: ${first.name} (margin ${short(first.margin)})` : "conditions do not hold";
+        badge("badge-fail", text + loc, detail);
+      }
+    }
+    S.checks++;
+  }
+
   // -- live stream ----------------------------------------------------------------------------------
   let ws = null;
   function watch(id, plant) {
@@ -177,6 +240,7 @@
     $("session-id").textContent = id;
     setStatus("starting");
     $("stop").disabled = false;
+    setButtons(true);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     let url = `${proto}//${location.host}/api/sessions/${id}/stream?rate=${STREAM_RATE}`;
     if (token) url += "&token=" + encodeURIComponent(token);
@@ -228,8 +292,28 @@
     if (msg.error) $("err-form").textContent = msg.error;
     $("stop").disabled = true;
     $("start").disabled = false;
+    setButtons(false);
     schedule();
     loadRuns();
+  }
+  function setButtons(on) { $("set-theta").disabled = !on; $("set-gamma").disabled = !on; }
+  // Change the running session's setpoint (PATCH /api/sessions/{id}); applied at the next tick.
+  async function setSetpoint() {
+    if (S.session == null || S.end) return;
+    for (const f of ["setpoint.theta", "setpoint.gamma"]) {
+      $("err-" + f).textContent = "";
+      $("err-" + f).closest(".field").classList.remove("invalid");
+    }
+    const setpoint = { theta: num("theta") };
+    if (S.plant === "spatial") setpoint.gamma = num("gamma");
+    let bad = false;
+    for (const [k, v] of Object.entries(setpoint)) {
+      if (!Number.isFinite(v)) { showError("setpoint." + k, "must be a finite number"); bad = true; }
+    }
+    if (bad) return;
+    const r = await api("PATCH", `/api/sessions/${S.session}`, { setpoint });
+    if (!r.ok) { showDetail(r.data, r.status); return; }
+    S.setpoints.push(r.data);
   }
   async function stop() {
     if (S.session == null) return;
@@ -302,6 +386,16 @@
         metric(m.theta_steady_state_error), metric(m.theta_iae)];
       const tr = document.createElement("tr");
       tr.dataset.run = run.id;
+      const sel = document.createElement("td");
+      const cb = document.createElement("input");
+      cb.type = "checkbox"; cb.className = "cmp"; cb.value = run.id; cb.checked = S.selected.has(run.id);
+      cb.setAttribute("aria-label", "compare run " + run.id);
+      cb.addEventListener("change", () => {
+        if (cb.checked) S.selected.add(run.id); else S.selected.delete(run.id);
+        updateCompareButton();
+      });
+      sel.appendChild(cb);
+      tr.appendChild(sel);
       cells.forEach((c, i) => {
         const td = document.createElement("td");
         td.textContent = c === undefined ? "–" : c;
@@ -311,7 +405,78 @@
       });
       tb.appendChild(tr);
     }
+    const known = new Set(r.data.runs.map((x) => x.id));
+    for (const id of [...S.selected]) if (!known.has(id)) S.selected.delete(id);
+    updateCompareButton();
     S.runsLoaded = (S.runsLoaded || 0) + 1;
+  }
+
+  // -- comparison (GET /api/compare) ----------------------------------------------------------------
+  function updateCompareButton() {
+    const n = S.selected.size;
+    $("compare-runs").disabled = n < 2;
+    $("compare-msg").textContent = n ? `${n} selected` : "";
+  }
+  let comparePlot = null;
+  function cell(tr, text, tag, cls) {
+    const td = document.createElement(tag || "td");
+    td.textContent = text;
+    if (cls) td.className = cls;
+    tr.appendChild(td);
+  }
+  function fillTable(id, ids, rows) {
+    const t = $(id);
+    const head = t.querySelector("thead"), body = t.querySelector("tbody");
+    head.innerHTML = ""; body.innerHTML = "";
+    const hr = document.createElement("tr");
+    cell(hr, "", "th");
+    for (const rid of ids) cell(hr, "run " + rid, "th");
+    head.appendChild(hr);
+    for (const [name, byRun] of rows) {
+      const tr = document.createElement("tr");
+      tr.dataset.name = name;
+      cell(tr, name, "th");
+      for (const rid of ids) {
+        const v = byRun[String(rid)];
+        cell(tr, v !== null && typeof v === "object" ? JSON.stringify(v) : metric(v), "td", "num");
+      }
+      body.appendChild(tr);
+    }
+    if (!rows.length) {
+      const tr = document.createElement("tr");
+      cell(tr, "(none)", "td", "muted");
+      body.appendChild(tr);
+    }
+  }
+  async function compare() {
+    const ids = [...S.selected].sort((a, b) => a - b);
+    if (ids.length < 2) return;
+    $("compare-msg").textContent = "comparing…";
+    const r = await api("GET", `/api/compare?runs=${ids.join(",")}&channels=theta,theta_ref`);
+    if (!r.ok) {
+      const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
+      $("compare-msg").textContent = "cannot compare: " + (d ? d.msg : `HTTP ${r.status}`);
+      return;
+    }
+    const data = r.data;
+    const runIds = data.runs.map((x) => x.id);
+    const labels = data.runs.map((x) => `run ${x.id} θ (${x.controller})`);
+    $("compare").hidden = false;
+    $("compare-title").textContent = `runs ${runIds.join(", ")} · align ${data.align} · dt ${data.dt} s`;
+    const el = $("plot-compare");
+    if (comparePlot) { comparePlot.destroy(); comparePlot = null; }
+    el.innerHTML = "";
+    const width = Math.max(400, (el.clientWidth || 900) - 10);
+    comparePlot = new uPlot({
+      title: "θ (rad) of each run", width, height: 240,
+      scales: { x: { time: false } },
+      axes: [{ label: "t (s)" }, {}],
+      series: [{ label: "t" }].concat(labels.map((l, i) => ({ label: l, stroke: COLORS[i % COLORS.length], width: 1.5 }))),
+    }, [data.t].concat(runIds.map((id) => data.series[String(id)].theta)), el);
+    fillTable("compare-differ", runIds, Object.entries(data.differ || {}));
+    fillTable("compare-metrics", runIds, Object.entries(data.metrics || {}));
+    S.compare = { runs: runIds, data, series: labels, differ: Object.keys(data.differ || {}) };
+    $("compare-msg").textContent = `${S.selected.size} selected`;
   }
 
   // -- start-up -------------------------------------------------------------------------------------
@@ -320,6 +485,11 @@
     $("stop").addEventListener("click", stop);
     $("stop-all").addEventListener("click", stopAll);
     $("refresh-runs").addEventListener("click", loadRuns);
+    $("compare-runs").addEventListener("click", compare);
+    $("set-theta").addEventListener("click", setSetpoint);
+    $("set-gamma").addEventListener("click", setSetpoint);
+    $("start-form").addEventListener("input", scheduleCheck);
+    $("start-form").addEventListener("change", scheduleCheck);
     $("plant").addEventListener("change", fillControllers);
     $("controller").addEventListener("change", fillGains);
     const r = await api("GET", "/api/controllers");
@@ -330,6 +500,7 @@
     fillControllers();
     $("conn").textContent = location.host;
     await loadRuns();
+    scheduleCheck();
     S.ready = true;
   }
   init();
