@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from pathlib import Path
@@ -11,33 +10,15 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from livesupport import free_port, running_server
 from websockets.sync.client import connect
-
-from server.main import make_server
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    port = _free_port()
-    server = make_server("127.0.0.1", port, str(tmp_path_factory.mktemp("live") / "experiments.db"),
-                         log_level="warning")
-    thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 10
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.01)
-    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
-        yield http, f"ws://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(15)
-    assert not thread.is_alive()
+    with running_server(str(tmp_path_factory.mktemp("live") / "experiments.db")) as port:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+            yield http, f"ws://127.0.0.1:{port}"
 
 
 class Viewer(threading.Thread):
@@ -161,7 +142,7 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
     from server.store import Store
 
     db = str(tmp_path / "killed.db")
-    port = _free_port()
+    port = free_port()
     code = f"from server.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "SOFTPNEU_LOOP": loop})
     try:

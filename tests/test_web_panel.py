@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import socket
-import threading
-import time
 from pathlib import Path
 
 import httpx
 import pytest
+from livesupport import running_server
 from playwright import sync_api  # the test extra; .ci/run installs Debian's Chromium
-
-from server.main import make_server
 
 CHROMIUM = Path("/usr/bin/chromium")
 assert CHROMIUM.exists(), "Debian's Chromium is missing: apt-get install -y chromium (.ci/run does)"
@@ -20,29 +16,12 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    port = _free_port()
-    server = make_server("127.0.0.1", port, str(tmp_path_factory.mktemp("web") / "experiments.db"),
-                         log_level="warning")
-    thread = threading.Thread(target=server.run, name="uvicorn-web-test", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 10
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.01)
-    base = f"http://127.0.0.1:{port}"
-    with httpx.Client(base_url=base, timeout=10) as http:
-        yield base, http
-    server.should_exit = True
-    thread.join(15)
-    assert not thread.is_alive()
+    with running_server(str(tmp_path_factory.mktemp("web") / "experiments.db")) as port:
+        base = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=base, timeout=10) as http:
+            yield base, http
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,36 @@
+"""A real uvicorn server on a free loopback port, shared by the live and browser tests."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import Iterator
+
+from server.main import make_server
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_server(db_path: str) -> Iterator[int]:
+    """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit."""
+    port = free_port()
+    server = make_server("127.0.0.1", port, db_path, log_level="warning")
+    thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
+        time.sleep(0.01)
+    try:
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(15)
+    assert not thread.is_alive()
