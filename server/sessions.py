@@ -69,7 +69,8 @@ from softpneu.simulate import BASE_CHANNELS, SimulationError, prepare
 from .errors import Conflict, FieldError
 from .store import Store, jsonsafe, now_iso
 
-__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "DISTURBANCES", "LOOPS",
+__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "RIG_PREPARE", "RIG_RATE",
+           "PROCESS_RIGS", "DISTURBANCES", "LOOPS",
            "MAX_TICKS", "MAX_RATE", "drive"]
 
 log = logging.getLogger("softpneu.sessions")
@@ -88,8 +89,16 @@ def _make_sim_rig(spec: SessionSpec) -> Rig:
     return SimRig(spec.params, spec.plant == "spatial", spec.sensors)
 
 
-#: Rig kinds a session may run on. The serial rig registers itself here.
+#: Rig kinds a session may run on. The serial and emulator rigs register here (server/rigs.py).
 RIGS: dict[str, Callable[[SessionSpec], Rig]] = {"sim": _make_sim_rig}
+#: Per rig kind, run in the server when a session is requested: validates the request against the rig
+#: (FieldError), prepares it (starts the emulator) and returns the rig options stored in the spec.
+RIG_PREPARE: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+#: Default control rate (Hz) per rig kind; a request without ``rate`` takes it.
+RIG_RATE: dict[str, Callable[[], float]] = {"sim": lambda: 1000.0}
+#: Rig kinds whose real-time loop always runs in its own process (hardware: a stalled server thread
+#: must never stall the valves' commands).
+PROCESS_RIGS: set[str] = set()
 
 
 @dataclass
@@ -110,6 +119,7 @@ class SessionSpec:
     scenario: str | None = None
     tags: list[str] = field(default_factory=list)
     notes: str = ""
+    rig_options: dict[str, Any] = field(default_factory=dict)
 
     @property
     def spatial(self) -> bool:
@@ -172,13 +182,15 @@ def build_params(preset: str, params: dict[str, Any] | None, disturbances: dict[
 
 def build_spec(*, rig: str = "sim", plant: str = "planar", controller: str = "idapbc",
                gains: dict[str, Any] | None = None, setpoint: dict[str, Any] | tuple | None = None,
-               duration: float = 10.0, rate: float = 1000.0, realtime: bool = True, preset: str = "paper-sim",
+               duration: float = 10.0, rate: float | None = None, realtime: bool = True, preset: str = "paper-sim",
                params: dict[str, Any] | None = None, disturbances: dict[str, Any] | None = None,
                sensors: dict[str, Any] | None = None, scenario: str | None = None,
                tags: list[str] | None = None, notes: str = "") -> SessionSpec:
     """Validate a session request. Every problem raises :class:`FieldError` with its location."""
     if rig not in RIGS:
         raise FieldError(("body", "rig"), f"unknown rig {rig!r} (known: {', '.join(RIGS)})")
+    if rate is None:
+        rate = RIG_RATE.get(rig, RIG_RATE["sim"])()
     par = build_params(preset, params, disturbances)
     for name, v in (gains or {}).items():
         fits_float(("body", "gains", name), v)
@@ -222,10 +234,14 @@ def build_spec(*, rig: str = "sim", plant: str = "planar", controller: str = "id
         raise FieldError(("body", "sensors", exc.field), exc.message) from None
     except TypeError as exc:
         raise FieldError(("body", "sensors"), str(exc)) from None
+    rig_options: dict[str, Any] = {}
+    if rig in RIG_PREPARE:
+        rig_options = RIG_PREPARE[rig](dict(plant=plant, rate=rate, realtime=bool(realtime), params=par,
+                                            setpoint=(theta, gamma)))
     return SessionSpec(rig=rig, plant=plant, controller=ctrl, params=par, preset=preset, setpoint=(theta, gamma),
                        duration=duration, rate=rate, realtime=bool(realtime), sensors=sens,
                        overrides={**(params or {}), **(disturbances or {})}, scenario=scenario,
-                       tags=list(tags or []), notes=notes or "")
+                       tags=list(tags or []), notes=notes or "", rig_options=rig_options)
 
 
 def metrics_available() -> bool:
@@ -419,7 +435,7 @@ class Session:
         self.setpoint = tuple(spec.setpoint)
         self.rig: Rig | None = None
         self.rt_priority = rt_priority
-        self.loop = loop if spec.realtime else "thread"
+        self.loop = ("process" if spec.rig in PROCESS_RIGS else loop) if spec.realtime else "thread"
         self.scheduling = "normal"
         self.pid: int | None = None  # the loop's process (loop="process")
         self._buf: list[np.ndarray] = []
@@ -1037,3 +1053,7 @@ class SessionManager:
         deadline = time.monotonic() + timeout
         for s in sessions:
             s.wait(max(0.0, deadline - time.monotonic()))
+
+
+# the hardware rig kinds (serial, emulator) register themselves in RIGS; imported last, they use the above
+from . import rigs as _rigs  # noqa: E402, F401

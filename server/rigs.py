@@ -1,0 +1,178 @@
+"""The hardware rig kinds a session can run on, next to ``sim``.
+
+``serial``
+    The real rig (:class:`hardware.serialrig.SerialRig`) described by the TOML file the server was
+    started with (``softpneu serve --rig-config FILE``, or ``SOFTPNEU_RIG_CONFIG``).
+``emulator``
+    The same serial rig, talking over a real pty to the device emulator (``python -m
+    hardware.emulator``), which this server starts in a child process on first use (one per plant
+    kind) and stops when it exits. The whole hardware path runs without hardware.
+
+Both run their real-time loop in a process of its own (``PROCESS_RIGS``), at the rig's default
+rate unless the request gives one, and only in real time.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, replace
+from typing import Any
+
+import numpy as np
+
+from hardware.rigconfig import RigConfig, RigConfigError
+from hardware.rigconfig import load as load_config
+from hardware.serialrig import SerialRig
+from softpneu.equilibrium import equilibrium
+
+from .errors import FieldError
+from .sessions import PROCESS_RIGS, RIG_PREPARE, RIG_RATE, RIGS, SessionSpec
+
+__all__ = ["CONFIG_ENV", "EmulatorProcess", "emulators", "serial_config"]
+
+log = logging.getLogger("softpneu.rigs")
+
+#: The environment variable that names the serial rig's configuration file.
+CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
+
+
+def serial_config() -> RigConfig:
+    path = os.environ.get(CONFIG_ENV)
+    if not path:
+        raise FieldError(("body", "rig"), "no rig configuration: start the server with --rig-config FILE "
+                                          f"(or set {CONFIG_ENV})")
+    try:
+        return load_config(path)
+    except RigConfigError as exc:
+        raise FieldError(("body", "rig"), f"rig configuration {path}: {exc.field}: {exc.message}") from None
+
+
+def _check_request(cfg: RigConfig, req: dict[str, Any]) -> dict[str, Any]:
+    if not req["realtime"]:
+        raise FieldError(("body", "realtime"), "a hardware rig runs in real time only")
+    if req["rate"] > cfg.max_rate:
+        raise FieldError(("body", "rate"), f"{req['rate']:g} Hz is above the rig's max_rate {cfg.max_rate:g} Hz")
+    need = 2 if req["plant"] == "spatial" else 1
+    if cfg.channels < need:
+        raise FieldError(("body", "plant"), f"the rig has {cfg.channels} channel(s); {req['plant']} needs {need}")
+    # a setpoint whose equilibrium needs more than the soft limit would only ever end in a trip
+    spatial = req["plant"] == "spatial"
+    peq = float(np.max(equilibrium(req["params"], spatial, *req["setpoint"]).P))
+    if peq > cfg.soft_limit:
+        raise FieldError(("body", "setpoint", "theta"), f"the equilibrium needs {peq:.2f} bar, above the rig's "
+                                                        f"soft pressure limit {cfg.soft_limit:g} bar")
+    return dict(config=asdict(cfg))
+
+
+def _prepare_serial(req: dict[str, Any]) -> dict[str, Any]:
+    return _check_request(serial_config(), req)
+
+
+def _make_serial(spec: SessionSpec) -> SerialRig:
+    cfg = RigConfig(**spec.rig_options["config"])
+    return SerialRig(cfg, spec.params, spec.spatial, spec.rate)
+
+
+class EmulatorProcess:
+    """``python -m hardware.emulator --pty`` in a child process: its device path and tracker address."""
+
+    def __init__(self, spatial: bool, extra: list[str] | None = None) -> None:
+        self.spatial = spatial
+        self.extra = list(extra or [])
+        self.proc: subprocess.Popen | None = None
+        self.device = ""
+        self.tracker = ""
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def start(self, timeout: float = 30.0) -> None:
+        cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0", *self.extra]
+        if self.spatial:
+            cmd.append("--spatial")
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, bufsize=0)
+        deadline = time.monotonic() + timeout
+        assert self.proc.stdout is not None
+        fd, buf = self.proc.stdout.fileno(), b""
+        while not (self.device and self.tracker):
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                self.stop()
+                raise FieldError(("body", "rig"), f"the device emulator did not start within {timeout:g} s")
+            chunk = os.read(fd, 4096)  # unbuffered: select() sees every byte not yet read
+            if not chunk:
+                code = self.proc.wait(5)
+                raise FieldError(("body", "rig"), f"the device emulator exited (code {code})")
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                word, _, value = line.decode().strip().partition(" ")
+                if word == "device":
+                    self.device = value
+                elif word == "tracker":
+                    self.tracker = value
+        log.info("device emulator (pid %s): %s, tracker %s", self.proc.pid, self.device, self.tracker)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+class _Emulators:
+    """One emulator per plant kind, started on first use, stopped at exit."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._by_kind: dict[bool, EmulatorProcess] = {}
+        atexit.register(self.stop_all)
+
+    def get(self, spatial: bool) -> EmulatorProcess:
+        with self._lock:
+            emu = self._by_kind.get(spatial)
+            if emu is None or not emu.alive:
+                emu = EmulatorProcess(spatial)
+                emu.start()
+                self._by_kind[spatial] = emu
+            return emu
+
+    def stop_all(self) -> None:
+        with self._lock:
+            for emu in self._by_kind.values():
+                emu.stop()
+            self._by_kind.clear()
+
+
+emulators = _Emulators()
+
+#: The emulator rig: the example configuration's numbers (they match the emulator's defaults).
+EMULATOR_CONFIG = replace(RigConfig(), tracker="stream", tracker_address="tcp://127.0.0.1:1", source="emulator")
+
+
+def _prepare_emulator(req: dict[str, Any]) -> dict[str, Any]:
+    _check_request(EMULATOR_CONFIG, req)
+    emu = emulators.get(req["plant"] == "spatial")
+    return _check_request(replace(EMULATOR_CONFIG, port=emu.device, tracker_address=emu.tracker), req)
+
+
+RIGS["serial"] = _make_serial
+RIGS["emulator"] = _make_serial
+RIG_PREPARE["serial"] = _prepare_serial
+RIG_PREPARE["emulator"] = _prepare_emulator
+RIG_RATE["serial"] = lambda: serial_config().rate
+RIG_RATE["emulator"] = lambda: EMULATOR_CONFIG.rate
+PROCESS_RIGS.update(("serial", "emulator"))
