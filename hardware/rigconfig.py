@@ -58,7 +58,7 @@ class RigConfig:
     tracker_rate: float = 40.0
     tracker_timeout_s: float = 0.5  # no tracker frame for this long: a rig fault
     rate_cutoff_hz: float = 6.0  # the rate estimator's corner (theta', gamma' from angles)
-    tracker_mount: tuple[float, ...] = (0.0, 0.0, 0.0)  # base frame in the tracker's: x-y-z Euler angles, deg
+    tracker_mount: tuple[float, ...] = (0.0, 0.0, 0.0)  # base -> tracker: R = Rz(a) Ry(b) Rx(c), degrees
     source: str = field(default="", compare=False)  # the file it came from
 
     # -- conversions -------------------------------------------------------------------------------
@@ -96,7 +96,7 @@ def _value(key: str, kind: str, v: Any, channels: int) -> Any:
         return v
     if kind == "euler":
         if not isinstance(v, list) or len(v) != 3:
-            raise RigConfigError(key, f"must be three angles [x, y, z] in degrees, got {v!r}")
+            raise RigConfigError(key, f"must be three angles [a, b, c] in degrees, got {v!r}")
         return tuple(_value(key, "float", x, channels) for x in v)
     if kind == "list":
         vals = v if isinstance(v, list) else [v] * channels

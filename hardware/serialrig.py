@@ -23,6 +23,7 @@ tick without its answer keeps the last state; the run ends
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from typing import Any
 
@@ -120,6 +121,10 @@ class DeviceLink:
             self.port.close()
         except Exception:  # noqa: BLE001 - closing a port that is gone
             pass
+        # pyserial's spy:// never closes its log file
+        out = getattr(getattr(self.port, "formatter", None), "output", None)
+        if out is not None and out not in (sys.stdout, sys.stderr):
+            out.close()
 
 
 class SerialRig(Rig):

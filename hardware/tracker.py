@@ -213,10 +213,11 @@ class PolledTracker:
 
 
 def mount_rotation(euler_deg: tuple[float, float, float]) -> np.ndarray:
-    """Rotation (base -> tracker frame) from extrinsic x-y-z Euler angles in degrees."""
+    """Rotation base -> tracker frame ``R = Rz(a) Ry(b) Rx(c)`` for ``(a, b, c)`` in degrees (the
+    emulator's ``tracker_mount`` convention)."""
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_euler("xyz", euler_deg, degrees=True).as_matrix()
+    return Rotation.from_euler("ZYX", euler_deg, degrees=True).as_matrix()
 
 
 class PoseEstimator:

@@ -93,7 +93,8 @@ class SessionIn(BaseModel):
     gains: dict[str, Any] = Field(default_factory=dict, description="gains by name; missing ones take the defaults")
     setpoint: SetpointIn
     duration: Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(10.0, description="seconds")
-    rate: Annotated[float, Field(ge=1, le=MAX_RATE, allow_inf_nan=False)] = Field(1000.0, description="control Hz")
+    rate: Annotated[float, Field(ge=1, le=MAX_RATE, allow_inf_nan=False)] | None = Field(
+        None, description="control Hz (default: the rig's, 1000 for sim)")
     realtime: bool = Field(True, description="paced by the wall clock; false: as fast as possible")
     wait: bool = Field(False, description="answer only when the run has ended")
     preset: str = Field("paper-sim", description="parameter preset, see GET /api/presets")

@@ -41,6 +41,10 @@ log = logging.getLogger("softpneu.rigs")
 
 #: The environment variable that names the serial rig's configuration file.
 CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
+#: The emulator rig's watchdog period. The firmware's is 100 ms; the emulator is a Python process
+#: sharing the machine with the server, and a 100+ ms stall of either on a busy laptop would end the
+#: run. The 100 ms watchdog itself is tested on the emulator (tests/test_serial_rig.py).
+EMULATOR_WATCHDOG_MS = 250
 
 
 def serial_config() -> RigConfig:
@@ -95,7 +99,8 @@ class EmulatorProcess:
         return self.proc is not None and self.proc.poll() is None
 
     def start(self, timeout: float = 30.0) -> None:
-        cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0", *self.extra]
+        cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0",
+               "--watchdog-ms", str(EMULATOR_WATCHDOG_MS), *self.extra]
         if self.spatial:
             cmd.append("--spatial")
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -131,6 +136,8 @@ class EmulatorProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
+        if self.proc is not None and self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 class _Emulators:

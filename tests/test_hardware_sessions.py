@@ -1,0 +1,190 @@
+"""Sessions on the hardware path through the REST API: the server's serial rig, in its own loop
+process, over a real pty to the device emulator (and its tracker over TCP)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from hardware.emulator import Emulator
+from server.app import create_app
+from server.rigs import CONFIG_ENV, emulators
+
+SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 2.2)
+
+
+def write_config(path, emu: Emulator) -> None:
+    text = f"""
+[device]
+port = "{emu.device_path}"
+timeout_ms = 20
+[control]
+rate = 200.0
+[tracker]
+kind = "stream"
+address = "tcp://127.0.0.1:{emu.tracker_port}"
+"""
+    path.write_text(text)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    # 400 ms watchdog: a loaded 2-core CI machine stalls a process for 100+ ms now and then; the
+    # watchdog's own tests (test_serial_rig.py, the kill below) show it acting
+    emu = Emulator(seed=11, watchdog_ms=400)
+    emu.start_pty()
+    emu.tracker_port = emu.start_tracker()
+    cfg = tmp_path_factory.mktemp("rig") / "rig.toml"
+    write_config(cfg, emu)
+    old = os.environ.get(CONFIG_ENV)
+    os.environ[CONFIG_ENV] = str(cfg)
+    yield emu, cfg
+    if old is None:
+        os.environ.pop(CONFIG_ENV, None)
+    else:
+        os.environ[CONFIG_ENV] = old
+    emu.stop()
+
+
+@pytest.fixture(scope="module")
+def client(rig, tmp_path_factory):
+    app = create_app(str(tmp_path_factory.mktemp("hw") / "experiments.db"))
+    with TestClient(app) as c:
+        yield c
+        c.post("/api/stop")
+
+
+def wait_for(pred, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def start(client, **body) -> dict:
+    r = client.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "setpoint": {"theta": SP},
+                                           **body})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def running(client, sid: int) -> dict:
+    assert wait_for(lambda: client.get(f"/api/sessions/{sid}").json()["status"] != "starting", 60.0)
+    return client.get(f"/api/sessions/{sid}").json()
+
+
+def theta_tail(client, rid: int, seconds: float) -> np.ndarray:
+    s = client.get(f"/api/runs/{rid}/samples", params={"channels": "theta"}).json()["samples"]
+    t, th = np.array(s["t"]), np.array(s["theta"], float)
+    return th[t >= t[-1] - seconds]
+
+
+@pytest.mark.parametrize(("controller", "gains"), [
+    ("idapbc", {"kp": 1.0, "ki": 80.0, "alpha_p": 40.0}),
+    ("pid", {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}),
+])
+def test_a_session_on_the_emulated_rig_reaches_its_setpoint(client, rig, controller, gains):
+    emu, _ = rig
+    r = client.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "controller": controller,
+                                           "gains": gains, "setpoint": {"theta": SP}, "duration": 8.0,
+                                           "wait": True})
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert run["status"] == "completed", run["error"]
+    assert run["rate"] == 200.0 and run["loop"] == "process"  # the rig's rate, in its own process
+    tail = theta_tail(client, run["id"], 2.0)
+    assert abs(tail.mean() - SP) < 0.2 * SP  # within 20 % of theta* over the last 2 s (tracker noise 0.2 deg)
+    assert not emu.armed and emu.servo_us[0] == 750  # the end disarmed the device: valves closed
+    info = client.get(f"/api/runs/{run['id']}").json()["rig_info"]
+    assert info["kind"] == "serial" and info["device"]["protocol"] == 1 and info["tracker"] == "stream"
+
+
+def test_stop_and_the_emergency_stop_disarm_the_rig(client, rig):
+    emu, _ = rig
+    for how in ("stop", "stop-all"):
+        s = start(client, duration=30.0)
+        assert running(client, s["id"])["status"] == "running"
+        assert wait_for(lambda: emu.armed, 10.0)
+        if how == "stop":
+            assert client.post(f"/api/sessions/{s['id']}/stop").status_code == 200
+        else:
+            assert s["id"] in client.post("/api/stop").json()["stopped"]
+        assert wait_for(lambda sid=s["id"]: client.get(f"/api/sessions/{sid}").json()["status"] == "stopped", 10.0)
+        assert not emu.armed and emu.servo_us[0] == 750
+
+
+def test_a_killed_loop_process_leaves_the_valves_to_the_watchdog(client, rig):
+    emu, _ = rig
+    s = start(client, duration=30.0, controller="pid", gains={"Kp": 20.0, "Kd": 2.0, "Ki": 10.0})
+    snap = running(client, s["id"])
+    assert wait_for(lambda: emu.armed, 10.0)
+    t0 = time.monotonic()
+    os.kill(snap["loop_pid"], signal.SIGKILL)  # no disarm is ever sent
+    assert wait_for(lambda: not emu.armed, 2.0)
+    assert time.monotonic() - t0 < 0.4 + 0.3  # the watchdog period (400 ms here) plus the poll
+    assert emu.servo_us[0] == 750 and emu.stats["watchdog_trips"] >= 1
+    assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed", 10.0)
+
+
+def test_the_device_disappearing_aborts_the_run_keeps_its_samples_and_the_server_goes_on(client, rig):
+    emu, cfg = rig
+    s = start(client, duration=30.0)
+    running(client, s["id"])
+    time.sleep(1.5)
+    emu.disconnect()
+    assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "aborted", 10.0)
+    run = client.get(f"/api/runs/{s['id']}").json()
+    assert run["error"].startswith("rig fault:") and ("device lost" in run["error"] or "no answer" in run["error"])
+    samples = client.get(f"/api/runs/{s['id']}/samples", params={"channels": "theta"}).json()
+    assert samples["count"] >= 150 and samples["samples"]["t"][-1] > 1.0  # every sample up to the fault
+    assert any(e["kind"] == "fault" for e in run["events"])
+    # the server is up; with the device back (a new pty) a new session runs
+    assert client.get("/api/").status_code == 200 or client.get("/api").status_code == 200
+    emu.reconnect()
+    write_config(cfg, emu)
+    again = client.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "setpoint": {"theta": SP},
+                                               "duration": 1.0, "wait": True}).json()
+    assert again["status"] == "completed", again["error"]
+
+
+def test_requests_a_rig_cannot_serve_are_refused_with_the_field(client):
+    cases = [
+        (dict(setpoint={"theta": 0.15}), ["body", "setpoint", "theta"], "above the rig's soft pressure limit 2.2"),
+        (dict(rate=1000.0), ["body", "rate"], "above the rig's max_rate 500"),
+        (dict(realtime=False), ["body", "realtime"], "real time only"),
+    ]
+    for extra, loc, msg in cases:
+        r = client.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "setpoint": {"theta": SP},
+                                               **extra})
+        assert r.status_code == 422, r.text
+        d = r.json()["detail"][0]
+        assert d["loc"] == loc and msg in d["msg"]
+
+
+def test_without_a_configuration_the_serial_rig_says_how_to_give_one(client, monkeypatch):
+    monkeypatch.delenv(CONFIG_ENV)
+    r = client.post("/api/sessions", json={"rig": "serial", "setpoint": {"theta": SP}})
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "rig"] and "--rig-config" in r.json()["detail"][0]["msg"]
+
+
+def test_the_emulator_rig_runs_the_whole_hardware_path_without_hardware(client):
+    try:
+        r = client.post("/api/sessions", json={"rig": "emulator", "preset": "prototype", "controller": "pid",
+                                               "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0},
+                                               "setpoint": {"theta": SP}, "duration": 2.0, "wait": True})
+        assert r.status_code == 201, r.text
+        run = r.json()
+        assert run["status"] == "completed", run["error"]
+        info = client.get(f"/api/runs/{run['id']}").json()["rig_info"]
+        assert info["port"].startswith("/dev/pts/") and info["config"] == "emulator"
+        assert emulators.get(False).alive
+    finally:
+        emulators.stop_all()
