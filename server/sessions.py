@@ -375,6 +375,18 @@ def open_loop(spec: SessionSpec, factory: Callable[[SessionSpec], Rig]) -> tuple
     return rig, ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial), spec.setpoint, spec.rate)
 
 
+def rig_report(rig: Rig | None) -> dict[str, Any] | None:
+    """A real rig's description at the end of its run (link counters, round-trip times, flags), stored
+    as a ``rig`` event; None for a simulated rig (nothing happened on a line)."""
+    if rig is None:
+        return None
+    try:
+        info = rig.describe()
+    except Exception:  # noqa: BLE001 - a report must never fail the end of a run
+        return None
+    return None if info.get("virtual_time", False) else jsonsafe(info)
+
+
 def close_rig(rig: Rig | None, status: str, error: str | None, sid: Any) -> tuple[str, str | None]:
     """Disarm and close; a rig that fails to do so turns a clean end into ``aborted``."""
     if rig is not None:
@@ -607,6 +619,9 @@ class Session:
         finally:
             if self.scheduling.startswith("fifo"):
                 set_fifo(None)  # ``scheduling`` keeps saying what the loop ran with
+            info = rig_report(rig)
+            if info is not None:
+                self._on_event(self.counters.t, "rig", info)
             status, error = close_rig(rig, status, error, self.id)
             self._finish(status, error)
 
@@ -991,6 +1006,9 @@ def _loop_process_main(spec: SessionSpec, factory_module: str | None, rt_priorit
     finally:
         if scheduling.startswith("fifo"):
             set_fifo(None)
+        info = rig_report(rig)
+        if info is not None:
+            io.event(counters.t, "rig", info)
         status, error = close_rig(rig, status, error, f"process {os.getpid()}")
         io.send(_MSG_END, json.dumps(dict(status=status, error=error, skipped=counters.skipped,
                                           overruns=counters.overruns, ticks=counters.ticks)).encode())

@@ -102,8 +102,13 @@ def test_a_session_on_the_emulated_rig_reaches_its_setpoint(client, rig, control
     tail = theta_tail(client, run["id"], 2.0)
     assert abs(tail.mean() - SP) < 0.2 * SP  # within 20 % of theta* over the last 2 s (tracker noise 0.2 deg)
     assert not emu.armed and emu.servo_us[0] == 750  # the end disarmed the device: valves closed
-    info = client.get(f"/api/runs/{run['id']}").json()["rig_info"]
+    stored = client.get(f"/api/runs/{run['id']}").json()
+    info = stored["rig_info"]
     assert info["kind"] == "serial" and info["device"]["protocol"] == 1 and info["tracker"] == "stream"
+    # the link's counters at the end: one STATE per tick, none rejected on a clean line
+    link = next(e for e in stored["events"] if e["kind"] == "rig")["data"]["link"]
+    assert link["frames"] >= 0.9 * run["ticks"] and link["rejected"] == {}
+    assert link["rtt_ms"]["p50"] < 5.0
 
 
 def test_stop_and_the_emergency_stop_disarm_the_rig(client, rig):

@@ -182,7 +182,7 @@ def test_corrupted_bytes_are_rejected_and_counted_and_the_loop_goes_on():
 def test_handshake_refuses_a_mismatched_device(emu):
     with pytest.raises(RigError, match="servo range: the device has 750-2250 us, the configuration 800-2200"):
         SerialRig(config(emu, servo_min_us=800, servo_max_us=2200), PARAMS).open()
-    with pytest.raises(RigError, match="hard pressure limit: the device trips at 2.500 bar, the configuration says 2.4"):
+    with pytest.raises(RigError, match="the device trips at 2.500 bar, the configuration says 2.4"):
         SerialRig(config(emu, hard_limit=2.4), PARAMS).open()
     link = DeviceLink(emu.device_path, 921600)
     answer = link.request(proto.Hello, 2, timeout=0.5)  # a host of a newer protocol

@@ -1,0 +1,80 @@
+"""``softpneu rig check|clear`` and ``serve --rig-config`` against the device emulator over a pty."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from hardware import protocol as proto
+from hardware.emulator import Emulator
+from server.cli import main
+
+
+@pytest.fixture
+def emu():
+    e = Emulator(seed=21, watchdog_ms=400)
+    e.start_pty()
+    e.tracker_port = e.start_tracker()
+    yield e
+    e.stop()
+
+
+def rig_toml(tmp_path, emu, **pressure) -> str:
+    lines = [f'[device]\nport = "{emu.device_path}"', "[pressure]"]
+    lines += [f"{k} = {v}" for k, v in pressure.items()]
+    lines += ["[tracker]", 'kind = "stream"', f'address = "tcp://127.0.0.1:{emu.tracker_port}"']
+    p = tmp_path / "rig.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return str(p)
+
+
+def test_check_passes_on_a_sane_rig_and_lists_every_item(emu, tmp_path, capsys):
+    assert main(["rig", "check", "--config", rig_toml(tmp_path, emu), "--json"]) == 0
+    items = {i["name"]: i for i in json.loads(capsys.readouterr().out)}
+    assert {"firmware", "watchdog", "servo range", "hard limit", "soft limit", "tare chamber 1", "faults",
+            "tracker"} <= set(items)
+    assert all(i["ok"] for i in items.values())
+    assert "protocol 1" in items["firmware"]["detail"] and "2.500 bar" in items["hard limit"]["detail"]
+    assert not emu.armed  # the check never arms
+
+
+def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_path, capsys):
+    assert main(["rig", "check", "--config", rig_toml(tmp_path, emu, hard_limit=2.4, soft_limit=2.1)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL  hard limit       device trips at 2.500 bar, configuration 2.4 bar" in out
+    # trip the device: arm, open the valve fully until it latches
+    from hardware.serialrig import DeviceLink
+
+    link = DeviceLink(emu.device_path, 921600)
+    link.request(proto.Arm, timeout=0.5)
+    deadline = time.monotonic() + 20
+    while not emu.flags & proto.Flag.OVERPRESSURE and time.monotonic() < deadline:
+        link.request(proto.Command, (2250,), timeout=0.05)
+        time.sleep(0.005)
+    assert emu.flags & proto.Flag.OVERPRESSURE
+    cfg = rig_toml(tmp_path, emu)
+    assert main(["rig", "clear", "--config", cfg]) == 1  # still above the limit: refused
+    assert "STILL_HIGH" in capsys.readouterr().out
+    assert main(["rig", "check", "--config", cfg]) == 1
+    assert "FAIL  faults" in capsys.readouterr().out
+    while emu.pressures_bar[0] > 2.3 and time.monotonic() < deadline + 20:  # the exhaust vents it
+        link.request(proto.Disarm, timeout=0.05)
+        time.sleep(0.02)
+    link.close()
+    assert main(["rig", "clear", "--config", cfg]) == 0
+    assert not emu.flags & proto.Flag.OVERPRESSURE
+
+
+def test_bad_files_and_flags_exit_2_naming_the_flag(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[pressure]\nsoft_limit = 9.0\n")
+    assert main(["rig", "check", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "softpneu rig: error: --config: pressure.soft_limit:" in err
+    assert main(["serve", "--rig-config", str(tmp_path / "missing.toml")]) == 2
+    assert "--rig-config" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["rig", "check"])
+    assert e.value.code == 2
