@@ -121,6 +121,10 @@ class DeviceLink:
             self.port.close()
         except Exception:  # noqa: BLE001 - closing a port that is gone
             pass
+        # pyserial's socket:// skips closing its socket when the peer has gone (shutdown raises first)
+        sock = getattr(self.port, "_socket", None)
+        if sock is not None:
+            sock.close()
         # pyserial's spy:// never closes its log file
         out = getattr(getattr(self.port, "formatter", None), "output", None)
         if out is not None and out not in (sys.stdout, sys.stderr):

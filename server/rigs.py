@@ -84,6 +84,17 @@ def _make_serial(spec: SessionSpec) -> SerialRig:
     return SerialRig(cfg, spec.params, spec.spatial, spec.rate)
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the server dies, however it dies (Linux prctl)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001 - elsewhere the emulator outlives a killed server
+        pass
+
+
 class EmulatorProcess:
     """``python -m hardware.emulator --pty`` in a child process: its device path and tracker address."""
 
@@ -105,7 +116,8 @@ class EmulatorProcess:
             cmd.append("--spatial")
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, bufsize=0)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, bufsize=0,
+                                     preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout
         assert self.proc.stdout is not None
         fd, buf = self.proc.stdout.fileno(), b""

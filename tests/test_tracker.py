@@ -28,7 +28,7 @@ def _feed(est: PoseEstimator, dirs, start_seq: int = 1) -> int:
 @pytest.mark.parametrize("spatial", [False, True])
 def test_angles_are_recovered_through_the_mount_and_a_tilted_start(spatial):
     mount = mount_rotation((20.0, -35.0, 110.0))
-    tilt = mount_rotation((1.5, -0.8, 0.0))  # the manipulator stands 1.7 deg off the mount's axis
+    tilt = mount_rotation((0.0, -0.8, 1.5))  # tilted 1.7 deg off the mount's axis (no twist about it)
     est = PoseEstimator(spatial, rate_hz=40.0, cutoff_hz=6.0, mount=mount, zero_samples=10)
     seq = _feed(est, [mount @ tilt @ _direction(0.0, 0.0)] * 10)
     assert est.zeroed
