@@ -193,3 +193,52 @@ def test_the_emulator_rig_runs_the_whole_hardware_path_without_hardware(client):
         assert emulators.get(False).alive
     finally:
         emulators.stop_all()
+
+
+def test_sigterm_to_the_loop_process_disarms_before_it_exits(client, rig):
+    emu, _ = rig
+    s = start(client, duration=30.0)
+    snap = running(client, s["id"])
+    assert wait_for(lambda: emu.armed, 10.0)
+    n_before = emu.stats["watchdog_trips"]
+    os.kill(snap["loop_pid"], signal.SIGTERM)
+    assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "stopped", 10.0)
+    assert not emu.armed and emu.stats["watchdog_trips"] == n_before  # a DISARM, not the watchdog
+    assert emu.events[-1].what == "disarm"
+
+
+def test_a_server_that_dies_has_its_loop_disarm_the_rig(rig, tmp_path):
+    """SIGKILL the whole server: its loop process sees the command pipe close and disarms."""
+    import subprocess
+    import sys
+
+    import httpx
+    from livesupport import free_port
+
+    emu, cfg = rig
+    port = free_port()
+    code = f"from server.main import serve; serve('127.0.0.1', {port}, {str(tmp_path / 'x.db')!r}, log_level='warning')"
+    proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, CONFIG_ENV: str(cfg)})
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
+            assert wait_for(lambda: _up(http), 60.0)
+            r = http.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "setpoint": {"theta": SP},
+                                                 "duration": 30.0})
+            assert r.status_code == 201, r.text
+            assert wait_for(lambda: emu.armed, 30.0)
+            n_before = emu.stats["watchdog_trips"]
+            proc.kill()
+            proc.wait(10)
+            assert wait_for(lambda: not emu.armed, 2.0)
+            assert emu.stats["watchdog_trips"] == n_before and emu.events[-1].what == "disarm"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+
+def _up(http) -> bool:
+    try:
+        return http.get("/api").status_code == 200
+    except Exception:  # noqa: BLE001 - not listening yet
+        return False
