@@ -44,6 +44,7 @@ from .sessions import (
     fits_float,
 )
 from .store import RUN_STATUSES, Store, float_list, jsonsafe
+from .sweeps_api import sweeps_router
 from .web import mount_web
 
 __all__ = ["create_app", "build_comparison", "RT_PRIORITY_ENV", "LOOP_ENV"]
@@ -644,5 +645,6 @@ def create_app(db_path: str = "experiments.db", *, token: str | None = None,
         except Exception as exc:  # noqa: BLE001 - the viewer went away; nothing else is affected
             log.debug("stream of session %s ended: %s", sid, exc)
 
+    app.include_router(sweeps_router(db_path))  # sweeps and identification (server/sweeps_api.py)
     mount_web(app)  # the panel (web/) at / (server/web.py)
     return app

@@ -1,4 +1,4 @@
-"""The ``softpneu`` command line: simulate, reproduce, check, serve, runs."""
+"""The ``softpneu`` command line: simulate, reproduce, check, serve, runs, sweep, identify."""
 
 from __future__ import annotations
 
@@ -195,6 +195,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
         os.environ["SOFTPNEU_RT_PRIORITY"] = str(args.rt_priority)
     if args.loop is not None:
         os.environ["SOFTPNEU_LOOP"] = args.loop
+    if args.rig_config is not None:
+        from hardware.rigconfig import RigConfigError
+        from hardware.rigconfig import load as load_rig_config
+
+        try:
+            load_rig_config(args.rig_config)  # refuse a bad file now, not at the first session
+        except RigConfigError as e:
+            raise CliError("--rig-config", f"{e.field}: {e.message}" if e.field != "config" else e.message) from None
+        os.environ["SOFTPNEU_RIG_CONFIG"] = os.path.abspath(args.rig_config)
     try:
         serve(args.host, args.port, args.db, log_level=args.log_level)
     except InsecureBindError as e:
@@ -251,9 +260,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where real-time control loops run (default thread; SOFTPNEU_LOOP)")
     v.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="SCHED_FIFO priority 1..99 for real-time loops, best effort (SOFTPNEU_RT_PRIORITY)")
+    v.add_argument("--rig-config", default=None, metavar="FILE",
+                   help="TOML of the real rig for sessions with rig=serial (SOFTPNEU_RIG_CONFIG)")
     v.set_defaults(func=cmd_serve)
 
+    from .rig_cli import add_rig_parser
     from .runs import add_runs_parser
+    from .sweep_cli import add_identify_parser, add_sweep_parser
+
+    add_sweep_parser(sub)  # softpneu sweep (server/sweep_cli.py)
+    add_identify_parser(sub)  # softpneu identify RUN
+    add_rig_parser(sub)  # softpneu rig check|clear (server/rig_cli.py)
 
     rs = sub.add_parser("runs", help="list, show, export, compare, delete, tag and annotate stored runs")
     add_runs_parser(rs.add_subparsers(dest="runs_command", required=True, metavar="SUBCOMMAND",

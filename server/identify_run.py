@@ -1,0 +1,128 @@
+"""Identification of a stored run: load its samples and settings, fit (softpneu.identify), compare.
+
+:func:`identify_stored_run` reads a run of ``experiments.db`` (any rig: the measured ``theta``,
+``gamma``, ``P1``, ``P2`` and the commands ``u1``, ``u2`` it recorded), fits the chosen parameters
+by open-loop replay of its commands and re-simulates the run's closed loop (same controller, gains
+and setpoint schedule) with the run's parameters and with the fitted ones, for a side-by-side
+comparison of the metrics and of theta against the measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from softpneu.identify import IdentifyError, fit
+
+from .errors import Conflict, NotFound
+from .presets import params_from_json
+from .store import Store
+
+__all__ = ["identify_stored_run", "load_run", "resimulate", "MAX_FIT_SAMPLES"]
+
+#: Residual samples per channel a fit uses by default (``every`` is chosen to give about this many).
+MAX_FIT_SAMPLES = 2000
+
+
+def load_run(db_path: str, run_id: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """A run's row and its samples by channel (404 / 409 as :class:`FieldError`)."""
+    store = Store.open_direct(db_path)
+    run = store.get_run(run_id)
+    if run is None:
+        raise NotFound(("path", "id"), f"no run {run_id}")
+    if run["status"] == "running":
+        raise Conflict(("path", "id"), f"run {run_id} is still running")
+    chans = [c for c in ("t", "theta", "gamma", "P1", "P2", "u1", "u2", "theta_ref", "gamma_ref")
+             if c in (run.get("channels") or [])]
+    if "u1" not in chans or "theta" not in chans:
+        raise Conflict(("path", "id"), f"run {run_id} has no recorded commands u1, u2 and theta")
+    data = store.samples(run_id, chans)
+    return run, {c: data[:, i] for i, c in enumerate(chans)}
+
+
+def _schedule(t: np.ndarray, th: np.ndarray, ga: np.ndarray) -> list[tuple[float, float, float]]:
+    sched = [(0.0, float(th[0]), float(ga[0]))]
+    change = np.flatnonzero((np.diff(th) != 0) | (np.diff(ga) != 0)) + 1
+    for k in change:
+        sched.append((float(t[k] - t[0]), float(th[k]), float(ga[k])))
+    return sched
+
+
+def resimulate(run: Mapping[str, Any], series: Mapping[str, np.ndarray], params: Any) -> Any:
+    """The run's closed loop (controller, gains, setpoint schedule, duration) on ``params``."""
+    from softpneu.controllers import Controller
+    from softpneu.simulate import simulate
+
+    ctrl = Controller(run["controller"], run["plant"], run.get("gains") or {})
+    n = series["theta"].size
+    rate = float(run.get("rate") or 1000.0)
+    sched = _schedule(series["t"], series["theta_ref"], series.get("gamma_ref", np.zeros(n)))
+    return simulate(params, ctrl, None, n / rate, plant=run["plant"], rate=rate, schedule=sched, check=False)
+
+
+def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, channels: str | Sequence[str] | None = None,
+                        every: int | None = None, max_seconds: float | None = None,
+                        initial: Mapping[str, float] | None = None, compare: bool = True) -> dict[str, Any]:
+    """Fit ``names`` to stored run ``run_id``; a JSON-ready report plus ``params_fitted`` (a Params or None)."""
+    run, s = load_run(db_path, run_id)
+    params = params_from_json(run.get("parameters") or {})
+    rate = float(run.get("rate") or 1000.0)
+    n = s["theta"].size
+    if max_seconds is not None:
+        if not (math.isfinite(max_seconds) and max_seconds > 0):
+            raise IdentifyError("max_seconds", f"must be a positive number of seconds, got {max_seconds}")
+        n = min(n, int(round(max_seconds * rate)))
+    # the replay starts from rest at t = 0: the run must too (every stored run does, from its first tick)
+    u = np.stack([s["u1"][:n], s.get("u2", np.zeros(n))[:n]], axis=1)
+    if isinstance(channels, str):
+        channels = [c.strip() for c in channels.split(",") if c.strip()]
+    want = list(channels) if channels else ["theta", "gamma", "P1", "P2"]
+    for c in want:
+        if c not in ("theta", "gamma", "P1", "P2"):
+            raise IdentifyError("channels", f"{c!r} is not a measured channel (theta, gamma, P1, P2)")
+        if c not in s:
+            raise IdentifyError("channels", f"run {run_id} has no channel {c!r}")
+    measured = {c: s[c][:n] for c in want}
+    if every is None:
+        every = max(1, n // MAX_FIT_SAMPLES)
+    res = fit(params, run["plant"], rate, u, measured, names, every=every, initial=initial)
+    report = res.as_dict()
+    report.update(run=run_id, controller=run["controller"], plant=run["plant"], every=every, seconds=n / rate,
+                  method="open-loop replay of the recorded commands", params_fitted=res.params)
+    if compare and res.params is not None:
+        report["comparison"] = _compare(run, {k: v[:n] for k, v in s.items()}, params, res.params)
+    return report
+
+
+def _compare(run: Mapping[str, Any], s: Mapping[str, np.ndarray], original: Any, fitted: Any) -> dict[str, Any]:
+    from softpneu.metrics import step_metrics
+
+    measured = step_metrics(_Series(s, run["plant"]))
+    a = resimulate(run, s, original)
+    b = resimulate(run, s, fitted)
+    ma, mb = a.metrics(), b.metrics()
+    keys = [k for k in measured if k in ma]
+    th = s["theta"]
+
+    def rms(r: Any) -> float:
+        k = min(th.size, r["theta"].size)
+        return float(np.sqrt(np.nanmean((r["theta"][:k] - th[:k]) ** 2)))
+
+    return dict(metrics={k: dict(measured=measured[k], run_params=ma[k], fitted=mb[k]) for k in keys},
+                theta_rms=dict(run_params=rms(a), fitted=rms(b)))
+
+
+class _Series:
+    """Stored samples indexable like a SimResult, for :func:`softpneu.metrics.step_metrics`."""
+
+    def __init__(self, s: Mapping[str, np.ndarray], plant: str) -> None:
+        self.s = s
+        self.plant = plant
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self.s and name in ("gamma", "gamma_ref", "P2", "u2"):
+            return np.zeros_like(self.s["t"])
+        return self.s[name]

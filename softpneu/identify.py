@@ -1,0 +1,334 @@
+"""System identification: fit model parameters to a measured run by output-error least squares.
+
+The run's recorded commands ``u1, u2`` (the flows, servo or pressure commands the controller
+sent, tick by tick) are replayed **open loop** through the plant model (2)-(5) with the actuator
+of the run (:func:`replay`), from rest, and the simulated ``theta`` (and ``gamma``) and chamber
+pressures are compared with the measured ones. Open loop, not closed loop: the commands are what
+the rig really received, so the fit does not depend on the controller model or its estimates, and
+a closed-loop re-simulation would feed the model's own errors back into its inputs. (A replay of
+the true parameters reproduces the closed-loop run to rounding: the loop measures, then applies
+the command of that tick, exactly as :func:`softpneu.simulate.run_loop`.)
+
+:func:`fit` minimises the weighted residuals with :func:`scipy.optimize.least_squares` (``trf``,
+bounded, parameters scaled by their starting values). Each channel is weighted by its noise level,
+estimated from the measurement itself (the RMS of its second difference, which removes the smooth
+signal), so that theta in rad and pressures in bar count alike. The uncertainty of each estimate is
+the square root of the diagonal of ``s^2 (J^T J)^-1`` at the solution (``J`` the Jacobian of the
+weighted residuals, ``s^2`` their variance): valid for white measurement noise and a model that fits.
+
+Identifiability is checked on the singular values of ``J``: a direction whose singular value is below
+``rank_tol`` times the largest one (the outputs do not depend on it: too little excitation, or a
+parameter the run's actuator never uses), or an estimate whose relative uncertainty exceeds
+``max_rel_std``, makes the parameters involved *unidentifiable*. They are then held at their starting
+values and the rest is fitted again (and checked again); the result's ``status`` is
+``unidentifiable`` and it has no fitted parameter set. A weighted residual RMS well above 1 (the
+noise level) is reported in the message: the model, with the parameters held fixed, does not explain
+the run, and the uncertainties are then optimistic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from . import _layout as L
+from .errors import InputError
+from .params import ParamError, Params
+from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes
+
+__all__ = ["FIT_PARAMS", "IdentifyError", "FitResult", "replay", "fit", "noise_level"]
+
+#: Parameters that can be fitted, with the scale used when their starting value is 0.
+FIT_PARAMS = ("k", "D0", "D1", "V0", "delta_e", "exhaust_C", "valve_C0")
+_ZERO_SCALE = {"k": 1.0, "D0": 0.01, "D1": 0.01, "V0": 1.0, "delta_e": 1e-4, "exhaust_C": 1e-5, "valve_C0": 1e-3}
+#: Parameters that must stay strictly positive (the others may reach 0).
+_POSITIVE = {"k", "D0", "V0", "valve_C0"}
+CHANNELS = ("theta", "gamma", "P1", "P2")
+_COL = {"theta": 0, "gamma": 1, "P1": 2, "P2": 3}
+
+
+class IdentifyError(InputError):
+    """Bad identification input; ``.field`` is ``fit``, ``channels``, ``every``, ``data`` or ``initial``."""
+
+
+@njit(cache=True)
+def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
+    """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law."""
+    y = np.empty(L.NY)
+    uin = np.zeros(2)
+    servo = np.zeros(2)
+    u = np.zeros(2)
+    K, _ = plant_sizes(par)
+    sc = make_scratch(K, x.shape[0])
+    for k in range(ucmd.shape[0]):
+        t = k * dt
+        measure(t, x, uin, par, y)
+        out[k, 0] = y[L.Y_THETA]
+        out[k, 1] = y[L.Y_GAMMA]
+        out[k, 2] = y[L.Y_P1]
+        out[k, 3] = y[L.Y_P2]
+        u[0] = ucmd[k, 0]
+        u[1] = ucmd[k, 1]
+        actuate(u, x, servo, par, dt, uin)
+        advance(t, x, uin, par, dt / nsub, nsub, sc, method)
+        for i in range(x.shape[0]):
+            if not math.isfinite(x[i]):
+                return k + 1
+    return ucmd.shape[0]
+
+
+def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2") -> np.ndarray:
+    """The plant's response to recorded commands, open loop, from rest.
+
+    Parameters
+    ----------
+    params : Params
+        The model (and its actuator: the commands are flows, servo commands or pressures accordingly).
+    plant : {"planar", "spatial"}
+    u : array (T, 2)
+        The command of each control tick (``u1, u2``; ``u2`` is ignored on the planar plant).
+    rate : float
+        Control rate (Hz); the command is held over each period.
+
+    Returns
+    -------
+    array (T, 4)
+        ``theta, gamma, P1, P2`` at each tick, before that tick's command (as recorded); NaN after a
+        non-finite state.
+    """
+    spatial = plant == "spatial"
+    par = params.to_array(spatial)
+    x = Plant(params, spatial).initial_state()
+    ucmd = np.ascontiguousarray(np.nan_to_num(np.asarray(u, dtype=float)[:, :2]))
+    out = np.full((ucmd.shape[0], 4), np.nan)
+    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out)
+    return out
+
+
+def noise_level(y: np.ndarray) -> float:
+    """Measurement noise of a sampled signal: the RMS of its second difference over sqrt(6).
+
+    For white noise of standard deviation s the second difference has variance 6 s^2; a smooth
+    signal contributes almost nothing at the control rate.
+    """
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y)]
+    if y.size < 4:
+        return 0.0
+    d2 = np.diff(y, 2)
+    return float(np.sqrt(np.mean(d2 ** 2) / 6.0))
+
+
+@dataclass
+class FitResult:
+    """The outcome of :func:`fit`: per-parameter estimates with 1-sigma uncertainties and the diagnosis."""
+
+    names: list[str]
+    initial: dict[str, float]
+    estimate: dict[str, float | None]
+    std: dict[str, float | None]
+    identifiable: dict[str, bool]
+    status: str  # "identified" | "unidentifiable" | "failed"
+    message: str
+    residual_rms: float  # weighted (noise units: about 1 for a fit down to the noise)
+    initial_rms: float
+    channel_rms: dict[str, float]  # unweighted RMS error per channel at the estimate (rad, bar)
+    channels: list[str]
+    weights: dict[str, float]
+    singular_values: list[float]
+    correlation: list[list[float]] | None
+    nfev: int
+    samples: int
+    params: Params | None = None  # the fitted model (None unless identified)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def rel_std(self, name: str) -> float | None:
+        e, s = self.estimate.get(name), self.std.get(name)
+        if e is None or s is None or e == 0:
+            return None
+        return abs(s / e)
+
+    def as_dict(self) -> dict[str, Any]:
+        rows = [dict(name=n, initial=self.initial[n], estimate=self.estimate[n], std=self.std[n],
+                     rel_std=self.rel_std(n), identifiable=self.identifiable[n]) for n in self.names]
+        return dict(status=self.status, message=self.message, estimates=rows, residual_rms=self.residual_rms,
+                    initial_rms=self.initial_rms, channel_rms=self.channel_rms, channels=self.channels,
+                    weights=self.weights, singular_values=self.singular_values, correlation=self.correlation,
+                    nfev=self.nfev, samples=self.samples)
+
+
+def _check_names(names: Sequence[str]) -> list[str]:
+    names = list(dict.fromkeys(n.strip() for n in names))
+    if not names:
+        raise IdentifyError("fit", f"name at least one parameter to fit ({', '.join(FIT_PARAMS)})")
+    for n in names:
+        if n not in FIT_PARAMS:
+            raise IdentifyError("fit", f"{n!r} cannot be fitted (choose from {', '.join(FIT_PARAMS)})")
+    return names
+
+
+def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mapping[str, np.ndarray],
+        names: Sequence[str], *, every: int = 1, initial: Mapping[str, float] | None = None,
+        max_rel_std: float = 0.5, rank_tol: float = 1e-6, integrator: str = "ros2",
+        max_nfev: int = 200) -> FitResult:
+    """Fit ``names`` of ``params`` to ``measured`` channels of a run whose commands were ``u``.
+
+    Parameters
+    ----------
+    params : Params
+        The model of the run (its actuator, exhaust model, geometry); the fitted parameters start
+        from it unless ``initial`` says otherwise.
+    plant : {"planar", "spatial"}
+    rate : float
+        The run's control rate (Hz): sample ``k`` is at ``k / rate``, from rest.
+    u : array (T, 2)
+        Recorded commands, one row per tick.
+    measured : dict of arrays (T,)
+        ``theta``, ``gamma``, ``P1``, ``P2`` (any subset; NaN samples are ignored).
+    names : list of str
+        Parameters to fit, from :data:`FIT_PARAMS` (``delta_e`` is the exhaust outflow delta').
+    every : int
+        Compare every ``every``-th sample (the replay always runs every tick).
+    initial : dict
+        Starting values (default: those of ``params``).
+    max_rel_std, rank_tol : float
+        Identifiability thresholds (see the module's docstring).
+
+    Returns
+    -------
+    FitResult
+    """
+    from scipy.optimize import least_squares
+
+    names = _check_names(names)
+    u = np.asarray(u, dtype=float)
+    T = u.shape[0]
+    if u.ndim != 2 or u.shape[1] < 2 or T < 10:
+        raise IdentifyError("data", f"needs commands of shape (T >= 10, 2), got {u.shape}")
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise IdentifyError("every", f"must be a positive integer, got {every!r}")
+    chans = [c for c in CHANNELS if c in measured and (plant == "spatial" or c in ("theta", "P1"))]
+    if not chans:
+        raise IdentifyError("channels", f"needs at least one of {', '.join(CHANNELS)}")
+    idx = np.arange(0, T, int(every))
+    meas = {c: np.asarray(measured[c], dtype=float)[:T][idx] for c in chans}
+    weights: dict[str, float] = {}
+    for c in chans:
+        m = meas[c]
+        ok = np.isfinite(m)
+        if ok.sum() < 3:
+            raise IdentifyError("channels", f"{c} has fewer than 3 finite samples")
+        noise = noise_level(np.asarray(measured[c], dtype=float)[:T])
+        spread = float(np.std(m[ok]))
+        # floor: a noise-free channel would get an infinite weight; a constant one (an unused chamber) none
+        floor = max(1e-4 * spread, 1e-9)
+        weights[c] = 1.0 / max(noise, floor)
+    start = dict(initial or {})
+    p0 = {}
+    for n in names:
+        v = float(start.get(n, getattr(params, n)))
+        if not math.isfinite(v):
+            raise IdentifyError("initial", f"{n}: must be finite, got {v}")
+        p0[n] = v
+    try:
+        params.replace(**p0)
+    except ParamError as exc:
+        raise IdentifyError("initial", str(exc)) from None
+    scale = {n: abs(p0[n]) if p0[n] != 0 else _ZERO_SCALE[n] for n in names}
+
+    def model(active: list[str], z: np.ndarray, held: Mapping[str, float]) -> Params:
+        vals = dict(held)
+        vals.update({n: float(zi * scale[n]) for n, zi in zip(active, z, strict=True)})
+        return params.replace(**vals)
+
+    def residuals_of(p: Params) -> tuple[np.ndarray, dict[str, float]]:
+        sim = replay(p, plant, u, rate, integrator)[idx]
+        parts, rms = [], {}
+        for c in chans:
+            d = sim[:, _COL[c]] - meas[c]
+            d = np.where(np.isfinite(meas[c]), d, 0.0)
+            d = np.where(np.isfinite(d), d, 1e3 / weights[c])  # a diverged replay: a large, finite penalty
+            rms[c] = float(np.sqrt(np.mean(d ** 2)))
+            parts.append(weights[c] * d)
+        return np.concatenate(parts), rms
+
+    def solve(active: list[str], held: Mapping[str, float]) -> tuple[Any, np.ndarray]:
+        z0 = np.array([p0[n] / scale[n] for n in active])
+        lo = np.array([1e-6 if n in _POSITIVE else 0.0 for n in active])
+        hi = np.full(len(active), 100.0)
+        z0 = np.clip(z0, lo + 1e-12, hi)
+        sol = least_squares(lambda z: residuals_of(model(active, z, held))[0], z0, bounds=(lo, hi), method="trf",
+                            x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev)
+        return sol, sol.jac
+
+    r0, _ = residuals_of(params.replace(**p0))
+    m = r0.size
+    unident: dict[str, str] = {}
+    active = list(names)
+    nfev = 0
+    S_first: np.ndarray | None = None
+    corr = None
+    est: dict[str, float | None] = {n: None for n in names}
+    std: dict[str, float | None] = {n: None for n in names}
+    fitted = params.replace(**p0)
+    while active:  # fit, diagnose, hold what the run cannot tell, fit the rest again
+        held = {n: p0[n] for n in unident}
+        sol, J = solve(active, held)
+        nfev += int(sol.nfev)
+        s2 = float(np.sum(sol.fun ** 2) / max(1, m - len(active)))
+        _, S, Vt = np.linalg.svd(J, full_matrices=False)
+        if S_first is None:
+            S_first = S
+        smax = float(S.max()) if S.size else 0.0
+        weak = S <= rank_tol * smax if smax > 0 else np.ones_like(S, dtype=bool)
+        new: dict[str, str] = {}
+        for k in np.flatnonzero(weak):
+            for j, n in enumerate(active):
+                if abs(Vt[k, j]) > 0.3:
+                    new[n] = "the outputs do not depend on it (too little excitation, or unused by this run)"
+        std_z = np.full(len(active), np.inf)
+        if not weak.any():
+            cov = s2 * (Vt.T / S ** 2) @ Vt
+            std_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            d = np.where(std_z > 0, std_z, 1.0)
+            corr = (cov / np.outer(d, d)).tolist() if len(active) == len(names) else corr
+            for j, n in enumerate(active):
+                rel = std_z[j] / abs(sol.x[j]) if sol.x[j] != 0 else math.inf
+                if rel > max_rel_std:
+                    new[n] = (f"relative uncertainty {100 * rel:.3g} % (above {100 * max_rel_std:g} %): "
+                              "too little excitation")
+        elif not new:  # a weak direction spread over many parameters: all of them
+            new = {n: "the outputs do not depend on a combination of them (confounded)" for n in active}
+        if new:
+            unident.update(new)
+            active = [n for n in active if n not in new]
+            continue
+        for j, n in enumerate(active):
+            est[n] = float(sol.x[j] * scale[n])
+            std[n] = float(std_z[j] * scale[n])
+        fitted = model(active, sol.x, held)
+        break
+    status = "identified" if not unident else "unidentifiable"
+    message = f"fitted {', '.join(names)} to {', '.join(chans)} ({m} residuals, {nfev} replays)"
+    if unident:
+        message = "unidentifiable: " + "; ".join(f"{n}: {why}" for n, why in unident.items())
+        if active:
+            message += f". Fitted {', '.join(active)} with {', '.join(unident)} held at the starting values"
+    S = S_first if S_first is not None else np.zeros(0)
+    r_fit, rms = residuals_of(fitted)
+    res_rms = float(np.sqrt(np.mean(r_fit ** 2)))
+    if res_rms > 3.0:  # residuals are in noise units: about 1 when the model explains all but the noise
+        message += (f". The model does not fit down to the noise (weighted residual RMS {res_rms:.3g}, about 1 "
+                    "expected): a parameter held fixed is off, or the model misses something; the uncertainties "
+                    "are optimistic")
+    return FitResult(
+        names=names, initial=p0, estimate=est, std=std, identifiable={n: n not in unident for n in names},
+        status=status, message=message, residual_rms=res_rms,
+        initial_rms=float(np.sqrt(np.mean(r0 ** 2))), channel_rms=rms, channels=chans, weights=weights,
+        singular_values=[float(s) for s in S], correlation=corr, nfev=nfev, samples=int(idx.size),
+        params=fitted if status == "identified" else None, meta=dict(s2=s2))
