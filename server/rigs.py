@@ -33,7 +33,7 @@ from hardware.serialrig import SerialRig
 from softpneu.equilibrium import equilibrium
 
 from .errors import FieldError
-from .sessions import PROCESS_RIGS, RIG_PREPARE, RIG_RATE, RIGS, SessionSpec
+from .sessions import PROCESS_RIGS, RIG_PREPARE, RIG_PRESET, RIG_RATE, RIGS, SessionSpec
 
 __all__ = ["CONFIG_ENV", "EmulatorProcess", "emulators", "serial_config"]
 
@@ -194,4 +194,6 @@ RIG_PREPARE["serial"] = _prepare_serial
 RIG_PREPARE["emulator"] = _prepare_emulator
 RIG_RATE["serial"] = lambda: serial_config().rate
 RIG_RATE["emulator"] = lambda: EMULATOR_CONFIG.rate
+RIG_PRESET["serial"] = lambda: serial_config().preset
+RIG_PRESET["emulator"] = lambda: EMULATOR_CONFIG.preset
 PROCESS_RIGS.update(("serial", "emulator"))

@@ -69,7 +69,7 @@ from softpneu.simulate import BASE_CHANNELS, SimulationError, prepare
 from .errors import Conflict, FieldError
 from .store import Store, jsonsafe, now_iso
 
-__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "RIG_PREPARE", "RIG_RATE",
+__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "RIG_PREPARE", "RIG_RATE", "RIG_PRESET",
            "PROCESS_RIGS", "DISTURBANCES", "LOOPS",
            "MAX_TICKS", "MAX_RATE", "drive"]
 
@@ -96,6 +96,8 @@ RIGS: dict[str, Callable[[SessionSpec], Rig]] = {"sim": _make_sim_rig}
 RIG_PREPARE: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {}
 #: Default control rate (Hz) per rig kind; a request without ``rate`` takes it.
 RIG_RATE: dict[str, Callable[[], float]] = {"sim": lambda: 1000.0}
+#: Default parameter preset per rig kind (a real rig's configuration names its own).
+RIG_PRESET: dict[str, Callable[[], str]] = {"sim": lambda: "paper-sim"}
 #: Rig kinds whose real-time loop always runs in its own process (hardware: a stalled server thread
 #: must never stall the valves' commands).
 PROCESS_RIGS: set[str] = set()
@@ -182,7 +184,7 @@ def build_params(preset: str, params: dict[str, Any] | None, disturbances: dict[
 
 def build_spec(*, rig: str = "sim", plant: str = "planar", controller: str = "idapbc",
                gains: dict[str, Any] | None = None, setpoint: dict[str, Any] | tuple | None = None,
-               duration: float = 10.0, rate: float | None = None, realtime: bool = True, preset: str = "paper-sim",
+               duration: float = 10.0, rate: float | None = None, realtime: bool = True, preset: str | None = None,
                params: dict[str, Any] | None = None, disturbances: dict[str, Any] | None = None,
                sensors: dict[str, Any] | None = None, scenario: str | None = None,
                tags: list[str] | None = None, notes: str = "") -> SessionSpec:
@@ -191,6 +193,8 @@ def build_spec(*, rig: str = "sim", plant: str = "planar", controller: str = "id
         raise FieldError(("body", "rig"), f"unknown rig {rig!r} (known: {', '.join(RIGS)})")
     if rate is None:
         rate = RIG_RATE.get(rig, RIG_RATE["sim"])()
+    if preset is None:
+        preset = RIG_PRESET.get(rig, RIG_PRESET["sim"])()
     par = build_params(preset, params, disturbances)
     for name, v in (gains or {}).items():
         fits_float(("body", "gains", name), v)
