@@ -6,7 +6,7 @@ Starts the server as its own process (``server.main.serve`` on a free 127.0.0.1 
 
 1. starts a session on the ``emulator`` rig (the server's device emulator, ``python -m
    hardware.emulator --pty``, in its own process; the loop in its own process, as for a real
-   rig), PID on the prototype preset at theta* = 0.06,
+   rig), PID on the prototype preset at theta* = 0.05,
 2. connects that many ``websockets`` clients to its stream at 30 Hz,
 3. reads the tick lateness, skipped ticks and overruns from ``GET /api/sessions/{id}`` and the
    link's round-trip times (command written -> its STATE decoded) from the run's ``rig`` event.
@@ -40,7 +40,7 @@ GAINS = {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}
 async def one(srv: ServerProcess, rate: float, n_viewers: int, duration: float) -> dict:
     async with httpx.AsyncClient(base_url=srv.url, timeout=120) as http:
         r = await http.post("/api/sessions", json={"rig": "emulator", "preset": "prototype", "controller": "pid",
-                                                   "gains": GAINS, "setpoint": {"theta": 0.06},
+                                                   "gains": GAINS, "setpoint": {"theta": 0.05},
                                                    "duration": duration, "rate": rate})
         r.raise_for_status()
         sid = r.json()["id"]

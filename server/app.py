@@ -45,6 +45,7 @@ from .sessions import (
 )
 from .store import RUN_STATUSES, Store, float_list, jsonsafe
 from .sweeps_api import sweeps_router
+from .view3d import mount_view3d
 from .web import mount_web
 
 __all__ = ["create_app", "build_comparison", "RT_PRIORITY_ENV", "LOOP_ENV"]
@@ -98,7 +99,8 @@ class SessionIn(BaseModel):
         None, description="control Hz (default: the rig's, 1000 for sim)")
     realtime: bool = Field(True, description="paced by the wall clock; false: as fast as possible")
     wait: bool = Field(False, description="answer only when the run has ended")
-    preset: str = Field("paper-sim", description="parameter preset, see GET /api/presets")
+    preset: str | None = Field(None, description="parameter preset, see GET /api/presets (default: the rig's: "
+                                                 "paper-sim for sim, the configuration's for serial)")
     params: dict[str, Any] = Field(default_factory=dict, description="parameter overrides by name")
     disturbances: dict[str, Any] = Field(default_factory=dict, description="f0, tip_mass, self_weight, g, "
                                          "sigma_amp, sigma_freq")
@@ -645,6 +647,7 @@ def create_app(db_path: str = "experiments.db", *, token: str | None = None,
         except Exception as exc:  # noqa: BLE001 - the viewer went away; nothing else is affected
             log.debug("stream of session %s ended: %s", sid, exc)
 
+    mount_view3d(app, require_token, _token_ok)  # the 3D view and its proxy at /viser/ (server/view3d.py)
     app.include_router(sweeps_router(db_path))  # sweeps and identification (server/sweeps_api.py)
     mount_web(app)  # the panel (web/) at / (server/web.py)
     return app

@@ -18,10 +18,13 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_server(db_path: str) -> Iterator[int]:
-    """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit."""
+def running_server(db_path: str, token: str | None = None) -> Iterator[int]:
+    """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit.
+
+    ``token``: the server's API token (default: none, or ``SOFTPNEU_TOKEN`` from the environment).
+    """
     port = free_port()
-    server = make_server("127.0.0.1", port, db_path, log_level="warning")
+    server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning")
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()
     deadline = time.monotonic() + 10

@@ -88,8 +88,8 @@ def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page
     latest = _js(page, "window.softpneu.latest")
     assert latest["theta_ref"] == pytest.approx(0.5)
     assert abs(latest["theta"] - 0.5) < 0.3
-    n = _js(page, "window.softpneu.buffers.theta.length")
-    assert n > 10 and _js(page, "window.softpneu.buffers.t.length") == n
+    n, nt = _js(page, "[window.softpneu.buffers.theta.length, window.softpneu.buffers.t.length]")  # one moment
+    assert n > 10 and nt == n
     page.click("#stop")
     page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
     assert _js(page, "window.softpneu.end.status") == "stopped"

@@ -3,6 +3,8 @@
 (function () {
   const WINDOW_S = 10;        // rolling plot window (s of session time)
   const STREAM_RATE = 30;     // Hz asked of the websocket stream
+  const BASE = ["t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2"];
+  const STATUSES = ["running", "completed", "stopped", "aborted", "failed", "interrupted"];
   const token = new URLSearchParams(location.search).get("token");
 
   const S = window.softpneu = {
@@ -12,15 +14,23 @@
     header: null,       // stream header message
     latest: null,       // newest sample {channel: value}
     frames: 0,          // binary frames received
+    redraws: 0,         // live plot redraws (at most one per animation frame)
     end: null,          // the stream's final message
     status: "idle",
     runs: [],           // last GET /api/runs answer's runs
     buffers: {},        // channel -> rolling array
+    plots: {},          // live plot element id -> plotted channels
     stability: null,    // last POST /api/check answer shown in the badge ({holds, conditions, local, ...} or {error})
     checks: 0,          // stability checks answered (and shown)
     setpoints: [],      // PATCH answers of setpoint changes made from the page
     selected: new Set(),// run ids ticked for comparison
-    compare: null,      // {runs, data (GET /api/compare answer), series (uPlot series labels)}
+    compare: null,      // {runs, data (GET /api/compare answer), series (uPlot series labels), csv}
+    rigs: [],           // rig kinds from GET /api/presets
+    sort: { key: "id", dir: -1 },  // runs table order (client-side, over the filtered page)
+    filters: {},        // runs table filters sent to GET /api/runs
+    view3d: null,       // last GET/PUT /api/view3d answer
+    replay: null,       // {run, t_max, answer}: the run replayed in the 3D view
+    deleted: [],        // run ids deleted from the table
   };
   const $ = (id) => document.getElementById(id);
 
@@ -139,7 +149,10 @@
     if (!(duration > 0) || !Number.isFinite(duration)) bad["duration"] = "must be a number > 0";
     const f0 = num("f0");
     if (!Number.isFinite(f0)) bad["disturbances.f0"] = "must be a finite number";
-    const body = { plant, controller, gains, setpoint, duration, realtime: true, disturbances: { f0 } };
+    const tip_mass = num("tip_mass");
+    if (!Number.isFinite(tip_mass) || tip_mass < 0) bad["disturbances.tip_mass"] = "must be a number >= 0";
+    const rig = $("rig").value || "sim";
+    const body = { rig, plant, controller, gains, setpoint, duration, realtime: true, disturbances: { f0, tip_mass } };
     return { body, bad };
   }
 
@@ -170,6 +183,7 @@
       return;
     }
     watch(r.data.id, body.plant);
+    loadRuns();  // the new run is in the history from its first tick
   }
 
   // -- live stability badge (POST /api/check, debounced; only valid input is sent) --------------------
@@ -279,6 +293,7 @@
       schedule();
     };
     ws.onclose = () => { if (!S.end && S.session === id) ended({ status: "disconnected" }); };
+    viewLive();
   }
   function setStatus(s) {
     S.status = s;
@@ -330,11 +345,14 @@
   let plots = [];
   function groups() {
     const ch = S.channels;
-    const ang = ["theta", "theta_ref"].concat(S.plant === "spatial" ? ["gamma", "gamma_ref"] : []);
+    const spatial = S.plant === "spatial";
     return [
-      { el: "plot-theta", title: "angles (rad)", series: ang.filter((c) => ch.includes(c)) },
+      { el: "plot-theta", title: "θ and θ* (rad)", series: ["theta", "theta_ref"].filter((c) => ch.includes(c)) },
+      { el: "plot-gamma", title: "γ and γ* (rad)", series: spatial ? ["gamma", "gamma_ref"].filter((c) => ch.includes(c)) : [] },
       { el: "plot-pressure", title: "chamber pressures (bar)", series: ch.filter((c) => /^P\d+$/.test(c)) },
       { el: "plot-command", title: "commands", series: ch.filter((c) => /^u\d+$/.test(c)) },
+      // the controller's estimates: every channel after the base ones (softpneu.simulate.BASE_CHANNELS)
+      { el: "plot-estimates", title: "observer estimates", series: ch.filter((c) => !BASE.includes(c)) },
     ];
   }
   function buildPlots() {
@@ -343,6 +361,8 @@
     for (const g of groups()) {
       const el = $(g.el);
       el.innerHTML = "";
+      el.hidden = !g.series.length;
+      if (!g.series.length) continue;
       const width = Math.max(300, (el.clientWidth || 600) - 10);
       const opts = {
         title: g.title, width, height: 180,
@@ -354,6 +374,7 @@
       };
       plots.push({ group: g, plot: new uPlot(opts, [[]].concat(g.series.map(() => [])), el) });
     }
+    S.plots = Object.fromEntries(plots.map((p) => [p.group.el, p.group.series]));
   }
   let pending = false;
   function schedule() {
@@ -361,24 +382,202 @@
     pending = true;
     requestAnimationFrame(() => {
       pending = false;
+      S.redraws++;
       for (const p of plots) p.plot.setData([S.buffers.t || []].concat(p.group.series.map((c) => S.buffers[c] || [])));
       if (S.latest) $("session-t").textContent = S.latest.t.toFixed(2);
     });
   }
 
-  // -- run history ----------------------------------------------------------------------------------
+  // -- 3D view (viser through the app's proxy at /viser/; PUT /api/view3d chooses what it shows) --------
+  function view3dUrl() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    let ws = `${proto}//${location.host}/viser/ws`;
+    if (token) ws += "?token=" + encodeURIComponent(token);
+    // viser's client connects to its ?websocket= parameter (else to its own URL without the query)
+    return "/viser/?" + (token ? "token=" + encodeURIComponent(token) + "&" : "") + "websocket=" + encodeURIComponent(ws);
+  }
+  async function viewSource(body) {
+    const r = await api("PUT", "/api/view3d", body);
+    if (r.ok) S.view3d = r.data;
+    return r;
+  }
+  function viewLive() {
+    S.replay = null;
+    $("replay").hidden = true;
+    $("view3d-mode").textContent = S.session != null ? `live, session ${S.session}` : "live (newest session)";
+    $("view3d-live").disabled = true;
+    return viewSource(S.session != null && !S.end ? { session: S.session } : {});
+  }
+  // Replay a stored run: the slider sends its time, at most one request in flight (the newest wins).
+  async function replay(run) {
+    const r = await api("GET", `/api/runs/${run.id}/samples?channels=theta&every=${Math.max(1, Math.round((run.rate || 1000) / 50))}`);
+    if (!r.ok) { $("compare-msg").textContent = `cannot replay run ${run.id} (HTTP ${r.status})`; return; }
+    const t = r.data.samples.t, th = r.data.samples.theta;
+    S.replay = { run: run.id, t, theta: th, t_max: t.length ? t[t.length - 1] : 0, answer: null, sent: 0 };
+    const sl = $("replay-t");
+    sl.min = 0; sl.max = S.replay.t_max; sl.value = 0;
+    $("replay").hidden = false;
+    $("replay-run").textContent = run.id;
+    $("view3d-mode").textContent = `replay of run ${run.id}`;
+    $("view3d-live").disabled = false;
+    await sendReplay();
+  }
+  let replayBusy = false, replayAgain = false;
+  async function sendReplay() {
+    if (!S.replay) return;
+    if (replayBusy) { replayAgain = true; return; }
+    replayBusy = true;
+    const t = Number($("replay-t").value);
+    // readout from the page's 50 Hz copy of θ (the server draws its stored sample at or before t)
+    const ts = S.replay.t; let k = 0;
+    while (k + 1 < ts.length && ts[k + 1] <= t) k++;
+    $("replay-time").textContent = t.toFixed(2);
+    $("replay-theta").textContent = ts.length ? S.replay.theta[k].toFixed(3) : "–";
+    const r = await viewSource({ run: S.replay.run, t });
+    if (S.replay) { S.replay.answer = r.data; S.replay.sent++; }
+    replayBusy = false;
+    if (replayAgain) { replayAgain = false; sendReplay(); }
+  }
+
+  // -- run history: filters (server), sort (client), tags, notes, delete --------------------------------
   function metric(v) {
     if (v === null || v === undefined) return "–";
     if (v === "inf") return "∞";
     return typeof v === "number" ? (Math.abs(v) >= 100 || Math.abs(v) < 1e-3 && v !== 0 ? v.toExponential(2) : v.toFixed(3)) : String(v);
   }
+  function runsQuery() {
+    const q = new URLSearchParams({ limit: "200" });
+    const f = S.filters = {
+      controller: $("f-controller").value, status: $("f-status").value, tag: $("f-tag").value.trim(),
+      since: $("f-since").value, until: $("f-until").value,
+    };
+    if (f.controller) q.set("controller", f.controller);
+    if (f.status) q.set("status", f.status);
+    if (f.tag) q.set("tag", f.tag);
+    if (f.since) q.set("since", f.since);                 // a date: from its start (UTC)
+    if (f.until) {                                        // a date: up to its end, inclusive
+      const d = new Date(f.until + "T00:00:00Z"); d.setUTCDate(d.getUTCDate() + 1);
+      q.set("until", d.toISOString().slice(0, 10));
+    }
+    return q.toString();
+  }
+  function sortValue(run, key) {
+    const m = run.metrics || {};
+    let v;
+    if (key === "theta_ref") v = run.setpoint && run.setpoint.theta;
+    else if (key.startsWith("theta_")) v = m[key];
+    else if (key === "tags") v = (run.tags || []).join(",");
+    else v = run[key];
+    if (v === "inf") return Infinity;
+    return v === null || v === undefined ? null : v;
+  }
+  function sortedRuns() {
+    const { key, dir } = S.sort;
+    return S.runs.slice().sort((a, b) => {
+      const x = sortValue(a, key), y = sortValue(b, key);
+      if (x === null && y === null) return b.id - a.id;
+      if (x === null) return 1;           // unknown values last, whatever the direction
+      if (y === null) return -1;
+      const c = typeof x === "number" && typeof y === "number" ? x - y : String(x).localeCompare(String(y));
+      return c === 0 ? b.id - a.id : dir * c;
+    });
+  }
+  function setSort(key) {
+    S.sort = { key, dir: S.sort.key === key ? -S.sort.dir : (key === "id" || key === "created" ? -1 : 1) };
+    renderRuns();
+  }
+  let runsSeq = 0;
   async function loadRuns() {
-    const r = await api("GET", "/api/runs?limit=50");
-    if (!r.ok) return;
+    const seq = ++runsSeq;
+    const r = await api("GET", "/api/runs?" + runsQuery());
+    if (seq !== runsSeq) return; // a newer filter is under way
+    if (!r.ok) {
+      const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
+      $("runs-total").textContent = "cannot list: " + (d ? `${(d.loc || []).slice(1).join(".")}: ${d.msg}` : `HTTP ${r.status}`);
+      return;
+    }
     S.runs = r.data.runs;
+    S.runsTotal = r.data.total;
+    $("runs-total").textContent = `${r.data.total} run${r.data.total === 1 ? "" : "s"}` +
+      (r.data.total > r.data.runs.length ? ` (newest ${r.data.runs.length} shown)` : "");
+    renderRuns();
+    const known = new Set(r.data.runs.map((x) => x.id));
+    for (const id of [...S.selected]) if (!known.has(id)) S.selected.delete(id);
+    updateCompareButton();
+    S.runsLoaded = (S.runsLoaded || 0) + 1;
+  }
+  function button(text, cls, title, onclick) {
+    const b = document.createElement("button");
+    b.type = "button"; b.textContent = text; b.className = cls; b.title = title;
+    b.addEventListener("click", onclick);
+    return b;
+  }
+  // An editable cell: click "edit", change, Enter or "save" sends PATCH /api/runs/{id}; Escape cancels.
+  function editableCell(run, field) {
+    const td = document.createElement("td");
+    td.className = "edit-" + field;
+    const show = () => {
+      td.innerHTML = "";
+      const span = document.createElement("span");
+      span.className = "value";
+      span.textContent = field === "tags" ? (run.tags || []).join(", ") : (run.notes || "");
+      td.appendChild(span);
+      td.appendChild(button("✎", "edit", field === "tags" ? "edit tags (comma-separated)" : "edit notes", edit));
+    };
+    const edit = () => {
+      td.innerHTML = "";
+      const inp = document.createElement(field === "tags" ? "input" : "textarea");
+      inp.className = "editor";
+      inp.value = field === "tags" ? (run.tags || []).join(", ") : (run.notes || "");
+      const err = document.createElement("span");
+      err.className = "err";
+      const save = async () => {
+        const body = field === "tags"
+          ? { tags: inp.value.split(",").map((x) => x.trim()).filter((x) => x) }
+          : { notes: inp.value };
+        const r = await api("PATCH", `/api/runs/${run.id}`, body);
+        if (!r.ok) {
+          const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
+          err.textContent = d ? d.msg : `HTTP ${r.status}`;
+          return;
+        }
+        run.tags = r.data.tags; run.notes = r.data.notes;
+        S.edited = (S.edited || 0) + 1;
+        show();
+      };
+      inp.addEventListener("keydown", (e) => {
+        if (e.key === "Enter" && (field === "tags" || e.ctrlKey)) { e.preventDefault(); save(); }
+        if (e.key === "Escape") show();
+      });
+      td.appendChild(inp);
+      td.appendChild(button("save", "save", "PATCH /api/runs/{id}", save));
+      td.appendChild(err);
+      inp.focus();
+    };
+    show();
+    return td;
+  }
+  async function deleteRun(run) {
+    // confirmation first: the run, its samples and events are gone for good
+    if (!window.confirm(`Delete run ${run.id} (${run.controller}, ${run.status}, ${run.samples || 0} samples)? This cannot be undone.`)) return;
+    const r = await api("DELETE", `/api/runs/${run.id}`);
+    if (!r.ok) {
+      const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
+      $("runs-total").textContent = `cannot delete run ${run.id}: ` + (d ? d.msg : `HTTP ${r.status}`);
+      return;
+    }
+    S.deleted.push(run.id);
+    S.selected.delete(run.id);
+    await loadRuns();
+  }
+  function renderRuns() {
+    document.querySelectorAll("#runs th[data-sort]").forEach((th) => {
+      th.classList.toggle("sorted", th.dataset.sort === S.sort.key);
+      th.dataset.dir = th.dataset.sort === S.sort.key ? (S.sort.dir > 0 ? "asc" : "desc") : "";
+    });
     const tb = $("runs").querySelector("tbody");
     tb.innerHTML = "";
-    for (const run of r.data.runs) {
+    for (const run of sortedRuns()) {
       const m = run.metrics || {};
       const cells = [run.id, (run.created || "").replace("T", " ").slice(0, 19), run.controller, run.plant, run.status,
         metric(run.setpoint && run.setpoint.theta), metric(run.duration), run.samples,
@@ -403,21 +602,24 @@
         else if (i >= 5) td.className = "num";
         tr.appendChild(td);
       });
+      tr.appendChild(editableCell(run, "tags"));
+      tr.appendChild(editableCell(run, "notes"));
+      const act = document.createElement("td");
+      act.className = "actions";
+      act.appendChild(button("▶ 3D", "replay", "replay this run in the 3D view", () => replay(run)));
+      act.appendChild(button("delete", "delete", "DELETE /api/runs/{id} (asks first)", () => deleteRun(run)));
+      tr.appendChild(act);
       tb.appendChild(tr);
     }
-    const known = new Set(r.data.runs.map((x) => x.id));
-    for (const id of [...S.selected]) if (!known.has(id)) S.selected.delete(id);
-    updateCompareButton();
-    S.runsLoaded = (S.runsLoaded || 0) + 1;
   }
 
-  // -- comparison (GET /api/compare) ----------------------------------------------------------------
+  // -- comparison (GET /api/compare): one plot per channel, shared cursor, CSV of what is shown ----------
   function updateCompareButton() {
     const n = S.selected.size;
     $("compare-runs").disabled = n < 2;
     $("compare-msg").textContent = n ? `${n} selected` : "";
   }
-  let comparePlot = null;
+  let comparePlots = [];
   function cell(tr, text, tag, cls) {
     const td = document.createElement(tag || "td");
     td.textContent = text;
@@ -448,11 +650,41 @@
       body.appendChild(tr);
     }
   }
+  const CH_TITLE = { theta: "θ (rad)", theta_ref: "θ* (rad)", gamma: "γ (rad)", gamma_ref: "γ* (rad)",
+    P1: "P1 (bar)", P2: "P2 (bar)", u1: "u1", u2: "u2" };
+  // CSV of exactly what is compared: the common time base and one column per run and channel
+  // (empty where the run has no sample, i.e. null in the answer).
+  function compareCsv(data) {
+    const ids = data.runs.map((x) => String(x.id));
+    const cols = [];
+    for (const c of data.channels) for (const id of ids) cols.push([`run${id}_${c}`, data.series[id][c]]);
+    const lines = [`# softpneu compare: runs ${ids.join(",")}; align=${data.align}; dt=${data.dt}`,
+      [data.align === "setpoint" ? "t_since_setpoint" : "t"].concat(cols.map((c) => c[0])).join(",")];
+    for (let i = 0; i < data.t.length; i++) {
+      const row = [String(data.t[i])];
+      for (const [, v] of cols) row.push(v[i] === null || v[i] === undefined ? "" : String(v[i]));
+      lines.push(row.join(","));
+    }
+    return lines.join("\n") + "\n";
+  }
+  function downloadCsv() {
+    if (!S.compare) return;
+    const blob = new Blob([S.compare.csv], { type: "text/csv" });
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(blob);
+    a.download = `compare-${S.compare.runs.join("-")}-${S.compare.data.align}.csv`;
+    document.body.appendChild(a);
+    a.click();
+    setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 1000);
+  }
   async function compare() {
     const ids = [...S.selected].sort((a, b) => a - b);
     if (ids.length < 2) return;
+    const channels = [...document.querySelectorAll(".cmp-ch:checked")].map((x) => x.value);
+    if (!channels.length) { $("compare-msg").textContent = "choose at least one channel"; return; }
+    const align = $("cmp-align").value;
     $("compare-msg").textContent = "comparing…";
-    const r = await api("GET", `/api/compare?runs=${ids.join(",")}&channels=theta,theta_ref`);
+    const r = await api("GET", `/api/compare?runs=${ids.join(",")}&channels=${channels.join(",")}&align=${align}`);
     if (!r.ok) {
       const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
       $("compare-msg").textContent = "cannot compare: " + (d ? d.msg : `HTTP ${r.status}`);
@@ -460,22 +692,34 @@
     }
     const data = r.data;
     const runIds = data.runs.map((x) => x.id);
-    const labels = data.runs.map((x) => `run ${x.id} θ (${x.controller})`);
-    $("compare").hidden = false;
+    const labels = data.runs.map((x) => `run ${x.id} (${x.controller})`);
+    $("compare-out").hidden = false;
     $("compare-title").textContent = `runs ${runIds.join(", ")} · align ${data.align} · dt ${data.dt} s`;
-    const el = $("plot-compare");
-    if (comparePlot) { comparePlot.destroy(); comparePlot = null; }
-    el.innerHTML = "";
-    const width = Math.max(400, (el.clientWidth || 900) - 10);
-    comparePlot = new uPlot({
-      title: "θ (rad) of each run", width, height: 240,
-      scales: { x: { time: false } },
-      axes: [{ label: "t (s)" }, {}],
-      series: [{ label: "t" }].concat(labels.map((l, i) => ({ label: l, stroke: COLORS[i % COLORS.length], width: 1.5 }))),
-    }, [data.t].concat(runIds.map((id) => data.series[String(id)].theta)), el);
+    const box = $("plot-compare");
+    for (const p of comparePlots) p.destroy();
+    comparePlots = [];
+    box.innerHTML = "";
+    const width = Math.max(400, (box.clientWidth || 900) - 10);
+    const xlabel = data.align === "setpoint" ? "t since the setpoint change (s)" : "t since start (s)";
+    for (const c of data.channels) {
+      const el = document.createElement("div");
+      el.className = "plot"; el.dataset.channel = c;
+      box.appendChild(el);
+      comparePlots.push(new uPlot({
+        title: `${CH_TITLE[c] || c} of each run`, width, height: 200,
+        scales: { x: { time: false } },
+        // one cursor for every compare plot: hovering one shows the same time in all
+        cursor: { sync: { key: "softpneu-compare", setSeries: true } },
+        axes: [{ label: xlabel }, {}],
+        series: [{ label: "t" }].concat(labels.map((l, i) => ({ label: l, stroke: COLORS[i % COLORS.length], width: 1.5 }))),
+      }, [data.t].concat(runIds.map((id) => data.series[String(id)][c])), el));
+    }
     fillTable("compare-differ", runIds, Object.entries(data.differ || {}));
     fillTable("compare-metrics", runIds, Object.entries(data.metrics || {}));
-    S.compare = { runs: runIds, data, series: labels, differ: Object.keys(data.differ || {}) };
+    S.compare = {
+      runs: runIds, data, series: labels, channels: data.channels, differ: Object.keys(data.differ || {}), xlabel,
+      csv: compareCsv(data), cursors: () => comparePlots.map((p) => p.cursor.idx),
+    };
     $("compare-msg").textContent = `${S.selected.size} selected`;
   }
 
@@ -492,14 +736,49 @@
     $("start-form").addEventListener("change", scheduleCheck);
     $("plant").addEventListener("change", fillControllers);
     $("controller").addEventListener("change", fillGains);
-    const r = await api("GET", "/api/controllers");
+    document.querySelectorAll("#runs th[data-sort]").forEach((th) => th.addEventListener("click", () => setSort(th.dataset.sort)));
+    let filterTimer = null;
+    const refilter = () => { clearTimeout(filterTimer); filterTimer = setTimeout(loadRuns, 200); };
+    $("run-filters").addEventListener("input", refilter);
+    $("run-filters").addEventListener("change", refilter);
+    $("run-filters").addEventListener("submit", (e) => { e.preventDefault(); loadRuns(); });
+    $("f-clear").addEventListener("click", () => { $("run-filters").reset(); loadRuns(); });
+    $("cmp-apply").addEventListener("click", compare);
+    $("cmp-align").addEventListener("change", compare);
+    $("cmp-csv").addEventListener("click", downloadCsv);
+    $("replay-t").addEventListener("input", sendReplay);
+    $("view3d-live").addEventListener("click", viewLive);
+    // ?view3d=0: no 3D view until asked (a browser without a GPU renders it in software)
+    if (new URLSearchParams(location.search).get("view3d") === "0") {
+      $("view3d-frame").hidden = true;
+      $("view3d-show").hidden = false;
+      $("view3d-show").addEventListener("click", () => {
+        $("view3d-show").hidden = true; $("view3d-frame").hidden = false; $("view3d-frame").src = view3dUrl();
+      });
+    } else {
+      $("view3d-frame").src = view3dUrl();
+    }
+    const [r, pr, root] = await Promise.all([api("GET", "/api/controllers"), api("GET", "/api/presets"), api("GET", "/api")]);
     if (!r.ok) { $("conn").textContent = `cannot load the controllers (HTTP ${r.status})`; return; }
     S.catalogue = r.data;
+    // rig kinds: the "rigs" of GET /api when it has them, else of GET /api/presets
+    S.rigs = (root.ok && root.data && root.data.rigs) || (pr.ok && pr.data && pr.data.rigs) || ["sim"];
+    S.rigs = S.rigs.map((k) => (typeof k === "string" ? k : k.name || k.kind || String(k)));
+    for (const k of S.rigs) $("rig").add(new Option(k, k));
+    for (const c of [...new Set(S.catalogue.controllers.map((c) => c.name))]) $("f-controller").add(new Option(c, c));
+    for (const st of STATUSES) $("f-status").add(new Option(st, st));
     fillPlants();
     $("plant").value = "planar";
     fillControllers();
     $("conn").textContent = location.host;
     await loadRuns();
+    const v = await api("GET", "/api/view3d");  // one view per server: say what it shows now
+    if (v.ok) {
+      S.view3d = v.data;
+      const src = v.data.source || {};
+      $("view3d-mode").textContent = src.kind === "replay" ? `replay of run ${src.run} (chosen elsewhere)`
+        : src.session != null ? `live, session ${src.session}` : "live (newest session)";
+    }
     scheduleCheck();
     S.ready = true;
   }

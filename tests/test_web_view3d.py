@@ -1,0 +1,259 @@
+"""The 3D view (server/view3d.py, server/proxy.py): its geometry against the model, the viser proxy and
+its token rule, and the view in the panel (real uvicorn, real viser, Debian's Chromium headless)."""
+
+from __future__ import annotations
+
+import math
+
+import httpx
+import numpy as np
+import pytest
+import viser
+from livesupport import running_server
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+from websupport import chromium, panel, pixels
+
+from server.view3d import (
+    Body,
+    centreline,
+    chain_points,
+    chamber_angles,
+    polyline_length,
+    pose_from_sample,
+    pressure_colour,
+    tube_mesh,
+)
+from softpneu.model import chain_terms, make_work, orientation
+from softpneu.params import preset
+
+
+# -- geometry ----------------------------------------------------------------------------------------------
+def test_tip_of_an_equal_bend_is_the_closed_form():
+    p = preset("paper-sim")
+    n, lk, theta = p.n, p.l_T / p.n, 0.5
+    q, phi = pose_from_sample(theta, 0.0, n, spatial=False)
+    assert np.allclose(q, theta / n) and phi == 0.0
+    # joint i turns link i by theta/n: tip = lk * sum_{i=1..n} (sin(i theta/n), 0, cos(i theta/n))
+    want = lk * np.array([[math.sin(i * theta / n), 0.0, math.cos(i * theta / n)] for i in range(1, n + 1)]).sum(0)
+    assert np.allclose(chain_points(q, n, p.l_T).tip, want, atol=1e-15)
+    # spatial: the same bend in the plane turned by gamma about z
+    q, phi = pose_from_sample(theta, 0.3, n, spatial=True)
+    assert phi == 0.3 and np.allclose(q[n:], 0.0)
+    c, s = math.cos(0.3), math.sin(0.3)
+    assert np.allclose(chain_points(q, n, p.l_T, phi).tip, [c * want[0], s * want[0], want[2]], atol=1e-15)
+
+
+@pytest.mark.parametrize("spatial", [False, True])
+def test_chain_matches_the_models_kernel(spatial):
+    """Joint conventions as softpneu.model.chain_terms: its tip position (work row K + 17)."""
+    p = preset("paper-sim").replace(n=5)
+    K = 2 * p.n if spatial else p.n
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = rng.uniform(-0.5, 0.5, K)
+        work = make_work(K)
+        chain_terms(q, np.zeros(K), p.to_array(spatial), np.zeros(3), np.zeros(3), np.zeros((K, K)), np.zeros(K),
+                    np.zeros(K), work)
+        assert np.allclose(chain_points(q, p.n, p.l_T).tip, work[K + 17, 0:3], atol=1e-14)
+
+
+@pytest.mark.parametrize("spatial", [False, True])
+def test_tube_is_smooth_has_length_l_T_and_ends_at_the_chain_tip(spatial):
+    p = preset("paper-sim")
+    n = p.n
+    q = np.array([0.3, 0.2, 0.25] + ([0.1, -0.05, 0.08] if spatial else []))
+    pts, frames = centreline(q, n, p.l_T, 0.4 if spatial else 0.0)
+    chain = chain_points(q, n, p.l_T, 0.4 if spatial else 0.0)
+    assert polyline_length(pts) == pytest.approx(p.l_T, rel=1e-12)
+    assert np.allclose(pts[0], 0.0) and np.allclose(frames[0], np.eye(3))  # clamped at the base, along +z
+    assert np.allclose(frames[-1], chain.frames[-1], atol=1e-12)          # the tip frame is the last link's
+    assert np.linalg.norm(pts[-1] - chain.tip) < 0.02 * p.l_T              # hugs the chain
+    steps = np.diff(pts, axis=0)
+    turn = np.arccos(np.clip(np.sum(steps[1:] * steps[:-1], 1) / np.linalg.norm(steps[1:], axis=1)
+                             / np.linalg.norm(steps[:-1], axis=1), -1, 1))
+    assert turn.max() < 0.1  # no kink: the chain's 0.3 rad joint is spread over several pieces
+    assert np.allclose(frames.transpose(0, 2, 1) @ frames, np.eye(3), atol=1e-12)  # orthonormal sections
+    # the tube and a chamber beside the centre line: every ring at its radius from its axis
+    for radius, off in ((2 * p.r, (0.0, 0.0)), (0.5 * p.r, (p.r, 0.0))):
+        v, f = tube_mesh(pts, frames, radius, sides=16, offset=off)
+        rings = v[:-2].reshape(pts.shape[0], 16, 3)
+        axis = pts + off[0] * frames[:, :, 0] + off[1] * frames[:, :, 1]
+        assert np.allclose(np.linalg.norm(rings - axis[:, None, :], axis=2), radius, rtol=1e-5)
+        assert f.max() == v.shape[0] - 1 and f.shape == (2 * 16 * (pts.shape[0] - 1) + 2 * 16, 3)
+
+
+def test_chambers_sit_opposite_the_bend_they_cause():
+    """Chamber j alone pressurised bends towards softpneu.model.orientation's phi: it sits at phi + pi."""
+    assert chamber_angles(False) == [math.pi]  # planar: the chamber bends towards +x
+    a1, a2, a3 = chamber_angles(True)
+    phi1 = orientation(3.0, 1.0, 1.0, 1e-9)[0]
+    phi2 = orientation(1.0, 3.0, 1.0, 1e-9)[0]
+    for a, phi in ((a1, phi1), (a2, phi2)):
+        assert math.cos(a - phi) == pytest.approx(-1.0)
+    assert a3 == 0.0  # the third, at atmospheric pressure in the model
+
+
+def test_pressure_colours_and_full_scale():
+    body = Body.of(preset("paper-sim"), spatial=False)
+    assert body.P_full > 13.7  # the static pressure at theta* = pi/2 is above that of theta* = 0.5
+    assert pressure_colour(body.Patm, body.Patm, body.P_full) == (40, 90, 220)
+    assert pressure_colour(body.P_full * 2, body.Patm, body.P_full) == (215, 30, 30)
+    assert pressure_colour(float("nan"), body.Patm, body.P_full) == (150, 150, 150)
+
+
+# -- the proxy and the token -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory):
+    with running_server(str(tmp_path_factory.mktemp("v3t") / "experiments.db"), token="s3cret") as port:
+        yield port
+
+
+def test_viser_is_reached_through_the_app_with_the_token_only(secured):
+    base = f"http://127.0.0.1:{secured}"
+    with httpx.Client(base_url=base, timeout=10) as http:
+        r = http.get("/viser/")
+        assert r.status_code == 401 and r.json()["detail"][0]["loc"] == ["query", "token"]
+        assert http.put("/api/view3d", json={}).status_code == 401
+        r = http.get("/viser/?token=s3cret")
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+        status = http.get("/api/view3d").json()
+        assert status["started"] and status["port"] != secured
+        # byte for byte what viser itself serves, which listens on loopback only
+        direct = httpx.get(f"http://127.0.0.1:{status['port']}/", timeout=10)
+        assert r.content == direct.content and b"Viser" in r.content
+        assert http.get("/viser/", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert http.get("/viser", params={"token": "s3cret"}, follow_redirects=False).headers["location"] == \
+            "/viser/?token=s3cret"
+    ws = f"ws://127.0.0.1:{secured}/viser/ws"
+    protocol = f"viser-v{viser.__version__}"
+    with pytest.raises(InvalidStatus) as refused:
+        connect(ws, subprotocols=[protocol], open_timeout=5)
+    assert refused.value.response.status_code == 403
+    with pytest.raises(InvalidStatus):
+        connect(ws + "?token=wrong", subprotocols=[protocol], open_timeout=5)
+    with connect(ws + "?token=s3cret", subprotocols=[protocol], open_timeout=5, max_size=None) as c:
+        assert c.subprotocol == protocol
+        assert isinstance(c.recv(timeout=5), bytes)  # viser's scene state, relayed
+
+
+# -- the view in the panel --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    with running_server(str(tmp_path_factory.mktemp("v3") / "experiments.db")) as port:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+            yield f"http://127.0.0.1:{port}", http
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with chromium() as b:
+        yield b
+
+
+def _central(png: bytes) -> np.ndarray:
+    """The middle of the 3D view, where the manipulator is (away from viser's overlays)."""
+    a = pixels(png)
+    h, w, _ = a.shape
+    return a[int(0.15 * h):int(0.95 * h), int(0.3 * w):int(0.7 * w)]
+
+
+def _wait_view(http, cond, timeout=10.0):
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        s = http.get("/api/view3d").json()
+        if cond(s):
+            return s
+        assert time.monotonic() < deadline, s
+        time.sleep(0.05)
+
+
+def test_live_session_is_drawn_in_the_3d_view(live, browser):
+    base, http = live
+    with panel(browser, base + "/") as page:
+        frame = page.locator("#view3d-frame")
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        page.wait_for_timeout(300)
+        blank = _central(frame.screenshot())  # before any session: the grid and the base frame only
+        page.fill("#theta", "0.8")
+        page.fill("#f0", "2")
+        page.fill("#duration", "30")
+        page.click("#start")
+        page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+        sid = page.evaluate("window.softpneu.session")
+        s = _wait_view(http, lambda s: s["source"] == {"kind": "live", "session": sid} and s["clients"] >= 1
+                       and s["pose"] and s["pose"]["theta"] > 0.3)
+        pose = s["pose"]
+        # the drawn tube follows the sampled state: its tip is the centreline's for that theta
+        q, _ = pose_from_sample(pose["theta"], 0.0, 3, False)
+        assert np.allclose(pose["tip"], centreline(q, 3, 0.1)[0][-1], atol=1e-9)
+        assert pose["length"] == pytest.approx(0.1) and pose["f0"] == 2
+        assert pose["P"][0] > 2.0 and pose["colours"][0] != [40, 90, 220]  # the chamber is no longer "empty"
+        page.wait_for_timeout(500)  # a few 30 Hz frames
+        drawn = _central(frame.screenshot())
+        assert drawn.std() > 20, "the 3D canvas is blank"
+        # the manipulator (tube, chambers, ghost, tip frame, arrow) appeared over the empty grid
+        assert np.mean(np.abs(drawn - blank).max(axis=2) > 40) > 0.02
+        page.click("#stop")
+        page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+        page.wait_for_timeout(200)
+        done = http.get("/api/view3d").json()["updates"]
+        page.wait_for_timeout(500)  # the run has ended: the picture no longer changes, nothing is sent
+        assert http.get("/api/view3d").json()["updates"] == done
+
+
+def test_replay_slider_moves_the_pose(live, browser):
+    base, http = live
+    r = http.post("/api/sessions", json={"controller": "idapbc", "setpoint": {"theta": 0.6}, "duration": 3.0,
+                                         "realtime": False, "wait": True, "disturbances": {"f0": 1.0}})
+    assert r.status_code == 201, r.text
+    rid = r.json()["id"]
+    samples = http.get(f"/api/runs/{rid}/samples", params={"channels": "theta,P1"}).json()["samples"]
+    t, theta = np.array(samples["t"]), np.array(samples["theta"])
+    with panel(browser, base + "/") as page:
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        page.click("#refresh-runs")
+        page.locator(f'#runs tbody tr[data-run="{rid}"] button.replay').click()
+        page.locator("#replay").wait_for(state="visible", timeout=5_000)
+        assert float(page.get_attribute("#replay-t", "max")) == pytest.approx(t[-1], abs=0.05)
+        shots = {}
+        for when in (0.05, 2.5):
+            k = int(np.searchsorted(t, when, side="right") - 1)  # the stored sample at or before t
+            page.fill("#replay-t", str(when))  # a range input: fill sets it and fires "input"
+            s = _wait_view(http, lambda s, w=when, tk=t[k]: s["source"].get("kind") == "replay"
+                           and s["source"]["run"] == rid and s["source"]["t"] == w and s["pose"]
+                           and abs(s["pose"]["t"] - tk) < 1e-9)
+            assert s["pose"]["theta"] == pytest.approx(theta[k])
+            page.wait_for_timeout(300)
+            shots[when] = _central(page.locator("#view3d-frame").screenshot())
+        assert theta[int(np.searchsorted(t, 2.5)) - 1] > theta[int(np.searchsorted(t, 0.05)) - 1] + 0.2
+        # the picture follows: the bent manipulator at 2.5 s is not the nearly straight one at 0.05 s
+        assert np.mean(np.abs(shots[2.5] - shots[0.05]) > 40) > 0.002
+        assert "replay of run" in page.inner_text("#view3d-mode")
+        page.click("#view3d-live")
+        _wait_view(http, lambda s: s["source"]["kind"] == "live")
+        assert page.is_hidden("#replay")
+
+
+def test_view_source_errors_name_the_field(live):
+    _, http = live
+    r = http.put("/api/view3d", json={"run": 999999, "t": 0})
+    assert r.status_code == 404 and r.json()["detail"][0]["loc"] == ["body", "run"]
+    r = http.put("/api/view3d", json={"session": 999999})
+    assert r.status_code == 404 and r.json()["detail"][0]["loc"] == ["body", "session"]
+    r = http.put("/api/view3d", json={"run": 1, "session": 1})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "session"]
+    assert http.put("/api/view3d", json={"t": -1}).status_code == 422
+
+
+def test_panel_with_a_token_opens_the_view_through_the_proxy(secured, browser):
+    base = f"http://127.0.0.1:{secured}"
+    with panel(browser, base + "/?token=s3cret") as page:
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        src = page.get_attribute("#view3d-frame", "src")
+        assert src.startswith("/viser/?token=s3cret&websocket=")
+        with httpx.Client(base_url=base, timeout=10) as http:
+            s = _wait_view(http, lambda s: s["clients"] >= 1)  # its websocket got through with the token
+            assert s["source"]["kind"] == "live"
