@@ -11,6 +11,16 @@ from collections.abc import Iterator
 from server.main import make_server
 
 
+def wait_for(pred, timeout: float = 30.0, poll: float = 0.02) -> bool:
+    """Poll ``pred`` until it holds or ``timeout`` seconds pass; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(poll)
+    return bool(pred())
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from livesupport import free_port, wait_for
 
 from hardware.emulator import Emulator
 from server.app import create_app
@@ -57,15 +58,6 @@ def client(rig, tmp_path_factory):
     with TestClient(app) as c:
         yield c
         c.post("/api/stop")
-
-
-def wait_for(pred, timeout: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 def start(client, **body) -> dict:
@@ -213,7 +205,6 @@ def test_a_server_that_dies_has_its_loop_disarm_the_rig(rig, tmp_path):
     import sys
 
     import httpx
-    from livesupport import free_port
 
     emu, cfg = rig
     port = free_port()

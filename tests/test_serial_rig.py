@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from livesupport import wait_for
 
 from hardware import protocol as proto
 from hardware.emulator import Emulator
@@ -51,15 +52,6 @@ def ticks(rig: SerialRig, u: np.ndarray, n: int, rate: float = 200.0) -> np.ndar
         rig.write(u, 1.0 / rate)
         time.sleep(1.0 / rate)
     return y
-
-
-def wait_until(pred, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 def test_open_shakes_hands_tares_and_zeroes_the_tracker(emu):
@@ -126,7 +118,7 @@ def test_the_watchdog_closes_the_valves_when_the_host_goes_quiet():
     ticks(rig, OPEN, 40)
     assert emu.armed and emu.servo_us[0] > 2000
     t_quiet = time.monotonic()
-    assert wait_until(lambda: not emu.armed, 1.0)
+    assert wait_for(lambda: not emu.armed, 1.0, poll=0.002)
     closed_after = time.monotonic() - t_quiet
     assert 0.09 < closed_after < 0.25  # the 100 ms watchdog period (+ the emulator's poll)
     assert emu.servo_us[0] == 750 and emu.flags & proto.Flag.WATCHDOG
