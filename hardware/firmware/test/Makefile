@@ -8,7 +8,7 @@ CORE := $(wildcard ../core/*.cpp)
 HEADERS := $(wildcard ../core/*.h)
 VECTORS := ../../protocol_vectors.txt
 
-.PHONY: all test clean
+.PHONY: all test clean cross
 all: $(BUILD)/fwtest
 
 $(BUILD)/fwtest: $(CORE) $(HEADERS) test_main.cpp
@@ -17,6 +17,14 @@ $(BUILD)/fwtest: $(CORE) $(HEADERS) test_main.cpp
 
 test: $(BUILD)/fwtest
 	$(BUILD)/fwtest $(VECTORS)
+
+# The core for the board's Cortex-M3 (Debian: apt-get install gcc-arm-none-eabi libstdc++-arm-none-eabi-newlib):
+# no exceptions, no RTTI, no heap; arm-none-eabi-nm -u lists memcpy and memset as its only outside needs.
+cross:
+	@mkdir -p $(BUILD)/arm
+	for f in $(CORE); do arm-none-eabi-g++ -std=c++17 -mcpu=cortex-m3 -mthumb -Os -fno-exceptions -fno-rtti \
+	  -Wall -Wextra -Werror -Wconversion -c $$f -o $(BUILD)/arm/$$(basename $$f .cpp).o || exit 1; done
+	arm-none-eabi-size $(BUILD)/arm/*.o
 
 clean:
 	rm -rf $(BUILD)
