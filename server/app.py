@@ -36,6 +36,7 @@ from .sessions import (
     DISTURBANCES,
     LOOPS,
     MAX_RATE,
+    RIG_PRESET,
     RIGS,
     Session,
     SessionManager,
@@ -118,7 +119,8 @@ class CheckIn(BaseModel):
     controller: str = "idapbc"
     gains: dict[str, Any] = Field(default_factory=dict)
     setpoint: SetpointIn = Field(default_factory=lambda: SetpointIn(theta=0.5))
-    preset: str = "paper-sim"
+    rig: str = Field("sim", description="the rig whose default preset applies when preset is not given")
+    preset: str | None = Field(None, description="parameter preset (default: the rig's)")
     params: dict[str, Any] = Field(default_factory=dict)
     disturbances: dict[str, Any] = Field(default_factory=dict)
     sigma0: Annotated[float, Field(ge=0, le=1e3, allow_inf_nan=False,
@@ -237,7 +239,10 @@ def run_check(body: CheckIn) -> dict[str, Any]:
     from softpneu.controllers import ControllerError, GainError
     from softpneu.stability import StabilityError, check
 
-    params = build_params(body.preset, body.params, body.disturbances)
+    if body.rig not in RIGS:
+        raise FieldError(("body", "rig"), f"unknown rig {body.rig!r} (known: {', '.join(RIGS)})")
+    preset = body.preset if body.preset is not None else RIG_PRESET.get(body.rig, RIG_PRESET["sim"])()
+    params = build_params(preset, body.params, body.disturbances)
     for name, v in body.gains.items():
         fits_float(("body", "gains", name), v)
     try:

@@ -233,3 +233,13 @@ def _up(http) -> bool:
         return http.get("/api").status_code == 200
     except Exception:  # noqa: BLE001 - not listening yet
         return False
+
+
+def test_the_stability_check_uses_the_rigs_preset(client):
+    emu = client.post("/api/check", json={"rig": "emulator", "controller": "idapbc", "setpoint": {"theta": SP}})
+    proto_ = client.post("/api/check", json={"preset": "prototype", "controller": "idapbc", "setpoint": {"theta": SP}})
+    sim = client.post("/api/check", json={"controller": "idapbc", "setpoint": {"theta": SP}})
+    assert emu.status_code == proto_.status_code == sim.status_code == 200
+    assert emu.json()["conditions"] == proto_.json()["conditions"] != sim.json()["conditions"]
+    bad = client.post("/api/check", json={"rig": "nope", "controller": "idapbc"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "rig"]

@@ -211,7 +211,7 @@
     }
     $("stability").classList.add("badge-busy");
     const r = await api("POST", "/api/check", {
-      plant: body.plant, controller: body.controller, gains: body.gains, setpoint: body.setpoint,
+      rig: body.rig, plant: body.plant, controller: body.controller, gains: body.gains, setpoint: body.setpoint,
       disturbances: body.disturbances, local: true,
     });
     if (seq !== checkSeq) return; // a newer check is under way
