@@ -306,6 +306,20 @@ class DeviceLogic:
         return self._nack(seq, P.Nack.TYPE)  # INFO, STATE, NACK: the device's own messages
 
 
+def _listen(port: int, backlog: int) -> socket.socket:
+    """A non-blocking listening socket on 127.0.0.1:port (0: a free port)."""
+    ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        ls.bind(("127.0.0.1", port))
+    except OSError:
+        ls.close()
+        raise
+    ls.listen(backlog)
+    ls.setblocking(False)
+    return ls
+
+
 def _rotation(mount_deg: tuple[float, float, float]) -> np.ndarray:
     a, b, c = (math.radians(float(v)) for v in mount_deg)
     rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
@@ -612,15 +626,7 @@ class Emulator:
         return self._path
 
     def _open_tcp(self, port: int) -> None:
-        ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            ls.bind(("127.0.0.1", port))
-        except OSError:
-            ls.close()
-            raise
-        ls.listen(1)
-        ls.setblocking(False)
+        ls = _listen(port, backlog=1)
         self._listener = ls
         self._tcp_port = ls.getsockname()[1]
         self._rxbuf.clear()
@@ -836,15 +842,7 @@ class Emulator:
             raise RuntimeError("emulator: stopped")
         if self._tracker_thread is not None:
             raise RuntimeError("emulator: the tracker is already started")
-        ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            ls.bind(("127.0.0.1", port))
-        except OSError:
-            ls.close()
-            raise
-        ls.listen(4)
-        ls.setblocking(False)
+        ls = _listen(port, backlog=4)
         self._tracker_listener = ls
         self._tracker_thread = threading.Thread(target=self._run_tracker, name="emulator-tracker", daemon=True)
         self._tracker_thread.start()
