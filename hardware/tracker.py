@@ -11,9 +11,11 @@ axis. In the base frame the manipulator's bending gives ``d = (sin t cos g, sin 
 directions into the base frame (the configured mount rotation, then a tilt correction that makes
 the mean direction of the first samples — the straight manipulator at start — the base axis), and
 reads theta (signed, in the x-z plane, for a planar rig; the bending angle for a spatial one) and
-gamma. A 5-DOF sensor cannot tell the plane orientation phi from the joints' own twist: this reads
-``gamma`` as the whole azimuth (phi = gamma). Rates come from :class:`softpneu.rates.RateEstimator`,
-updated once per new tracker frame.
+gamma — only above ``gamma_min_theta`` (0.02 rad) of bending: nearer to straight the azimuth is the
+tracker's noise (0.2 deg of noise is 10 deg of azimuth at theta = 0.02), so gamma holds its last value
+(0 at start) and is unwrapped only from reliable readings. A 5-DOF sensor cannot tell the plane
+orientation phi from the joints' own twist: this reads ``gamma`` as the whole azimuth (phi = gamma).
+Rates come from :class:`softpneu.rates.RateEstimator`, updated once per new tracker frame.
 """
 
 from __future__ import annotations
@@ -224,8 +226,10 @@ class PoseEstimator:
     """theta, gamma and their rates from tracker directions (see the module docstring)."""
 
     def __init__(self, spatial: bool, rate_hz: float, cutoff_hz: float, mount: np.ndarray | None = None,
-                 zero_samples: int = 10) -> None:
+                 zero_samples: int = 10, gamma_min_theta: float = 0.02) -> None:
         self.spatial = spatial
+        # below this bending (rad; ~6x the Aurora's 0.2 deg noise) gamma is not read: it is held
+        self.gamma_min_theta = gamma_min_theta
         self.to_base = np.eye(3) if mount is None else np.asarray(mount, float).T
         self.zero_samples = zero_samples
         self._zero: list[np.ndarray] = []
@@ -253,8 +257,11 @@ class PoseEstimator:
         d /= np.linalg.norm(d)
         if self.spatial:
             theta = math.acos(max(-1.0, min(1.0, d[2])))
-            gamma = math.atan2(d[1], d[0]) if theta > 1e-3 else self.pose[1]
-            gamma = self.pose[1] + (gamma - self.pose[1] + math.pi) % (2 * math.pi) - math.pi  # unwrap
+            if theta > self.gamma_min_theta:
+                gamma = math.atan2(d[1], d[0])
+                gamma = self.pose[1] + (gamma - self.pose[1] + math.pi) % (2 * math.pi) - math.pi  # unwrap
+            else:  # nearly straight: the azimuth is the tracker's noise; hold the last reliable one
+                gamma = self.pose[1]
         else:
             theta, gamma = math.atan2(d[0], d[2]), 0.0
         rates = self.rates.update(np.array([theta, gamma]))

@@ -44,6 +44,7 @@ CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
 #: The emulator rig's watchdog period. The firmware's is 100 ms; the emulator is a Python process
 #: sharing the machine with the server, and a 100+ ms stall of either on a busy laptop would end the
 #: run. The 100 ms watchdog itself is tested on the emulator (tests/test_serial_rig.py).
+#: ``SOFTPNEU_EMULATOR_WATCHDOG_MS`` sets another (read when an emulator starts).
 EMULATOR_WATCHDOG_MS = 250
 
 
@@ -111,7 +112,8 @@ class EmulatorProcess:
 
     def start(self, timeout: float = 30.0) -> None:
         cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0",
-               "--watchdog-ms", str(EMULATOR_WATCHDOG_MS), *self.extra]
+               "--watchdog-ms", os.environ.get("SOFTPNEU_EMULATOR_WATCHDOG_MS", str(EMULATOR_WATCHDOG_MS)),
+               *self.extra]
         if self.spatial:
             cmd.append("--spatial")
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

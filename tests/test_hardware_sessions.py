@@ -42,13 +42,11 @@ def rig(tmp_path_factory):
     emu.tracker_port = emu.start_tracker()
     cfg = tmp_path_factory.mktemp("rig") / "rig.toml"
     write_config(cfg, emu)
-    old = os.environ.get(CONFIG_ENV)
-    os.environ[CONFIG_ENV] = str(cfg)
+    mp = pytest.MonkeyPatch()
+    mp.setenv(CONFIG_ENV, str(cfg))
+    mp.setenv("SOFTPNEU_EMULATOR_WATCHDOG_MS", "400")  # the server's own emulator, too
     yield emu, cfg
-    if old is None:
-        os.environ.pop(CONFIG_ENV, None)
-    else:
-        os.environ[CONFIG_ENV] = old
+    mp.undo()
     emu.stop()
 
 
@@ -243,3 +241,23 @@ def test_the_stability_check_uses_the_rigs_preset(client):
     assert emu.json()["conditions"] == proto_.json()["conditions"] != sim.json()["conditions"]
     bad = client.post("/api/check", json={"rig": "nope", "controller": "idapbc"})
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "rig"]
+
+
+def test_a_spatial_session_on_the_emulator_reaches_theta_and_gamma(client):
+    """Two chambers, gamma read from the tracker's azimuth (docs/hardware.md, "tracker")."""
+    try:
+        r = client.post("/api/sessions", json={"rig": "emulator", "plant": "spatial", "controller": "pid",
+                                               "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0},
+                                               "setpoint": {"theta": SP, "gamma": 0.3}, "duration": 8.0,
+                                               "wait": True})
+        assert r.status_code == 201, r.text
+        run = r.json()
+        assert run["status"] == "completed", run["error"]
+        s = client.get(f"/api/runs/{run['id']}/samples", params={"channels": "theta,gamma,P2"}).json()["samples"]
+        t = np.array(s["t"])
+        tail = t >= t[-1] - 2.0
+        assert abs(np.mean(np.array(s["theta"], float)[tail]) - SP) < 0.2 * SP
+        assert abs(np.mean(np.array(s["gamma"], float)[tail]) - 0.3) < 0.1
+        assert np.max(np.array(s["P2"], float)) > 1.1  # the second chamber is driven
+    finally:
+        emulators.stop_all()

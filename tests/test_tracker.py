@@ -104,3 +104,17 @@ def test_a_tracker_that_cannot_connect_fails_open_with_a_message():
     with pytest.raises(RigError, match="failed to start|no frame"):
         tr.open(first_frame_timeout=5.0)
     tr.close()
+
+
+def test_gamma_does_not_wind_up_on_noise_near_the_straight_pose():
+    rng = np.random.default_rng(4)
+    est = PoseEstimator(True, rate_hz=40.0, cutoff_hz=6.0, zero_samples=5)
+    seq = _feed(est, [_direction(0.0, 0.0)] * 5)
+    # nearly straight: the azimuth of the noise goes all the way round, many times
+    seq = _feed(est, [_direction(0.004, g) for g in rng.uniform(-math.pi, math.pi, 400)], seq)
+    assert est.pose[1] == 0.0
+    # then a real bend: gamma is its azimuth, not that plus whole turns
+    seq = _feed(est, [_direction(0.05 * k / 20, 0.7) for k in range(1, 21)], seq)
+    assert est.pose[1] == pytest.approx(0.7, abs=1e-6)
+    _feed(est, [_direction(0.3, 0.7 - 2 * math.pi)], seq)  # the same direction, read continuously
+    assert est.pose[1] == pytest.approx(0.7, abs=1e-6)
