@@ -11,8 +11,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import numpy as np
-
 from . import protocol as proto
 from .rig import RigError
 from .rigconfig import RigConfig
@@ -40,11 +38,7 @@ def check_rig(cfg: RigConfig, patm: float = 1.0, tracker_frames: int = 10) -> li
     except RigError as exc:
         return [CheckItem("device", False, str(exc))]
     try:
-        info = None
-        for _ in range(3):
-            info = link.request(proto.Hello, proto.PROTOCOL_VERSION, timeout=0.3)
-            if info is not None:
-                break
+        info = link.hello()
         if not isinstance(info, proto.Info):
             detail = "no answer to HELLO" if info is None else f"answered {type(info).__name__} {info}"
             return [CheckItem("device", False, f"{cfg.port}: {detail}")]
@@ -61,15 +55,10 @@ def check_rig(cfg: RigConfig, patm: float = 1.0, tracker_frames: int = 10) -> li
                                f"device trips at {trip:.3f} bar, configuration {cfg.hard_limit:g} bar"))
         items.append(CheckItem("soft limit", cfg.soft_limit < trip,
                                f"{cfg.soft_limit:g} bar, below the trip by {trip - cfg.soft_limit:.3f} bar"))
-        counts, flags = [], 0
-        for _ in range(max(cfg.tare_samples, 5)):
-            st = link.request(proto.Disarm, timeout=0.3)
-            if isinstance(st, proto.State):
-                counts.append(st.pressure_counts)
-                flags = st.flags
-            time.sleep(0.002)
-        if counts:
-            mean = np.mean(np.array(counts, float), axis=0)
+        counts, last = link.read_counts(max(cfg.tare_samples, 5))
+        flags = last.flags if last is not None else 0
+        if len(counts):
+            mean = counts.mean(axis=0)
             for ch in range(min(cfg.channels, info.channels)):
                 off = (mean[ch] - cfg.counts_offset[ch]) / cfg.counts_per_bar[ch]
                 items.append(CheckItem(f"tare chamber {ch + 1}", abs(off) <= cfg.tare_tolerance_bar,

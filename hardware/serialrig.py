@@ -58,7 +58,6 @@ class DeviceLink:
         self.stale = 0  # valid answers to an earlier request (late, or out of order)
         self.timeouts = 0
         self.nacks = 0
-        self.rtt = np.zeros(0)
         self._rtt: list[float] = []
         self._pending: list[proto.Message] = []
 
@@ -75,7 +74,7 @@ class DeviceLink:
         while True:
             while self._pending:
                 m = self._pending.pop(0)
-                if m.seq == self.seq and not isinstance(m, proto.Hello | proto.Arm | proto.Disarm | proto.Command):
+                if m.seq == self.seq and isinstance(m, proto.Info | proto.State | proto.NackMsg):
                     if len(self._rtt) < 100_000:
                         self._rtt.append(time.perf_counter() - t0)
                     if isinstance(m, proto.NackMsg):
@@ -92,6 +91,27 @@ class DeviceLink:
                 raise RigError(f"device lost ({self.url}): {exc}") from None
             if data:
                 self._pending += self.decoder.feed(data)
+
+    def hello(self, tries: int = 3) -> proto.Message | None:
+        """HELLO until the device answers (the first frame after opening a port may meet a
+        half-received one): its INFO or NACK, or None."""
+        for _ in range(tries):
+            answer = self.request(proto.Hello, proto.PROTOCOL_VERSION, timeout=0.3)
+            if answer is not None:
+                return answer
+        return None
+
+    def read_counts(self, n: int) -> tuple[np.ndarray, proto.State | None]:
+        """``n`` DISARMs (nothing opens): the raw pressure counts of those answered, one row each, and
+        the last STATE."""
+        rows, last = [], None
+        for _ in range(n):
+            st = self.request(proto.Disarm, timeout=0.3)
+            if isinstance(st, proto.State):
+                rows.append(st.pressure_counts)
+                last = st
+            time.sleep(0.002)
+        return np.array(rows, float).reshape(len(rows), -1), last
 
     def _read(self, timeout: float) -> bytes:
         port = self.port
@@ -224,11 +244,7 @@ class SerialRig(Rig):
 
     def _handshake(self, link: DeviceLink) -> None:
         cfg = self.config
-        info = None
-        for _ in range(3):  # the first frame after opening a port may meet a half-received frame
-            info = link.request(proto.Hello, proto.PROTOCOL_VERSION, timeout=0.3)
-            if isinstance(info, proto.Info | proto.NackMsg):
-                break
+        info = link.hello()
         if info is None:
             raise RigError(f"no answer to HELLO from {cfg.port} (is the firmware running?)")
         if isinstance(info, proto.NackMsg):
@@ -253,35 +269,34 @@ class SerialRig(Rig):
 
     def _measure_tare(self, link: DeviceLink) -> None:
         cfg = self.config
-        st = self._expect_state(link.request(proto.Disarm, timeout=0.3), "disarm at open")
+        self._expect_state(link.request(proto.Disarm, timeout=0.3), "disarm at open")
         if cfg.tare_samples == 0:
             return
-        counts = []
-        for _ in range(cfg.tare_samples):
-            st = link.request(proto.Disarm, timeout=0.3)
-            if isinstance(st, proto.State):
-                counts.append(st.pressure_counts)
-            time.sleep(0.002)
+        counts, st = link.read_counts(cfg.tare_samples)
         if len(counts) < cfg.tare_samples // 2 + 1:
             raise RigError(f"tare: only {len(counts)} of {cfg.tare_samples} readings answered")
-        mean = np.mean(np.array(counts, float), axis=0)
+        mean = counts.mean(axis=0)
         for ch in range(self.nch):
             off_bar = (mean[ch] - cfg.counts_offset[ch]) / cfg.counts_per_bar[ch]
             if abs(off_bar) > cfg.tare_tolerance_bar:
                 raise RigError(f"tare: chamber {ch + 1} reads {off_bar:+.3f} bar gauge with the valves closed "
                                f"(tolerance {cfg.tare_tolerance_bar:g}; vent it or check the sensor)")
             self.tare[ch] = float(mean[ch])
+        assert st is not None
         self._take_state(st)
 
     def _do_arm(self) -> None:
+        self._arm_device()
+        self.soft_trip = None
+        self.lost_in_row = 0
+        self._first_command = True
+
+    def _arm_device(self) -> None:
         assert self.link is not None
         st = self._expect_state(self.link.request(proto.Arm, timeout=0.3), "arm")
         if not st.armed:
             raise RigError(f"arm: the device stayed disarmed (flags {proto.describe_flags(st.flags)})")
-        self.soft_trip = None
-        self.lost_in_row = 0
         self._armed_at = self._last_answer = time.monotonic()
-        self._first_command = True
 
     def _do_disarm(self) -> None:
         if self.link is None:
@@ -315,8 +330,8 @@ class SerialRig(Rig):
         s = self.tracker.newest()
         now = time.monotonic()
         if s is None or now - s.t > self.config.tracker_timeout_s or self.tracker.failed:
-            raise RigError(f"tracker: no frame for {self.config.tracker_timeout_s:g} s"
-                           f" ({None if s is None else round(now - s.t, 3)}, failed={self.tracker.failed})")
+            why = "its process failed" if self.tracker.failed else f"no frame for {self.config.tracker_timeout_s:g} s"
+            raise RigError(f"tracker: {why}")
         self.pose.update(s)
         y = np.zeros(L.NY)
         y[L.Y_T] = now - self._t0
@@ -347,8 +362,7 @@ class SerialRig(Rig):
             # trip during the run ends it)
             self._first_command = False
             if self.info is not None and time.monotonic() - self._armed_at > 0.5e-3 * self.info.watchdog_ms:
-                self._do_arm()
-                self._first_command = False
+                self._arm_device()
         msg = self.link.request(proto.Command, self._cmd, timeout=self._timeout)
         now = time.monotonic()
         if msg is None:

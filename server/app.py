@@ -36,13 +36,13 @@ from .sessions import (
     DISTURBANCES,
     LOOPS,
     MAX_RATE,
-    RIG_PRESET,
     RIGS,
     Session,
     SessionManager,
     build_params,
     build_spec,
     fits_float,
+    rig_defaults,
 )
 from .store import RUN_STATUSES, Store, float_list, jsonsafe
 from .sweeps_api import sweeps_router
@@ -241,7 +241,7 @@ def run_check(body: CheckIn) -> dict[str, Any]:
 
     if body.rig not in RIGS:
         raise FieldError(("body", "rig"), f"unknown rig {body.rig!r} (known: {', '.join(RIGS)})")
-    preset = body.preset if body.preset is not None else RIG_PRESET.get(body.rig, RIG_PRESET["sim"])()
+    preset = body.preset if body.preset is not None else rig_defaults(body.rig)[1]
     params = build_params(preset, body.params, body.disturbances)
     for name, v in body.gains.items():
         fits_float(("body", "gains", name), v)

@@ -15,6 +15,7 @@ rate unless the request gives one, and only in real time.
 from __future__ import annotations
 
 import atexit
+import functools
 import logging
 import os
 import select
@@ -33,7 +34,7 @@ from hardware.serialrig import SerialRig
 from softpneu.equilibrium import equilibrium
 
 from .errors import FieldError
-from .sessions import PROCESS_RIGS, RIG_PREPARE, RIG_PRESET, RIG_RATE, RIGS, SessionSpec
+from .sessions import PROCESS_RIGS, RIG_DEFAULTS, RIG_PREPARE, RIGS, SessionSpec, child_env
 
 __all__ = ["CONFIG_ENV", "EmulatorProcess", "emulators", "serial_config"]
 
@@ -49,17 +50,28 @@ EMULATOR_WATCHDOG_MS = 250
 
 
 def serial_config() -> RigConfig:
+    """The serial rig's configuration (read again only when the file changes)."""
     path = os.environ.get(CONFIG_ENV)
     if not path:
         raise FieldError(("body", "rig"), "no rig configuration: start the server with --rig-config FILE "
                                           f"(or set {CONFIG_ENV})")
+    try:
+        mtime = os.stat(path).st_mtime_ns
+    except OSError:
+        mtime = None  # the loader says why it cannot read it
+    return _load(path, mtime)
+
+
+@functools.lru_cache(maxsize=8)
+def _load(path: str, mtime_ns: int | None) -> RigConfig:
     try:
         return load_config(path)
     except RigConfigError as exc:
         raise FieldError(("body", "rig"), f"rig configuration {path}: {exc.field}: {exc.message}") from None
 
 
-def _check_request(cfg: RigConfig, req: dict[str, Any]) -> dict[str, Any]:
+def _check_request(cfg: RigConfig, req: dict[str, Any]) -> None:
+    """Refuse (FieldError) a request the rig cannot serve safely."""
     if not req["realtime"]:
         raise FieldError(("body", "realtime"), "a hardware rig runs in real time only")
     if req["rate"] > cfg.max_rate:
@@ -73,11 +85,12 @@ def _check_request(cfg: RigConfig, req: dict[str, Any]) -> dict[str, Any]:
     if peq > cfg.soft_limit:
         raise FieldError(("body", "setpoint", "theta"), f"the equilibrium needs {peq:.2f} bar, above the rig's "
                                                         f"soft pressure limit {cfg.soft_limit:g} bar")
-    return dict(config=asdict(cfg))
 
 
 def _prepare_serial(req: dict[str, Any]) -> dict[str, Any]:
-    return _check_request(serial_config(), req)
+    cfg = serial_config()
+    _check_request(cfg, req)
+    return dict(config=asdict(cfg))
 
 
 def _make_serial(spec: SessionSpec) -> SerialRig:
@@ -116,9 +129,7 @@ class EmulatorProcess:
                *self.extra]
         if self.spatial:
             cmd.append("--spatial")
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, bufsize=0,
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=child_env(), bufsize=0,
                                      preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout
         assert self.proc.stdout is not None
@@ -185,17 +196,15 @@ EMULATOR_CONFIG = replace(RigConfig(), tracker="stream", tracker_address="tcp://
 
 
 def _prepare_emulator(req: dict[str, Any]) -> dict[str, Any]:
-    _check_request(EMULATOR_CONFIG, req)
+    _check_request(EMULATOR_CONFIG, req)  # before an emulator is started for it
     emu = emulators.get(req["plant"] == "spatial")
-    return _check_request(replace(EMULATOR_CONFIG, port=emu.device, tracker_address=emu.tracker), req)
+    return dict(config=asdict(replace(EMULATOR_CONFIG, port=emu.device, tracker_address=emu.tracker)))
 
 
 RIGS["serial"] = _make_serial
 RIGS["emulator"] = _make_serial
 RIG_PREPARE["serial"] = _prepare_serial
 RIG_PREPARE["emulator"] = _prepare_emulator
-RIG_RATE["serial"] = lambda: serial_config().rate
-RIG_RATE["emulator"] = lambda: EMULATOR_CONFIG.rate
-RIG_PRESET["serial"] = lambda: serial_config().preset
-RIG_PRESET["emulator"] = lambda: EMULATOR_CONFIG.preset
+RIG_DEFAULTS["serial"] = lambda: (serial_config().rate, serial_config().preset)
+RIG_DEFAULTS["emulator"] = lambda: (EMULATOR_CONFIG.rate, EMULATOR_CONFIG.preset)
 PROCESS_RIGS.update(("serial", "emulator"))

@@ -69,7 +69,7 @@ from softpneu.simulate import BASE_CHANNELS, SimulationError, prepare
 from .errors import Conflict, FieldError
 from .store import Store, jsonsafe, now_iso
 
-__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "RIG_PREPARE", "RIG_RATE", "RIG_PRESET",
+__all__ = ["SessionSpec", "Session", "SessionManager", "build_spec", "RIGS", "RIG_PREPARE", "RIG_DEFAULTS",
            "PROCESS_RIGS", "DISTURBANCES", "LOOPS",
            "MAX_TICKS", "MAX_RATE", "drive"]
 
@@ -94,10 +94,22 @@ RIGS: dict[str, Callable[[SessionSpec], Rig]] = {"sim": _make_sim_rig}
 #: Per rig kind, run in the server when a session is requested: validates the request against the rig
 #: (FieldError), prepares it (starts the emulator) and returns the rig options stored in the spec.
 RIG_PREPARE: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {}
-#: Default control rate (Hz) per rig kind; a request without ``rate`` takes it.
-RIG_RATE: dict[str, Callable[[], float]] = {"sim": lambda: 1000.0}
-#: Default parameter preset per rig kind (a real rig's configuration names its own).
-RIG_PRESET: dict[str, Callable[[], str]] = {"sim": lambda: "paper-sim"}
+#: Default ``(control rate Hz, parameter preset)`` per rig kind; a request without ``rate`` or
+#: ``preset`` takes the rig's (a real rig's configuration names its own).
+RIG_DEFAULTS: dict[str, Callable[[], tuple[float, str]]] = {"sim": lambda: (1000.0, "paper-sim")}
+
+
+def rig_defaults(rig: str) -> tuple[float, str]:
+    return RIG_DEFAULTS.get(rig, RIG_DEFAULTS["sim"])()
+
+
+#: The checkout (or install) root that holds softpneu/, hardware/ and server/.
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a child Python process of the server: :data:`ROOT` first on its path."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])))
 #: Rig kinds whose real-time loop always runs in its own process (hardware: a stalled server thread
 #: must never stall the valves' commands).
 PROCESS_RIGS: set[str] = set()
@@ -191,10 +203,10 @@ def build_spec(*, rig: str = "sim", plant: str = "planar", controller: str = "id
     """Validate a session request. Every problem raises :class:`FieldError` with its location."""
     if rig not in RIGS:
         raise FieldError(("body", "rig"), f"unknown rig {rig!r} (known: {', '.join(RIGS)})")
-    if rate is None:
-        rate = RIG_RATE.get(rig, RIG_RATE["sim"])()
-    if preset is None:
-        preset = RIG_PRESET.get(rig, RIG_PRESET["sim"])()
+    if rate is None or preset is None:
+        default_rate, default_preset = rig_defaults(rig)
+        rate = default_rate if rate is None else rate
+        preset = default_preset if preset is None else preset
     par = build_params(preset, params, disturbances)
     for name, v in (gains or {}).items():
         fits_float(("body", "gains", name), v)
@@ -637,8 +649,7 @@ class Session:
         end: dict[str, Any] | None = None
         try:
             warm_up(self.spec)  # compiles (and caches) the kernels here if needed: the process then loads them
-            root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-            env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+            env = child_env()
             code = f"from server.sessions import _loop_process_entry as e; e({self._data_w}, {self._cmd_r})"
             factory = RIGS[self.spec.rig]
             settings = pickle.dumps((self.spec, getattr(factory, "__module__", None), self.rt_priority))

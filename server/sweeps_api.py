@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from softpneu.design import DesignError, design_from_spec
 
 from .errors import Conflict, FieldError, NotFound
+from .sessions import ROOT, child_env
 from .store import jsonsafe
 
 __all__ = ["sweeps_router", "SweepIn", "IdentifyIn", "SweepProcesses", "MAX_API_SIM_SECONDS"]
@@ -135,10 +136,7 @@ class SweepProcesses:
                 cmd += ["--chunk", str(chunk)]
             if retry_failed:
                 cmd.append("--retry-failed")
-            root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-            env = dict(os.environ)
-            env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-            self.procs[sid] = subprocess.Popen(cmd, env=env, cwd=root, stdin=subprocess.DEVNULL,
+            self.procs[sid] = subprocess.Popen(cmd, env=child_env(), cwd=ROOT, stdin=subprocess.DEVNULL,
                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                                preexec_fn=lambda: os.nice(SWEEP_NICE))  # noqa: PLW1509
 
