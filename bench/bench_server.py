@@ -17,7 +17,7 @@ send (at most one control period old: the stream sends the newest sample), the e
 socket and the client's event loop. The clients run in this process, the server in its own
 (both on the same machine; on 2 cores they compete for the CPU).
 
-The machine's own floor, measured in the same run: the same loop (``server.sessions.drive`` on
+The machine's own floor, measured in the same run: the same loop (``server.loop.drive`` on
 the simulated rig, same law) in a bare process with no server, at normal and at real-time
 priority. On a virtual machine shared with other work, stalls of a millisecond or more happen
 to any process; the floor shows how many of the missed ticks the server is not responsible for.
@@ -174,30 +174,40 @@ def seed_runs(srv: ServerProcess, n: int, duration: float) -> list[int]:
 
 
 FLOOR_CODE = """
-import gc, json, select, sys, time
+import gc, json, select, sys
+from dataclasses import replace
 import numpy as np
-from server.sessions import RIGS, LoopCounters, build_spec, drive, open_loop, set_fifo
+from server.config import ServerConfig
+from server.documents import Rows
+from server.loop import TickBody, drive, set_fifo
+from server.rigs import SIM, default_rig_kinds
+from server.spec import build_spec
 duration, prio = float(sys.argv[1]), int(sys.argv[2])
-spec = build_spec(controller="idapbc", setpoint={"theta": 0.5}, duration=duration, rate=1000.0, realtime=True)
-rig, loop = open_loop(spec, RIGS["sim"])
+spec = build_spec(dict(controller="idapbc", setpoint={"theta": 0.5}, duration=duration, rate=1000.0, realtime=True),
+                  default_rig_kinds(ServerConfig()))
+spec.kind = replace(SIM, virtual_time=False)  # the wall clock of a hardware rig: the machine's own floor
+rig = spec.kind.make(spec)
+rig.open()
+rig.arm()
+body = TickBody(spec, rig)
 gc.collect()
 gc.freeze()
 sched = set_fifo(prio) if prio else "normal"
 late = []
-class IO:
-    def started(self, t0): pass
+class Control:
     def stop_reason(self): return None
     def take_setpoint(self): return None
     def wait(self, timeout):
         select.select([], [], [], timeout)
         return False
-    def sample(self, row, lateness): late.append(lateness)
-    def event(self, t, kind, data): pass
-c = LoopCounters()
-drive(spec, loop, rig, IO(), c)
+def emit(doc):
+    if isinstance(doc, Rows):
+        late.extend(doc.late.tolist())
+c = dict(ticks=0, skipped=0, overruns=0, t=0.0)
+drive(spec, body, Control(), emit, c)
 a = np.array(late) * 1e3
 p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
-print(json.dumps(dict(scheduling=sched, ticks=c.ticks, skipped=c.skipped, overruns=c.overruns,
+print(json.dumps(dict(scheduling=sched, ticks=c["ticks"], skipped=c["skipped"], overruns=c["overruns"],
                       lateness=dict(p50=p50, p99=p99, p999=p999, max=a.max()))))
 """
 

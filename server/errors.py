@@ -1,10 +1,13 @@
-"""Errors the API turns into 4xx answers whose body names the field."""
+"""Errors the API turns into 4xx answers whose body names the field, and the one translation of a
+science-side :class:`~softpneu.errors.InputError` into an API ``loc`` (:func:`field_error`)."""
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["FieldError", "NotFound", "Conflict", "detail"]
+from softpneu.errors import InputError
+
+__all__ = ["FieldError", "NotFound", "Conflict", "detail", "field_error", "input_loc"]
 
 
 def detail(loc: tuple | list, msg: str, kind: str = "value_error") -> dict[str, Any]:
@@ -39,3 +42,34 @@ class Conflict(FieldError):
 
     status = 409
     kind = "conflict"
+
+
+#: Where each kind of bad input sits in a request: the error's class name -> the part of the body
+#: that holds its field. A class not listed names a top-level field (``controller``, ``rate``...).
+_GROUPS = {
+    "GainError": "gains",
+    "ParamError": "params",
+    "SetpointError": "setpoint",
+    "SensorError": "sensors",
+}
+
+
+def input_loc(exc: InputError) -> tuple:
+    """The path of a bad input inside a request, without the ``body`` prefix: ``("gains", "kp")``.
+
+    An error that carries its own path (``.loc``, e.g. a plan's or a design's) keeps it.
+    """
+    own = getattr(exc, "loc", None)
+    if own:
+        return tuple(own)
+    for cls in type(exc).__mro__:
+        group = _GROUPS.get(cls.__name__)
+        if group is not None:
+            return (group, exc.field)
+    return (exc.field,)
+
+
+def field_error(exc: InputError, prefix: tuple = ("body",), group: str | None = None) -> FieldError:
+    """The 422 for ``exc``: its ``loc`` is ``prefix`` + where its field sits (``group`` overrides the part)."""
+    loc = (group, exc.field) if group is not None else input_loc(exc)
+    return FieldError((*prefix, *loc), exc.message)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import ipaddress
-import os
+from dataclasses import replace
 
 import uvicorn
 
 from .app import create_app
+from .config import ServerConfig
 
 __all__ = ["serve", "make_server", "is_loopback", "TOKEN_ENV", "InsecureBindError"]
 
@@ -30,29 +31,33 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def _resolve_token(host: str, token: str | None) -> str | None:
-    token = token if token is not None else os.environ.get(TOKEN_ENV)
-    token = token or None
-    if not is_loopback(host) and not token:
+def make_server(host: str = "127.0.0.1", port: int = 8000, db: str = "experiments.db", *,
+                token: str | None = None, log_level: str = "info", config: ServerConfig | None = None,
+                **settings: object) -> uvicorn.Server:
+    """A configured uvicorn server (not started): ``server.run()`` blocks; ``should_exit`` stops it.
+
+    The app's settings are ``config`` if given, else :meth:`ServerConfig.from_env` with ``settings``
+    (``loop=``, ``rig_config=``, ``max_realtime=``...). A non-loopback ``host`` needs a token.
+    """
+    if config is None:
+        config = ServerConfig.from_env(db=db, token=token, host=host, port=port, **settings)
+    else:
+        config = replace(config, host=host, port=port)
+    if not is_loopback(host) and not config.token:
         raise InsecureBindError(f"refusing to listen on {host}: a non-loopback address needs a token "
                                 f"(set {TOKEN_ENV}); use 127.0.0.1 for local use")
-    return token
-
-
-def make_server(host: str = "127.0.0.1", port: int = 8000, db: str = "experiments.db", *,
-                token: str | None = None, log_level: str = "info") -> uvicorn.Server:
-    """A configured uvicorn server (not started): ``server.run()`` blocks; ``should_exit`` stops it."""
-    token = _resolve_token(host, token)
-    app = create_app(db, token=token)
-    config = uvicorn.Config(app, host=host, port=port, ws=WS_IMPL, log_level=log_level, lifespan="on")
-    return uvicorn.Server(config)
+    app = create_app(config)
+    uv = uvicorn.Config(app, host=host, port=port, ws=WS_IMPL, log_level=log_level, lifespan="on")
+    return uvicorn.Server(uv)
 
 
 def serve(host: str = "127.0.0.1", port: int = 8000, db: str = "experiments.db", *, token: str | None = None,
-          log_level: str = "info") -> None:
-    """Serve the API (and, later, the panel) until interrupted.
+          log_level: str = "info", **settings: object) -> None:
+    """Serve the API and the panel until interrupted.
 
     Bound to 127.0.0.1 by default. Any other address needs a token (``token`` or the
     environment variable ``SOFTPNEU_TOKEN``); without one this raises :class:`InsecureBindError`.
     """
-    make_server(host, port, db, token=token, log_level=log_level).run()
+    make_server(host, port, db, token=token, log_level=log_level, **settings).run()
+
+

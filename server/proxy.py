@@ -49,7 +49,7 @@ def mount_viser_proxy(app: FastAPI, view: Callable[[Any], Any], token_ok: Callab
     """
 
     def allowed(conn: Request | WebSocket) -> bool:
-        return token_ok(conn.app.state.token, conn.headers, conn.query_params)
+        return token_ok(conn.app.state.config.token, conn.headers, conn.query_params)
 
     @app.get("/viser", include_in_schema=False)
     def viser_root(request: Request) -> Response:

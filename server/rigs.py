@@ -1,15 +1,18 @@
-"""The hardware rig kinds a session can run on, next to ``sim``.
+"""The rig kinds a session can run on: ``sim``, ``serial`` and ``emulator`` (:func:`default_rig_kinds`).
 
+``sim``
+    The simulated rig (:class:`hardware.simrig.SimRig`), on virtual time.
 ``serial``
     The real rig (:class:`hardware.serialrig.SerialRig`) described by the TOML file the server was
-    started with (``softpneu serve --rig-config FILE``, or ``SOFTPNEU_RIG_CONFIG``).
+    started with (``softpneu serve --rig-config FILE``: :attr:`ServerConfig.rig_config`).
 ``emulator``
     The same serial rig, talking over a real pty to the device emulator (``python -m
     hardware.emulator``), which this server starts in a child process on first use (one per plant
-    kind) and stops when it exits. The whole hardware path runs without hardware.
+    kind, after the session has been admitted) and stops when it exits. The whole hardware path
+    runs without hardware.
 
-Both run their real-time loop in a process of its own (``PROCESS_RIGS``), at the rig's default
-rate unless the request gives one, and only in real time.
+The hardware kinds run their real-time loop in a process of its own, at the rig's default rate
+unless the request gives one, and only in real time.
 """
 
 from __future__ import annotations
@@ -33,28 +36,23 @@ from hardware.rigconfig import load as load_config
 from hardware.serialrig import SerialRig
 from softpneu.equilibrium import equilibrium
 
+from .config import ServerConfig
 from .errors import FieldError
-from .sessions import PROCESS_RIGS, RIG_DEFAULTS, RIG_PREPARE, RIGS, SessionSpec, child_env
+from .loop import make_sim_rig
+from .loopproc import child_env
+from .rigkinds import RigKind, RigKinds
+from .spec import SessionSpec
 
-__all__ = ["CONFIG_ENV", "EmulatorProcess", "emulators", "serial_config"]
+__all__ = ["EmulatorProcess", "emulators", "serial_config", "default_rig_kinds", "SIM"]
 
 log = logging.getLogger("softpneu.rigs")
 
-#: The environment variable that names the serial rig's configuration file.
-CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
-#: The emulator rig's watchdog period. The firmware's is 100 ms; the emulator is a Python process
-#: sharing the machine with the server, and a 100+ ms stall of either on a busy laptop would end the
-#: run. The 100 ms watchdog itself is tested on the emulator (tests/test_serial_rig.py).
-#: ``SOFTPNEU_EMULATOR_WATCHDOG_MS`` sets another (read when an emulator starts).
-EMULATOR_WATCHDOG_MS = 250
 
-
-def serial_config() -> RigConfig:
+def serial_config(path: str | None) -> RigConfig:
     """The serial rig's configuration (read again only when the file changes)."""
-    path = os.environ.get(CONFIG_ENV)
     if not path:
         raise FieldError(("body", "rig"), "no rig configuration: start the server with --rig-config FILE "
-                                          f"(or set {CONFIG_ENV})")
+                                          "(or set SOFTPNEU_RIG_CONFIG)")
     try:
         mtime = os.stat(path).st_mtime_ns
     except OSError:
@@ -70,27 +68,31 @@ def _load(path: str, mtime_ns: int | None) -> RigConfig:
         raise FieldError(("body", "rig"), f"rig configuration {path}: {exc.field}: {exc.message}") from None
 
 
-def _check_request(cfg: RigConfig, req: dict[str, Any]) -> None:
+def _check_request(cfg: RigConfig, spec: SessionSpec) -> None:
     """Refuse (FieldError) a request the rig cannot serve safely."""
-    if not req["realtime"]:
-        raise FieldError(("body", "realtime"), "a hardware rig runs in real time only")
-    if req["rate"] > cfg.max_rate:
-        raise FieldError(("body", "rate"), f"{req['rate']:g} Hz is above the rig's max_rate {cfg.max_rate:g} Hz")
-    need = 2 if req["plant"] == "spatial" else 1
+    if spec.rate > cfg.max_rate:
+        raise FieldError(("body", "rate"), f"{spec.rate:g} Hz is above the rig's max_rate {cfg.max_rate:g} Hz")
+    need = 2 if spec.spatial else 1
     if cfg.channels < need:
-        raise FieldError(("body", "plant"), f"the rig has {cfg.channels} channel(s); {req['plant']} needs {need}")
+        raise FieldError(("body", "plant"), f"the rig has {cfg.channels} channel(s); {spec.plant} needs {need}")
     # a setpoint whose equilibrium needs more than the soft limit would only ever end in a trip
-    spatial = req["plant"] == "spatial"
-    peq = float(np.max(equilibrium(req["params"], spatial, *req["setpoint"]).P))
+    peq = float(np.max(equilibrium(spec.params, spec.spatial, *spec.setpoint).P))
     if peq > cfg.soft_limit:
         raise FieldError(("body", "setpoint", "theta"), f"the equilibrium needs {peq:.2f} bar, above the rig's "
                                                         f"soft pressure limit {cfg.soft_limit:g} bar")
 
 
-def _prepare_serial(req: dict[str, Any]) -> dict[str, Any]:
-    cfg = serial_config()
-    _check_request(cfg, req)
-    return dict(config=asdict(cfg))
+def _serial_defaults(path: str | None) -> tuple[float, str]:
+    cfg = serial_config(path)
+    return cfg.rate, cfg.preset
+
+
+def _check_serial(path: str | None, spec: SessionSpec) -> None:
+    _check_request(serial_config(path), spec)
+
+
+def _prepare_serial(path: str | None, spec: SessionSpec) -> dict[str, Any]:
+    return dict(config=asdict(serial_config(path)))
 
 
 def _make_serial(spec: SessionSpec) -> SerialRig:
@@ -112,8 +114,9 @@ def _die_with_parent() -> None:
 class EmulatorProcess:
     """``python -m hardware.emulator --pty`` in a child process: its device path and tracker address."""
 
-    def __init__(self, spatial: bool, extra: list[str] | None = None) -> None:
+    def __init__(self, spatial: bool, extra: list[str] | None = None, watchdog_ms: int = 250) -> None:
         self.spatial = spatial
+        self.watchdog_ms = int(watchdog_ms)
         self.extra = list(extra or [])
         self.proc: subprocess.Popen | None = None
         self.device = ""
@@ -125,7 +128,7 @@ class EmulatorProcess:
 
     def start(self, timeout: float = 30.0) -> None:
         cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0",
-               "--watchdog-ms", os.environ.get("SOFTPNEU_EMULATOR_WATCHDOG_MS", str(EMULATOR_WATCHDOG_MS)),
+               "--watchdog-ms", str(self.watchdog_ms),
                *self.extra]
         if self.spatial:
             cmd.append("--spatial")
@@ -173,11 +176,13 @@ class _Emulators:
         self._by_kind: dict[bool, EmulatorProcess] = {}
         atexit.register(self.stop_all)
 
-    def get(self, spatial: bool) -> EmulatorProcess:
+    def get(self, spatial: bool, watchdog_ms: int = 250) -> EmulatorProcess:
         with self._lock:
             emu = self._by_kind.get(spatial)
-            if emu is None or not emu.alive:
-                emu = EmulatorProcess(spatial)
+            if emu is None or not emu.alive or emu.watchdog_ms != int(watchdog_ms):
+                if emu is not None:
+                    emu.stop()
+                emu = EmulatorProcess(spatial, watchdog_ms=watchdog_ms)
                 emu.start()
                 self._by_kind[spatial] = emu
             return emu
@@ -195,16 +200,37 @@ emulators = _Emulators()
 EMULATOR_CONFIG = replace(RigConfig(), tracker="stream", tracker_address="tcp://127.0.0.1:1", source="emulator")
 
 
-def _prepare_emulator(req: dict[str, Any]) -> dict[str, Any]:
-    _check_request(EMULATOR_CONFIG, req)  # before an emulator is started for it
-    emu = emulators.get(req["plant"] == "spatial")
+def _emulator_defaults() -> tuple[float, str]:
+    return EMULATOR_CONFIG.rate, EMULATOR_CONFIG.preset
+
+
+def _check_emulator(spec: SessionSpec) -> None:
+    _check_request(EMULATOR_CONFIG, spec)
+
+
+def _prepare_emulator(watchdog_ms: int, spec: SessionSpec) -> dict[str, Any]:
+    emu = emulators.get(spec.spatial, watchdog_ms)
     return dict(config=asdict(replace(EMULATOR_CONFIG, port=emu.device, tracker_address=emu.tracker)))
 
 
-RIGS["serial"] = _make_serial
-RIGS["emulator"] = _make_serial
-RIG_PREPARE["serial"] = _prepare_serial
-RIG_PREPARE["emulator"] = _prepare_emulator
-RIG_DEFAULTS["serial"] = lambda: (serial_config().rate, serial_config().preset)
-RIG_DEFAULTS["emulator"] = lambda: (EMULATOR_CONFIG.rate, EMULATOR_CONFIG.preset)
-PROCESS_RIGS.update(("serial", "emulator"))
+def _sim_defaults() -> tuple[float, str]:
+    return 1000.0, "paper-sim"
+
+
+#: The simulated rig: virtual time, the session's own loop in the server.
+SIM = RigKind("sim", make=make_sim_rig, defaults=_sim_defaults, virtual_time=True,
+              description="the simulated rig (the plant with sensor models), on virtual time")
+
+
+def default_rig_kinds(config: ServerConfig) -> RigKinds:
+    """The rig kinds of a server started with ``config``: sim, serial (its --rig-config) and emulator."""
+    path = os.path.abspath(config.rig_config) if config.rig_config else None
+    return RigKinds([
+        SIM,
+        RigKind("serial", make=_make_serial, defaults=functools.partial(_serial_defaults, path),
+                check=functools.partial(_check_serial, path), prepare=functools.partial(_prepare_serial, path),
+                own_process=True, realtime_only=True, description="the real rig of the --rig-config file"),
+        RigKind("emulator", make=_make_serial, defaults=_emulator_defaults, check=_check_emulator,
+                prepare=functools.partial(_prepare_emulator, config.emulator_watchdog_ms), own_process=True,
+                realtime_only=True, description="the serial rig on the device emulator (no hardware)"),
+    ])

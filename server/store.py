@@ -62,7 +62,7 @@ BASE_SAMPLE_COLUMNS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P
 #: ``runs.status`` values. ``running`` while a session runs; the others are final.
 RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 FINAL_STATUSES = RUN_STATUSES[1:]
-JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info")
+JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info", "timing")
 
 #: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).
 SAMPLE_ROWID_BITS = 32
@@ -81,7 +81,7 @@ RUNS_SCHEMA: dict[str, Any] = {
     "parameters": str, "preset": str, "sensors": str, "rig_info": str, "scenario": str,
     "rate": float, "duration": float, "realtime": int, "status": str, "error": str, "metrics": str,
     "tags": str, "notes": str, "channels": str, "ticks": int, "skipped": int, "overruns": int,
-    "created": str, "started": str, "ended": str,
+    "created": str, "started": str, "ended": str, "timing": str,
 }
 EVENTS_SCHEMA: dict[str, Any] = {"id": int, "run_id": int, "t": float, "kind": str, "data": str, "at": str}
 

@@ -28,13 +28,16 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_server(db_path: str, token: str | None = None) -> Iterator[int]:
+def running_server(db_path: str, token: str | None = None, **settings: object) -> Iterator[int]:
     """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit.
 
     ``token``: the server's API token (default: none, or ``SOFTPNEU_TOKEN`` from the environment).
+    ``settings``: further :class:`server.config.ServerConfig` settings (default: room for 8 real-time
+    sessions at once; the admission cap is tested on its own).
     """
+    settings.setdefault("max_realtime", 8)
     port = free_port()
-    server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning")
+    server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning", **settings)
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()
     deadline = time.monotonic() + 10

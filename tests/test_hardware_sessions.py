@@ -9,12 +9,15 @@ import time
 
 import numpy as np
 import pytest
+from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import free_port, wait_for
 
 from hardware.emulator import Emulator
 from server.app import create_app
-from server.rigs import CONFIG_ENV, emulators
+from server.rigs import emulators
+
+CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
 
 SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 2.2)
 
@@ -42,17 +45,16 @@ def rig(tmp_path_factory):
     emu.tracker_port = emu.start_tracker()
     cfg = tmp_path_factory.mktemp("rig") / "rig.toml"
     write_config(cfg, emu)
-    mp = pytest.MonkeyPatch()
-    mp.setenv(CONFIG_ENV, str(cfg))
-    mp.setenv("SOFTPNEU_EMULATOR_WATCHDOG_MS", "400")  # the server's own emulator, too
     yield emu, cfg
-    mp.undo()
     emu.stop()
 
 
 @pytest.fixture(scope="module")
 def client(rig, tmp_path_factory):
-    app = create_app(str(tmp_path_factory.mktemp("hw") / "experiments.db"))
+    _, cfg = rig
+    # the server's own emulator gets a 400 ms watchdog too
+    app = create_app(app_config(tmp_path_factory.mktemp("hw") / "experiments.db", rig_config=str(cfg),
+                                emulator_watchdog_ms=400))
     with TestClient(app) as c:
         yield c
         c.post("/api/stop")
@@ -163,9 +165,9 @@ def test_requests_a_rig_cannot_serve_are_refused_with_the_field(client):
         assert d["loc"] == loc and msg in d["msg"]
 
 
-def test_without_a_configuration_the_serial_rig_says_how_to_give_one(client, monkeypatch):
-    monkeypatch.delenv(CONFIG_ENV)
-    r = client.post("/api/sessions", json={"rig": "serial", "setpoint": {"theta": SP}})
+def test_without_a_configuration_the_serial_rig_says_how_to_give_one(tmp_path):
+    with TestClient(create_app(app_config(tmp_path / "x.db"))) as c:
+        r = c.post("/api/sessions", json={"rig": "serial", "setpoint": {"theta": SP}})
     assert r.status_code == 422
     assert r.json()["detail"][0]["loc"] == ["body", "rig"] and "--rig-config" in r.json()["detail"][0]["msg"]
 
@@ -180,7 +182,7 @@ def test_the_emulator_rig_runs_the_whole_hardware_path_without_hardware(client):
         assert run["status"] == "completed", run["error"]
         info = client.get(f"/api/runs/{run['id']}").json()["rig_info"]
         assert info["port"].startswith("/dev/pts/") and info["config"] == "emulator"
-        assert emulators.get(False).alive
+        assert emulators.get(False, 400).alive
     finally:
         emulators.stop_all()
 

@@ -8,13 +8,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import app_config
 from fastapi.testclient import TestClient
 
 from hardware.rig import RigError
 from hardware.simrig import SimRig
-from server import sessions as sessions_mod
 from server.app import create_app
 from server.main import InsecureBindError, is_loopback, make_server
+from server.rigkinds import RigKind
+from server.rigs import SIM
 from server.store import jsonsafe
 from softpneu.controllers import Controller
 from softpneu.params import preset
@@ -25,7 +27,7 @@ SP = {"theta": 0.5, "gamma": 0.0}
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    app = create_app(str(tmp_path_factory.mktemp("api") / "experiments.db"))
+    app = create_app(app_config(tmp_path_factory.mktemp("api") / "experiments.db"))
     with TestClient(app) as c:
         yield c
 
@@ -262,8 +264,9 @@ class _FaultyRig(SimRig):
 
 
 def test_faults_end_runs_and_stay_isolated(client, monkeypatch):
-    monkeypatch.setitem(sessions_mod.RIGS, "faulty", lambda spec: _FaultyRig(spec, 300, nan=False))
-    monkeypatch.setitem(sessions_mod.RIGS, "nanrig", lambda spec: _FaultyRig(spec, 200, nan=True))
+    rigs = client.app.state.rigs
+    rigs.register(RigKind("faulty", make=lambda spec: _FaultyRig(spec, 300, nan=False), defaults=SIM.defaults))
+    rigs.register(RigKind("nanrig", make=lambda spec: _FaultyRig(spec, 200, nan=True), defaults=SIM.defaults))
     healthy = client.post("/api/sessions", json={"setpoint": SP, "duration": 30.0, "realtime": True}).json()
     aborted = scripted(client, rig="faulty")
     failed = scripted(client, rig="nanrig")
@@ -311,7 +314,7 @@ def test_live_setpoint_change_validated(client):
 
 
 def test_token_protects_mutating_routes(tmp_path):
-    app = create_app(str(tmp_path / "t.db"), token="s3cret")
+    app = create_app(app_config(tmp_path / "t.db", token="s3cret"))
     with TestClient(app) as c:
         assert c.get("/api/runs").status_code == 200
         r = c.post("/api/sessions", json={"setpoint": SP, "duration": 0.1, "realtime": False, "wait": True})

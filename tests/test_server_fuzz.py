@@ -11,13 +11,14 @@ from pathlib import Path
 
 import pytest
 import schemathesis  # noqa: E402  (a test dependency: pyproject [test])
+from conftest import app_config  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 from server.app import create_app  # noqa: E402
 
 _DIR = Path(tempfile.mkdtemp(prefix="softpneu-fuzz-"))
-app = create_app(str(_DIR / "fuzz.db"))
+app = create_app(app_config(_DIR / "fuzz.db"))
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import time
@@ -9,13 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import wait_for
 
 from hardware.rig import RigError
 from hardware.simrig import SimRig
-from server import sessions as sessions_mod
 from server.app import create_app
+from server.loop import CHUNK_SECONDS
+from server.rigkinds import RigKind
+from server.rigs import SIM
 
 SP = {"theta": 0.5, "gamma": 0.0}
 
@@ -38,7 +42,7 @@ def make_faulty(spec):
     return FaultyRig(spec)
 
 
-sessions_mod.RIGS.setdefault("test-faulty", make_faulty)
+FAULTY = RigKind("test-faulty", make=make_faulty, defaults=SIM.defaults)
 
 
 def alive(pid: int) -> bool:
@@ -51,7 +55,8 @@ def alive(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    app = create_app(str(tmp_path_factory.mktemp("proc") / "experiments.db"), loop="process")
+    app = create_app(app_config(tmp_path_factory.mktemp("proc") / "experiments.db", loop="process"))
+    app.state.rigs.register(FAULTY)
     with TestClient(app) as c:
         yield c
         c.post("/api/stop")
@@ -89,8 +94,10 @@ def test_a_realtime_session_in_its_own_process(client):
     assert '"status":"completed"' in msg["text"].replace(" ", "")
     assert wait_for(lambda: not alive(pid), 5.0)
     snap = client.get(f"/api/sessions/{s['id']}").json()
-    assert snap["status"] == "completed" and snap["ticks"] + snap["skipped"] == 1500
-    assert snap["lateness_ms"]["n"] == snap["ticks"] and snap["setpoint"] == {"theta": 0.3, "gamma": 0.0}
+    # a sim session runs on virtual time: every tick, none skipped, lateness measured once per chunk
+    assert snap["status"] == "completed" and snap["ticks"] == 1500 and snap["skipped"] == 0
+    assert snap["clock"] == "virtual" and snap["lateness_ms"]["n"] == math.ceil(1500 / round(CHUNK_SECONDS * 1000))
+    assert snap["setpoint"] == {"theta": 0.3, "gamma": 0.0}
     run = client.get(f"/api/runs/{s['id']}").json()
     assert run["samples"] == snap["ticks"] and run["metrics"]["theta_iae"] > 0
     assert run["rig_info"]["kind"] == "sim"
@@ -131,11 +138,15 @@ def test_rig_faults_and_unknown_rigs_in_the_process(client, monkeypatch):
     assert snap["error"] == "rig fault: tracker lost"
     run = client.get(f"/api/runs/{s['id']}").json()
     assert run["samples"] == 299 and [e["kind"] for e in run["events"]][-2:] == ["fault", "end"]
-    # a rig registered only at run time in the server (not when its module is imported) is not in a fresh process
-    monkeypatch.setitem(sessions_mod.RIGS, "runtime-only", lambda spec: SimRig(spec.params, spec.spatial))
-    s = start(client, rig="runtime-only", duration=10.0)
-    assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed")
-    assert "not registered in a fresh process" in client.get(f"/api/sessions/{s['id']}").json()["error"]
+    # a rig kind whose functions a fresh process cannot import (a lambda) fails its session with the reason
+    client.app.state.rigs.register(RigKind("runtime-only", make=lambda spec: SimRig(spec.params, spec.spatial),
+                                           defaults=SIM.defaults))
+    try:
+        s = start(client, rig="runtime-only", duration=10.0)
+        assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed")
+        assert "cannot be sent to a loop process" in client.get(f"/api/sessions/{s['id']}").json()["error"]
+    finally:
+        client.app.state.rigs.unregister("runtime-only")
 
 
 def test_a_killed_loop_process_fails_its_session_only(client):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from conftest import app_config
 from fastapi.testclient import TestClient
 
 from server.app import create_app
@@ -16,7 +17,7 @@ GRID = dict(controller=["idapbc", "backstepping"], preset="paper-sim-clipped", p
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    app = create_app(str(tmp_path_factory.mktemp("sweeps") / "experiments.db"))
+    app = create_app(app_config(tmp_path_factory.mktemp("sweeps") / "experiments.db"))
     with TestClient(app) as c:
         yield c
 

@@ -27,9 +27,11 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from softpneu.design import DesignError, design_from_spec
 
-from .errors import Conflict, FieldError, NotFound
-from .sessions import ROOT, child_env
-from .store import jsonsafe
+from ..auth import require_token
+from ..errors import Conflict, FieldError, NotFound
+from ..loopproc import ROOT, child_env
+from ..spec import build_spec
+from ..store import jsonsafe
 
 __all__ = ["sweeps_router", "SweepIn", "IdentifyIn", "SweepProcesses", "MAX_API_SIM_SECONDS"]
 
@@ -46,13 +48,7 @@ RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
 Name = Annotated[str, StringConstraints(max_length=200)]
 
 
-def _auth(request: Request) -> None:
-    from .app import require_token  # the app imports this module
-
-    require_token(request)
-
-
-Auth = [Depends(_auth)]
+Auth = [Depends(require_token)]
 
 
 class SweepIn(BaseModel):
@@ -158,7 +154,7 @@ class SweepProcesses:
 
     def stop_all(self) -> list[int]:
         stopped = [sid for sid in list(self.procs) if self.stop(sid)]
-        from .sweeps import SweepDB
+        from ..sweeps import SweepDB
 
         if stopped and os.path.isfile(self.db_path):
             with SweepDB(self.db_path) as sdb:
@@ -168,7 +164,7 @@ class SweepProcesses:
 
 
 def _sdb(request: Request) -> Any:
-    from .sweeps import SweepDB
+    from ..sweeps import SweepDB
 
     return SweepDB(request.app.state.sweep_db_path)
 
@@ -191,8 +187,8 @@ def sweeps_router(db_path: str) -> APIRouter:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from .presets import load_presets
-        from .sweeps import SweepDB
+        from ..presets import load_presets
+        from ..sweeps import SweepDB
 
         app.state.sweep_db_path = db_path
         app.state.sweep_procs = SweepProcesses(db_path)
@@ -214,7 +210,7 @@ def sweeps_router(db_path: str) -> APIRouter:
 
         Answers 202 with the sweep (``status`` ``pending`` until its process starts; with ``wait``,
         once it has ended). Progress: ``GET /api/sweeps/{id}``."""
-        from .sweeps import SweepDB
+        from ..sweeps import SweepDB
 
         spec = body.spec()
         try:
@@ -294,7 +290,7 @@ def sweeps_router(db_path: str) -> APIRouter:
                 y: Annotated[str, Query(max_length=100)],
                 metric: Annotated[str, Query(max_length=100)] = "theta_vibration") -> Response:
         """Heat map (PNG) of ``metric`` over axes ``x`` and ``y``, one panel per controller."""
-        from .sweep_plots import PlotError, heatmap_png
+        from ..sweep_plots import PlotError, heatmap_png
 
         with _sdb(request) as sdb:
             row = _sweep_or_404(sdb, id)
@@ -310,7 +306,7 @@ def sweeps_router(db_path: str) -> APIRouter:
     def distribution(id: SweepId, request: Request,
                      metric: Annotated[str, Query(max_length=100)] = "theta_settling_time") -> Response:
         """Distribution (PNG: histogram and box plot) of ``metric`` per controller."""
-        from .sweep_plots import PlotError, distribution_png
+        from ..sweep_plots import PlotError, distribution_png
 
         with _sdb(request) as sdb:
             row = _sweep_or_404(sdb, id)
@@ -324,7 +320,7 @@ def sweeps_router(db_path: str) -> APIRouter:
     @router.get("/sweeps/{id}/points/{index}/samples", tags=["sweeps"])
     def point_samples(id: SweepId, index: Annotated[int, Path(ge=0, le=MAX_ID)], request: Request) -> dict[str, Any]:
         """The samples kept for one point (a sweep created with ``samples_every``)."""
-        from .store import float_list
+        from ..store import float_list
 
         with _sdb(request) as sdb:
             _sweep_or_404(sdb, id)
@@ -342,8 +338,8 @@ def sweeps_router(db_path: str) -> APIRouter:
         result as a preset and re-run the closed loop with it (a new run, for ``GET /api/compare``)."""
         from softpneu.identify import IdentifyError
 
-        from .identify_run import identify_stored_run
-        from .presets import BUILTIN_PRESETS, NAME, save_preset
+        from ..identify_run import identify_stored_run
+        from ..presets import BUILTIN_PRESETS, NAME, save_preset
 
         if body.save_preset is not None and (not NAME.match(body.save_preset) or body.save_preset in BUILTIN_PRESETS):
             raise FieldError(("body", "save_preset"), f"must be a new preset name (letters, digits, _ . -; not "
@@ -387,18 +383,16 @@ def _wait(request: Request, sid: int, timeout: float) -> None:
 
 def _resimulate(request: Request, run_id: int, fitted: Any) -> int | None:
     """A scripted session like run ``run_id`` (controller, gains, first setpoint, duration) on ``fitted``."""
-    from .sessions import build_spec
-
     run = request.app.state.store.get_run(run_id)
     if run is None:
         return None
     params = {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in fitted.as_dict().items()}
     sp = run.get("setpoint") or {"theta": 0.5, "gamma": 0.0}
-    spec = build_spec(rig="sim", plant=run["plant"], controller=run["controller"], gains=run.get("gains") or {},
-                      setpoint=sp, duration=float(run.get("duration") or 10.0), rate=float(run.get("rate") or 1000.0),
-                      realtime=False, preset="paper-sim", params=params, scenario=f"identify run {run_id}",
-                      tags=["identified", f"from-run-{run_id}"], notes=f"re-simulated with the parameters fitted to "
-                                                                         f"run {run_id}")
+    spec = build_spec(dict(rig="sim", plant=run["plant"], controller=run["controller"], gains=run.get("gains") or {},
+                           setpoint=sp, duration=float(run.get("duration") or 10.0),
+                           rate=float(run.get("rate") or 1000.0), realtime=False, preset="paper-sim", params=params,
+                           scenario=f"identify run {run_id}", tags=["identified", f"from-run-{run_id}"],
+                           notes=f"re-simulated with the parameters fitted to run {run_id}"), request.app.state.rigs)
     session = request.app.state.sessions.start(spec)
     session.wait()
     return int(session.id)

@@ -1,0 +1,102 @@
+"""Several stored runs on a common time base (``GET /api/compare``, ``softpneu runs compare``)."""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any
+
+import numpy as np
+
+from .errors import FieldError, NotFound
+from .runs import differing, metrics_side_by_side
+from .store import Store, float_list, jsonsafe
+
+__all__ = ["build_comparison", "MAX_COMPARE", "MAX_ID"]
+
+MAX_ID = 2**62
+MAX_COMPARE = 20
+
+
+def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None) -> dict[str, Any]:
+    """Runs on a common time base, metrics side by side and the settings that differ (GET /api/compare).
+
+    Each run's series are read decimated in SQL: every ``floor(dt * rate)``-th sample, phased so
+    that the sample at the run's offset (its setpoint change for ``align=setpoint``) is one of
+    them, then linearly interpolated onto the common base. The answer is JSON-ready (series are
+    lists with ``None`` for NaN) and built without any per-value Python work but the lists.
+    """
+    ids: list[int] = []
+    for part in runs.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if not re.fullmatch(r"[0-9]{1,20}", part) or not 1 <= int(part) <= MAX_ID:
+            raise FieldError(("query", "runs"), f"{part!r} is not a run id")
+        ids.append(int(part))
+    ids = list(dict.fromkeys(ids))
+    if not ids:
+        raise FieldError(("query", "runs"), "give at least one run id")
+    if len(ids) > MAX_COMPARE:
+        raise FieldError(("query", "runs"), f"at most {MAX_COMPARE} runs, got {len(ids)}")
+    recs = []
+    for rid in ids:
+        run = store.get_run(rid)
+        if run is None:
+            raise NotFound(("query", "runs"), f"no run {rid}")
+        recs.append(run)
+    if channels:
+        want = list(dict.fromkeys(c.strip() for c in channels.split(",") if c.strip() and c.strip() != "t"))
+    else:
+        want = ["theta", "theta_ref"]
+        if any(r.get("plant") == "spatial" for r in recs):
+            want += ["gamma", "gamma_ref"]
+    for r in recs:
+        missing = [c for c in want if c not in (r.get("channels") or [])]
+        if missing:
+            raise FieldError(("query", "channels"), f"run {r['id']} has no channel {missing[0]!r}")
+    offsets = []
+    for r in recs:
+        t0 = 0.0
+        if align == "setpoint":
+            evs = [e for e in store.events(r["id"]) if e["kind"] == "setpoint" and e["t"] is not None]
+            if not evs:
+                raise FieldError(("query", "align"), f"run {r['id']} has no setpoint change")
+            t0 = float(evs[0]["t"])
+        offsets.append(t0)
+    rates = [float(r.get("rate") or 1000.0) for r in recs]
+    spans = [max(0.0, float(r.get("duration") or 0.0) - o) for r, o in zip(recs, offsets, strict=True)]
+    span = max(spans) if spans else 0.0
+    step = dt if dt is not None else max(max(1.0 / x for x in rates), span / 2000.0 if span > 0 else 0.01)
+    npts = int(math.floor(span / step + 1e-9)) + 1
+    if npts > 200_000:
+        raise FieldError(("query", "dt"), f"{npts} points on the common base; use a larger dt")
+    tb = np.arange(npts) * step
+    series: dict[str, dict[str, list]] = {}
+    for r, off, rate in zip(recs, offsets, rates, strict=True):
+        every = max(1, int(step * rate + 1e-9))
+        phase = int(round(off * rate)) % every
+        data = store.samples(r["id"], ["t", *want], every, start=phase)
+        s: dict[str, list] = {}
+        t = data[:, 0] - off
+        # outside the run: null; within half a control period of its ends (the rig's clock sums dt, so a
+        # sample's t drifts by ~1e-13 s from k/rate): the end value
+        outside = np.ones(npts, dtype=bool)
+        if t.size:
+            outside = (tb < t[0] - 0.5 / rate) | (tb > t[-1] + 0.5 / rate)
+        for i, c in enumerate(want):
+            y = data[:, i + 1]
+            ok = np.isfinite(y) & np.isfinite(t)
+            vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
+            vals[outside] = np.nan
+            s[c] = float_list(vals)
+        series[str(r["id"])] = s
+    summary = [dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"), gains=r.get("gains"),
+                    setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),
+                    tags=r.get("tags"), rate=r.get("rate"), duration=r.get("duration"),
+                    metrics=r.get("metrics"), t0=o) for r, o in zip(recs, offsets, strict=True)]
+    out = jsonsafe(dict(runs=summary, align=align, dt=step, channels=want, metrics=metrics_side_by_side(recs),
+                        differ=differing(recs)))
+    out["t"] = float_list(tb)
+    out["series"] = series
+    return out

@@ -1,0 +1,92 @@
+"""The server's settings, in one object given to :func:`server.app.create_app`."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+__all__ = ["ServerConfig", "LOOPS"]
+
+
+def _hosts(text: str) -> tuple[str, ...]:
+    return tuple(h.strip() for h in text.split(",") if h.strip())
+
+#: Where a real-time session's loop runs: ``thread`` (the server's process) or ``process`` (its own).
+LOOPS = ("thread", "process")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Everything the app needs to know about how it was started.
+
+    Attributes
+    ----------
+    db : str
+        The run store's SQLite file.
+    token : str | None
+        When set, every mutating request and the live stream must carry it.
+    loop : {"thread", "process"}
+        Where a real-time sim session's loop runs (hardware rigs always use their own process).
+    rt_priority : int | None
+        SCHED_FIFO priority 1..99 for real-time loops (best effort); None: normal.
+    rig_config : str | None
+        The serial rig's TOML file (sessions with ``rig: serial``).
+    max_realtime : int
+        The most real-time sessions running at once (default: the number of cores). Beyond it: 409.
+    host, port : str, int
+        The address the server listens on (the ``Host`` header must name it, ``localhost`` or one of
+        ``allowed_hosts``: DNS rebinding protection).
+    allowed_hosts : tuple of str
+        Further host names the server answers to (e.g. the machine's name on a lab network).
+    emulator_watchdog_ms : int
+        The emulator rig's firmware watchdog (a Python device on a shared machine stalls now and then).
+    """
+
+    db: str = "experiments.db"
+    token: str | None = None
+    loop: str = "thread"
+    rt_priority: int | None = None
+    rig_config: str | None = None
+    max_realtime: int = field(default_factory=lambda: os.cpu_count() or 1)
+    host: str = "127.0.0.1"
+    port: int = 8000
+    allowed_hosts: tuple[str, ...] = ()
+    emulator_watchdog_ms: int = 250
+
+    @classmethod
+    def from_env(cls, **given: object) -> ServerConfig:
+        """The settings from ``given``, then the environment (``SOFTPNEU_<NAME>``, pydantic-settings'
+        way: ``SOFTPNEU_LOOP=process``), then the defaults. A value ``None`` in ``given`` means unset."""
+        values: dict[str, object] = {}
+        for name, kind in _ENV.items():
+            v = given.get(name)
+            if v is None:
+                text = os.environ.get(f"SOFTPNEU_{name.upper()}")
+                if text:
+                    try:
+                        v = kind(text)
+                    except ValueError:
+                        raise ValueError(f"SOFTPNEU_{name.upper()}: not a valid {name}: {text!r}") from None
+            if v is not None:
+                values[name] = v
+        for name, v in given.items():
+            if name not in _ENV and v is not None:
+                values[name] = v
+        if values.get("rt_priority") == 0:
+            values["rt_priority"] = None  # 0: off
+        return cls(**values)  # type: ignore[arg-type]
+
+    def __post_init__(self) -> None:
+        if self.loop not in LOOPS:
+            raise ValueError(f"loop: must be one of {', '.join(LOOPS)}, got {self.loop!r}")
+        if self.rt_priority is not None and not 1 <= int(self.rt_priority) <= 99:
+            raise ValueError(f"rt_priority: must be an integer 1..99, got {self.rt_priority!r}")
+        if int(self.max_realtime) < 1:
+            raise ValueError(f"max_realtime: must be at least 1, got {self.max_realtime!r}")
+        if not 10 <= int(self.emulator_watchdog_ms) <= 10_000:
+            raise ValueError(f"emulator_watchdog_ms: must be 10..10000, got {self.emulator_watchdog_ms!r}")
+
+
+#: Settings the environment may give, with their parser (``SOFTPNEU_LOOP``, ``SOFTPNEU_RT_PRIORITY``...).
+_ENV = {"token": str, "loop": str, "rt_priority": int, "rig_config": str, "max_realtime": int,
+        "allowed_hosts": _hosts, "emulator_watchdog_ms": int}

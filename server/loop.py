@@ -1,0 +1,297 @@
+"""A session's loop: one implementation for the thread and the process, emitting run documents.
+
+:func:`run_session` opens and arms the rig, runs :func:`drive`, disarms and closes it, and emits
+the run's documents (:mod:`server.documents`) to ``emit``: ``Start``, ``Rows``, ``Event``,
+``Stop``. Commands come in through a :class:`Control` (stop, new setpoint).
+
+Pacing is the session's strategy (its :class:`Clock`), not the loop's:
+
+- **Wall clock** (hardware rigs): tick ``k`` starts at the absolute deadline ``t0 + k*dt``. A tick
+  that starts a full period or more late skips the ticks it missed (physical time passed by
+  itself); skipped ticks and overruns are counted and logged as ``overrun`` events, never caught
+  up in a burst.
+- **Virtual time** (the sim rig): no tick is ever skipped. In real time the loop runs chunks of
+  :data:`CHUNK_SECONDS` of simulated time, each when the wall clock reaches its start, so a live
+  sim run stores exactly what ``softpneu simulate`` computes whatever the load; its lateness
+  behind the wall clock is still measured (per chunk) and reported. Scripted runs
+  (``realtime: false``) run chunks of :data:`FAST_CHUNK_SECONDS` as fast as the CPU allows.
+  A setpoint change or a stop takes effect at the next chunk boundary.
+
+The sim rig with ideal sensors runs the compiled loop itself (:class:`StepperBody`, the
+simulator's kernel); every other rig runs :class:`softpneu.simulate.ClosedLoop` one tick at a
+time on the rig (:class:`TickBody`).
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from hardware.rig import Rig, RigError
+from hardware.simrig import SimRig
+from softpneu.controllers import Controller
+from softpneu.simulate import ClosedLoop
+
+from .documents import Document, Event, Rows, Start, Stop
+from .spec import SessionSpec
+from .store import jsonsafe
+
+__all__ = ["Control", "run_session", "drive", "make_sim_rig", "set_fifo", "CHUNK_SECONDS", "FAST_CHUNK_SECONDS"]
+
+log = logging.getLogger("softpneu.loop")
+
+#: Simulated seconds per chunk of a real-time virtual-time session (a setpoint change or a stop
+#: takes effect at most this much later).
+CHUNK_SECONDS = 0.005
+#: Simulated seconds per chunk of a scripted (not real-time) virtual-time session.
+FAST_CHUNK_SECONDS = 0.5
+
+
+class Control(Protocol):
+    """The loop's commands: what the session (or, in a loop process, its pipe) asks of it."""
+
+    def stop_reason(self) -> str | None: ...
+
+    def take_setpoint(self) -> tuple[float, float] | None: ...
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep up to ``timeout`` s; True when woken early by a command."""
+        ...
+
+
+def make_sim_rig(spec: SessionSpec) -> Rig:
+    """The simulated rig of a session (``rig: sim``): the plant with the spec's sensor models."""
+    return SimRig(spec.params, spec.spatial, spec.sensors)
+
+
+# -- the loop's bodies: what one chunk of ticks is ----------------------------------------------------
+class TickBody:
+    """``ClosedLoop`` on a rig, one tick at a time (any rig)."""
+
+    def __init__(self, spec: SessionSpec, rig: Rig) -> None:
+        self.rig = rig
+        self.loop = ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial), spec.setpoint, spec.rate)
+        self.ncol = len(spec.channels)
+
+    def set_setpoint(self, sp: tuple[float, float]) -> None:
+        self.loop.setpoint[:] = sp
+
+    def run(self, n: int) -> np.ndarray:
+        out = np.empty((n, self.ncol))
+        for i in range(n):
+            out[i] = self.loop.tick()
+        return out
+
+    def hold(self, dt: float, n: int) -> None:
+        self.rig.hold(dt, n)
+
+
+def _stepper_class() -> Any:
+    try:
+        from softpneu.simulate import Stepper
+    except ImportError:  # an older core: the tick-by-tick body serves
+        return None
+    return Stepper
+
+
+class StepperBody:
+    """The simulator's own compiled loop, advanced a chunk at a time (the sim rig, ideal sensors)."""
+
+    def __init__(self, spec: SessionSpec, stepper_cls: Any) -> None:
+        self.stepper = stepper_cls(spec.params, spec.controller, spec.setpoint, plant=spec.plant, rate=spec.rate,
+                                   check=False)
+
+    def set_setpoint(self, sp: tuple[float, float]) -> None:
+        self.stepper.setpoint = sp
+
+    def run(self, n: int) -> np.ndarray:
+        return self.stepper.advance(n)
+
+    def hold(self, dt: float, n: int) -> None:  # never called: virtual time skips nothing
+        raise AssertionError("a virtual-time loop never skips ticks")
+
+
+# -- the loop ------------------------------------------------------------------------------------------
+def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Document], None],
+          counters: dict[str, Any]) -> tuple[str, str | None]:
+    """Run the ticks of one session; returns ``(status, error)``: completed, stopped, or failed on a
+    non-finite sample. A rig fault or any other exception propagates. ``counters`` (ticks, skipped,
+    overruns, t) is updated as it goes."""
+    dt = 1.0 / spec.rate
+    nticks = spec.ticks
+    virtual, realtime = spec.virtual_time, spec.realtime
+    chunk = 1
+    if virtual:
+        chunk = max(1, int(round((CHUNK_SECONDS if realtime else FAST_CHUNK_SECONDS) * spec.rate)))
+    last_overrun_log, unlogged_skips = -math.inf, 0
+    status, error = "completed", None
+    k = 0
+    t0 = time.perf_counter()
+    pending_sp_event: tuple[float, float] | None = None
+    while k < nticks:
+        late = math.nan
+        now = 0.0
+        if realtime:
+            deadline = t0 + k * dt
+            now = time.perf_counter()
+            while now < deadline:
+                if control.wait(deadline - now) and control.stop_reason() is not None:
+                    break
+                now = time.perf_counter()
+            late = now - deadline
+        reason = control.stop_reason()
+        if reason is not None:
+            status = "stopped"
+            emit(Event(counters["t"], "stop", dict(reason=reason)))
+            break
+        new_sp = control.take_setpoint()
+        if new_sp is not None:
+            body.set_setpoint(new_sp)
+            pending_sp_event = new_sp
+        if not virtual and late >= dt:  # a stall on the wall clock: skip what it missed, no burst
+            skip = min(int(late // dt), nticks - k)
+            body.hold(dt, skip)
+            k += skip
+            counters["skipped"] += skip
+            counters["overruns"] += 1
+            unlogged_skips += skip
+            if now - last_overrun_log >= 1.0:
+                emit(Event(k * dt, "overrun", dict(skipped=unlogged_skips)))
+                last_overrun_log, unlogged_skips = now, 0
+            if k >= nticks:
+                break
+        n = min(chunk, nticks - k)
+        rows = body.run(n)
+        bad = ~np.isfinite(rows).all(axis=1)
+        if bad.any():
+            rows = rows[: int(np.argmax(bad)) + 1]
+        lates = np.full(rows.shape[0], np.nan)
+        if rows.shape[0]:
+            lates[0] = late
+        k += rows.shape[0]
+        counters["ticks"] += rows.shape[0]
+        if rows.shape[0]:
+            counters["t"] = float(rows[-1, 0])
+        emit(Rows(rows, lates))
+        if pending_sp_event is not None and rows.shape[0]:  # at the time of the first sample that has it
+            emit(Event(float(rows[0, 0]), "setpoint", dict(theta=pending_sp_event[0], gamma=pending_sp_event[1])))
+            pending_sp_event = None
+        if bad.any():
+            status = "failed"
+            error = f"non-finite measurement or command at t = {counters['t']:.6g} s"
+            emit(Event(counters["t"], "fault", dict(message=error)))
+            break
+    if unlogged_skips:
+        emit(Event(counters["t"], "overrun", dict(skipped=unlogged_skips)))
+    return status, error
+
+
+def set_fifo(priority: int | None) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread (None: back to normal); best effort.
+
+    Returns what the thread runs with: ``fifo:N``, ``normal`` or ``normal (SCHED_FIFO refused: ...)``.
+    """
+    try:
+        if priority is None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            return "normal"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return f"fifo:{int(priority)}"
+    except (AttributeError, OSError, ValueError) as exc:
+        if priority is None:
+            return "normal"
+        log.warning("no real-time priority (%s); running at normal priority", exc)
+        return f"normal (SCHED_FIFO refused: {exc})"
+
+
+def _warm_up(spec: SessionSpec) -> None:
+    """Two ticks of the same law on a scratch plant, so that the compiled kernels are loaded before
+    the clock starts (the first call of a numba kernel loads it from its cache: a late first tick)."""
+    from softpneu.plant import Plant
+
+    plant = Plant(spec.params, spec.spatial)
+    loop = ClosedLoop(Controller(spec.controller.name, spec.plant, spec.controller.gains), plant, plant.par,
+                      spec.setpoint, spec.rate)
+    loop.tick()
+    loop.tick()
+
+
+def _rig_report(rig: Rig | None) -> dict[str, Any] | None:
+    """A real rig's description at the end of its run (link counters, round trips, flags); None for a
+    simulated one (nothing happened on a line)."""
+    if rig is None:
+        return None
+    try:
+        info = rig.describe()
+    except Exception:  # noqa: BLE001 - a report must never fail the end of a run
+        return None
+    return None if info.get("virtual_time", False) else jsonsafe(info)
+
+
+def _close(rig: Rig | None, status: str, error: str | None) -> tuple[str, str | None]:
+    """Disarm and close; a rig that fails to do so turns a clean end into ``aborted``."""
+    if rig is not None:
+        for step in (rig.disarm, rig.close):
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("%s failed: %s", step.__name__, exc)
+                if status in ("completed", "stopped"):
+                    status, error = "aborted", f"rig fault on {step.__name__}: {exc}"
+    return status, error
+
+
+def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], None],
+                rt_priority: int | None = None, own_process: bool = False) -> None:
+    """The whole life of a session's loop: rig up, ``Start``, the ticks, rig down, ``Stop``.
+
+    Never raises: every error ends the run (``aborted`` for a rig fault, ``failed`` otherwise) with
+    a ``fault`` event and the ``Stop`` document.
+    """
+    counters: dict[str, Any] = dict(ticks=0, skipped=0, overruns=0, t=0.0)
+    status, error, rig = "failed", None, None
+    scheduling = "normal"
+    try:
+        _warm_up(spec)
+        stepper = _stepper_class() if spec.virtual_time and spec.sensors.ideal and spec.rig == "sim" else None
+        if stepper is not None:
+            body: Any = StepperBody(spec, stepper)
+            rig_info: dict[str, Any] = dict(kind="sim", plant=spec.plant, actuator=spec.params.actuator,
+                                            integrator="ros2", sensors=spec.sensors.as_dict(), virtual_time=True)
+        else:
+            rig = spec.kind.make(spec)
+            rig.open()
+            rig.arm()
+            body = TickBody(spec, rig)
+            rig_info = rig.describe()
+        if own_process:
+            gc.collect()
+            gc.freeze()  # what is loaded now is never scanned again: no long collection pauses in the loop
+        if spec.realtime and rt_priority:
+            scheduling = set_fifo(rt_priority)
+        emit(Start(time.time(), jsonsafe(rig_info), scheduling))
+        emit(Event(0.0, "start", dict(setpoint=spec.setpoint_dict())))
+        status, error = drive(spec, body, control, emit, counters)
+    except RigError as exc:
+        status, error = "aborted", f"rig fault: {exc}"
+        emit(Event(counters["t"] if counters["ticks"] else None, "fault", dict(message=error)))
+    except Exception as exc:  # noqa: BLE001 - a session's error stays in the session
+        status, error = "failed", f"{type(exc).__name__}: {exc}"
+        log.warning("session loop failed:\n%s", traceback.format_exc())
+        emit(Event(counters["t"] if counters["ticks"] else None, "fault", dict(message=error)))
+    finally:
+        if scheduling.startswith("fifo"):
+            set_fifo(None)
+        info = _rig_report(rig)
+        if info is not None:
+            emit(Event(counters["t"], "rig", info))
+        status, error = _close(rig, status, error)
+        emit(Stop(status, error, counters["ticks"], counters["skipped"], counters["overruns"]))

@@ -1,0 +1,135 @@
+"""Stored runs: list, read, tag and annotate, delete, samples as JSON or CSV, comparison."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+from ..compare import MAX_ID, build_comparison
+from ..errors import Conflict, FieldError, NotFound
+from ..runs import samples_csv
+from ..spec import Tag
+from ..store import RUN_STATUSES, float_list, jsonsafe
+from .deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
+
+__all__ = ["router"]
+
+router = APIRouter(tags=["runs"])
+
+
+class RunPatch(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    tags: list[Tag] | None = Field(None, max_length=50)
+    notes: Annotated[str, StringConstraints(max_length=20_000)] | None = None
+
+
+def _parse_channels(run: dict[str, Any], text: str | None, loc: tuple) -> list[str]:
+    have = list(run.get("channels") or [])
+    if not text:
+        return have
+    want = [c.strip() for c in text.split(",") if c.strip()]
+    for c in want:
+        if c not in have:
+            raise FieldError(loc, f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
+    if "t" not in want:
+        want.insert(0, "t")
+    return list(dict.fromkeys(want))
+
+
+def _parse_time(text: str | None, loc: tuple) -> str | None:
+    if text is None:
+        return None
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError:
+        raise FieldError(loc, f"must be an ISO 8601 date or time, got {text!r}") from None
+    if dt.tzinfo is not None:
+        dt = dt.astimezone(UTC).replace(tzinfo=None)
+    return dt.isoformat(timespec="milliseconds")
+
+
+@router.get("/api/runs")
+def list_runs(
+    store: StoreDep,
+    controller: str | None = None,
+    status: Literal[RUN_STATUSES] | None = None,  # type: ignore[valid-type]
+    tag: str | None = None,
+    plant: str | None = None,
+    since: Annotated[str | None, Query(description="created at or after (ISO 8601, UTC)")] = None,
+    until: Annotated[str | None, Query(description="created before (ISO 8601, UTC)")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
+) -> dict[str, Any]:
+    """Runs, newest first, with filters and pagination."""
+    total, runs = store.list_runs(
+        controller=controller, status=status, tag=tag, plant=plant,
+        since=_parse_time(since, ("query", "since")), until=_parse_time(until, ("query", "until")),
+        limit=limit, offset=offset)
+    return jsonsafe(dict(total=total, limit=limit, offset=offset, runs=runs))
+
+
+@router.get("/api/runs/{id}")
+def get_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, Any]:
+    """One run with its settings, status, metrics, tags, notes and events."""
+    run = run_or_404(store, id)
+    run["events"] = store.events(id)
+    s = sessions.get(id)
+    run["live"] = s is not None and s.active
+    return jsonsafe(run)
+
+
+@router.patch("/api/runs/{id}", dependencies=Auth)
+def patch_run(id: RunId, body: RunPatch, store: StoreDep) -> dict[str, Any]:
+    """Set a run's tags (the whole list) and/or notes."""
+    tags = list(dict.fromkeys(body.tags)) if body.tags is not None else None
+    if not store.set_tags_notes(id, tags=tags, notes=body.notes):
+        raise NotFound(("path", "id"), f"no run {id}")
+    return jsonsafe(run_or_404(store, id))
+
+
+@router.delete("/api/runs/{id}", dependencies=Auth)
+def delete_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, Any]:
+    """Delete a run with its samples and events (not while its session runs)."""
+    s = sessions.get(id)
+    if s is not None and s.active:
+        raise Conflict(("path", "id"), f"run {id} is still running; stop its session first")
+    if not store.delete_run(id):
+        raise NotFound(("path", "id"), f"no run {id}")
+    return dict(deleted=id)
+
+
+@router.get("/api/runs/{id}/samples")
+def run_samples(
+    id: RunId,
+    store: StoreDep,
+    format: Literal["json", "csv"] = "json",
+    channels: Annotated[str | None, Query(description="comma-separated channels; t is always included")] = None,
+    every: Annotated[int, Query(ge=1, le=MAX_ID, description="keep every N-th sample")] = 1,
+) -> Response:
+    """A run's samples as JSON (one array per channel; NaN as null) or CSV (the core's format)."""
+    run = run_or_404(store, id)
+    chans = _parse_channels(run, channels, ("query", "channels"))
+    data = store.samples(id, chans, min(every, 2**32))
+    if format == "csv":
+        return Response(samples_csv(data, chans), media_type="text/csv",
+                        headers={"Content-Disposition": f'attachment; filename="run-{id}.csv"'})
+    return JSONResponse(dict(run=id, channels=chans, every=every, count=int(data.shape[0]),
+                             samples={c: float_list(data[:, i]) for i, c in enumerate(chans)}))
+
+
+@router.get("/api/compare")
+def compare(
+    store: StoreDep,
+    runs: Annotated[str, Query(description="comma-separated run ids, e.g. 1,2,3")],
+    channels: Annotated[str | None, Query(description="default: theta, theta_ref (+ gamma, gamma_ref)")] = None,
+    align: Literal["start", "setpoint"] = "start",
+    dt: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
+                                      description="time step of the common base (s)")] = None,
+) -> dict[str, Any]:
+    """Several runs on a common time base (since start or since the first setpoint change),
+    their metrics side by side and the settings that differ between them."""
+    return JSONResponse(build_comparison(store, runs, channels, align, dt))

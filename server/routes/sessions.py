@@ -1,0 +1,100 @@
+"""Sessions: start one on a rig, read it, change its setpoint, stop it, stop them all."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import anyio
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict
+
+from ..spec import SessionIn, SetpointIn, build_spec
+from ..store import jsonsafe
+from .deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
+
+__all__ = ["router", "run_as_session"]
+
+router = APIRouter(tags=["sessions"])
+
+
+class SessionPatch(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    setpoint: SetpointIn
+
+
+def run_as_session(run: dict[str, Any]) -> dict[str, Any]:
+    """A stored run in the shape of a session snapshot (sessions no longer in memory)."""
+    keys = ("status", "error", "rig", "plant", "controller", "gains", "setpoint", "duration", "rate", "realtime",
+            "ticks", "skipped", "overruns", "channels", "created", "started", "ended", "metrics")
+    out = {k: run.get(k) for k in keys}
+    timing = run.get("timing") or {}
+    out.update(id=run["id"], run_id=run["id"], t=None, latest=None, lateness_ms=timing.get("lateness_ms"))
+    return out
+
+
+@router.post("/api/sessions", status_code=201, dependencies=Auth)
+async def start_session(body: SessionIn, rigs: RigsDep, sessions: SessionsDep) -> dict[str, Any]:
+    """Start a session (a run in the store from its first tick). ``wait``: answer when it has ended."""
+
+    def start() -> dict[str, Any]:
+        session = sessions.start(build_spec(body, rigs))
+        if body.wait:
+            session.wait()
+        return jsonsafe(session.snapshot())
+
+    return await anyio.to_thread.run_sync(start)
+
+
+@router.get("/api/sessions")
+def list_sessions(sessions: SessionsDep, active: bool = False) -> dict[str, Any]:
+    """Sessions of this server process (newest first); ``active=true``: only the running ones."""
+    found = sorted(sessions.list(active_only=active), key=lambda s: -s.id)
+    return jsonsafe(dict(sessions=[s.snapshot() for s in found], max_realtime=sessions.max_realtime))
+
+
+@router.get("/api/sessions/{id}")
+def get_session(id: RunId, sessions: SessionsDep, store: StoreDep) -> dict[str, Any]:
+    """Status of a session; for a run of an earlier server process, its stored status."""
+    s = sessions.get(id)
+    if s is not None:
+        return jsonsafe(s.snapshot())
+    return jsonsafe(run_as_session(run_or_404(store, id)))
+
+
+@router.patch("/api/sessions/{id}", dependencies=Auth)
+def patch_session(id: RunId, body: SessionPatch, sessions: SessionsDep) -> dict[str, Any]:
+    """Change the setpoint of a running session (applied at the next tick, logged as an event)."""
+    s = session_or_404(sessions, id)
+    theta, gamma = s.set_setpoint(body.setpoint.theta, body.setpoint.gamma)
+    snap = s.snapshot()
+    snap["setpoint_pending"] = dict(theta=theta, gamma=gamma)
+    return jsonsafe(snap)
+
+
+@router.post("/api/sessions/{id}/stop", dependencies=Auth)
+def stop_session(id: RunId, sessions: SessionsDep) -> dict[str, Any]:
+    """Stop a session (status ``stopped``); answers once it has ended (or after 5 s; 30 s for one still
+    starting, whose loop process may take that long to come up on a busy machine and then ends at once)."""
+    s = session_or_404(sessions, id)
+    s.stop("stop")
+    _wait_ended(s)
+    return jsonsafe(s.snapshot())
+
+
+def _wait_ended(s: Any) -> None:
+    deadline = time.monotonic() + 30.0
+    while not s.wait(5.0 if s.status != "starting" else 0.5) and s.status == "starting":
+        if time.monotonic() > deadline:
+            return
+
+
+@router.post("/api/stop", dependencies=Auth)
+def stop_all(sessions: SessionsDep) -> dict[str, Any]:
+    """Stop every running session at once (the emergency stop); answers once they have ended."""
+    ids = sessions.stop_all("stop-all")
+    for sid in ids:
+        s = sessions.get(sid)
+        if s is not None:
+            _wait_ended(s)
+    return dict(stopped=ids)
