@@ -2,20 +2,60 @@
 
 from __future__ import annotations
 
+import io
 import math
 import re
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from .errors import FieldError, NotFound
-from .runs import differing, metrics_side_by_side
 from .store import Store, float_list, jsonsafe
 
-__all__ = ["build_comparison", "MAX_COMPARE", "MAX_ID"]
+__all__ = ["build_comparison", "differing", "metrics_side_by_side", "samples_csv", "settings_of", "MAX_COMPARE",
+           "MAX_ID"]
 
 MAX_ID = 2**62
 MAX_COMPARE = 20
+
+
+def settings_of(run: dict[str, Any]) -> dict[str, Any]:
+    """The settings of a run as flat ``name -> value``: ``controller``, ``setpoint.theta``,
+    ``gains.kp``, ``params.D0``, ``sensors.seed``, ..."""
+    flat: dict[str, Any] = {}
+    for k in ("rig", "plant", "controller", "preset", "scenario", "rate", "duration", "realtime"):
+        flat[k] = run.get(k)
+    for k, v in (run.get("setpoint") or {}).items():
+        flat[f"setpoint.{k}"] = v
+    for part in ("gains", "parameters", "sensors"):
+        for k, v in (run.get(part) or {}).items():
+            flat[f"{'params' if part == 'parameters' else part}.{k}"] = v
+    return flat
+
+
+def differing(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The settings whose values are not all equal: ``{"gains.kp": {"<id>": value, ...}}``."""
+    flats = [settings_of(r) for r in runs]
+    keys = list(dict.fromkeys(k for f in flats for k in f))
+    return {k: {str(r["id"]): f.get(k) for r, f in zip(runs, flats, strict=True)} for k in keys
+            if len({repr(jsonsafe(f.get(k))) for f in flats}) > 1}
+
+
+def metrics_side_by_side(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``{"theta_iae": {"<id>": value, ...}, ...}`` over every metric any of the runs has."""
+    names = list(dict.fromkeys(k for r in runs for k in (r.get("metrics") or {})))
+    return {k: {str(r["id"]): (r.get("metrics") or {}).get(k) for r in runs} for k in names}
+
+
+def samples_csv(data: np.ndarray, channels: Sequence[str]) -> str:
+    """A header row of channel names, then one row per sample (``%.9g``, like ``softpneu simulate --out``)."""
+    buf = io.StringIO()
+    buf.write(",".join(channels) + "\n")
+    if data.size:
+        np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    return buf.getvalue()
+
 
 
 def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None) -> dict[str, Any]:

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from server.cli import main
+from cli import main
 from server.presets import stored_presets
 from server.store import Store
 from softpneu.controllers import Controller

@@ -7,9 +7,9 @@ import time
 
 import pytest
 
+from cli import main
 from hardware import protocol as proto
 from hardware.emulator import Emulator
-from server.cli import main
 
 
 @pytest.fixture

@@ -1,7 +1,7 @@
 """``softpneu runs``: list, show, export, compare, delete, tag, note on the store file itself.
 
 Driven through a small argparse parser built from ``add_runs_parser``, handled the way the
-``softpneu`` command line handles it: ``FieldError`` -> one line on stderr, exit code 2.
+``softpneu`` command line handles it: ``CliError`` -> one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from server.errors import FieldError
-from server.runs import add_runs_parser
+from cli.errors import CliError
+from cli.runs import add_runs_parser
 from server.store import Store
 
 CH = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2", "zeta")
@@ -33,7 +33,7 @@ def runs(capsys, *argv: str) -> tuple[int, str, str]:
     args = make_parser().parse_args(list(argv))
     try:
         code = args.func(args)
-    except FieldError as exc:
+    except CliError as exc:
         print(f"softpneu runs {args.runs_command}: error: {exc}", file=sys.stderr)
         code = 2
     out, err = capsys.readouterr()
@@ -231,7 +231,7 @@ def test_beside_a_running_server_store(capsys, db):
 
 
 def test_the_parser_builds_without_the_store_and_knows_its_statuses():
-    import server.runs as runs_mod
+    import cli.runs as runs_mod
     from server.store import RUN_STATUSES
 
     assert runs_mod.RUN_STATUSES == RUN_STATUSES

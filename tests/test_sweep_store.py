@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import server.sweeps as sweeps_mod
-from server.cli import main
+from cli import main
 from server.store import Store
 from server.sweeps import SweepBusy, SweepDB, create_sweep, run_sweep
 

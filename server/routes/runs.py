@@ -9,9 +9,8 @@ from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from ..compare import MAX_ID, build_comparison
+from ..compare import MAX_ID, build_comparison, samples_csv
 from ..errors import Conflict, FieldError, NotFound
-from ..runs import samples_csv
 from ..spec import Tag
 from ..store import RUN_STATUSES, float_list, jsonsafe
 from .deps import Auth, RunId, SessionsDep, StoreDep, run_or_404

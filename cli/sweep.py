@@ -1,6 +1,6 @@
 """``softpneu sweep`` and ``softpneu identify``: the command-line side of sweeps and system identification.
 
-Bad input raises :class:`server.errors.FieldError` whose one-line message starts with the flag
+Bad input raises :class:`cli.errors.CliError` naming the flag
 (``--axis: axes.0.hi: reversed bounds ...``); the command line prints it and exits with 2.
 """
 
@@ -13,7 +13,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from .errors import FieldError
+from server.errors import FieldError
+
+from .errors import CliError
 
 __all__ = ["add_sweep_parser", "add_identify_parser", "parse_axis", "cmd_sweep", "cmd_identify"]
 
@@ -23,8 +25,8 @@ _FLAGS = {"axes": "--axis", "controller": "--controller", "controllers": "--cont
           "uncertainty": "--uncertainty", "metrics": "--metric"}
 
 
-def _bad(flag: str, message: str) -> FieldError:
-    return FieldError((flag,), message)
+def _bad(flag: str, message: str) -> CliError:
+    return CliError(flag, message)
 
 
 def parse_axis(text: str) -> dict[str, Any]:
@@ -97,7 +99,7 @@ def build_spec(args: argparse.Namespace) -> dict[str, Any]:
     return spec
 
 
-def _design_error(exc: Any) -> FieldError:
+def _design_error(exc: Any) -> CliError:
     flag = _FLAGS.get(str(exc.loc[0]), "--axis")
     if exc.loc[:2] == ("setpoint", "gamma"):
         flag = "--setpoint-gamma"
@@ -125,10 +127,9 @@ def _stats(points: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]
 def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from server.presets import load_presets
+    from server.sweeps import SweepBusy, SweepDB, run_sweep
     from softpneu.design import DesignError, design_from_spec
-
-    from .presets import load_presets
-    from .sweeps import SweepBusy, SweepDB, run_sweep
 
     if args.threads is not None and args.threads < 1:
         raise _bad("--threads", f"must be at least 1, got {args.threads}")
@@ -187,7 +188,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     plot_metric = args.plot_metric or _default_metric(row, points)
     written = []
     if args.heatmap or args.distribution:
-        from .sweep_plots import PlotError, distribution_png, heatmap_png
+        from server.sweep_plots import PlotError, distribution_png, heatmap_png
 
         try:
             if args.heatmap:
@@ -201,7 +202,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         except PlotError as exc:
             raise _bad({"x": "--x", "y": "--y", "metric": "--plot-metric"}[exc.field], exc.message) from None
     if args.json:
-        from .store import jsonsafe
+        from server.store import jsonsafe
 
         print(json.dumps(jsonsafe(dict(sweep=row, stats=stats, plots=written)), indent=2))
     else:
@@ -274,10 +275,9 @@ def add_sweep_parser(sub: Any) -> None:
 def cmd_identify(args: argparse.Namespace) -> int:
     import os
 
+    from server.identify_run import identify_stored_run
+    from server.presets import save_preset
     from softpneu.identify import IdentifyError
-
-    from .identify_run import identify_stored_run
-    from .presets import save_preset
 
     if not os.path.isfile(args.db):
         raise _bad("--db", f"no such file: {args.db}")
@@ -304,7 +304,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out = {k: v for k, v in report.items() if k != "params_fitted"}
     out["saved_preset"] = saved
     if args.json:
-        from .store import jsonsafe
+        from server.store import jsonsafe
 
         print(json.dumps(jsonsafe(out), indent=2))
     else:

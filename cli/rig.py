@@ -9,12 +9,12 @@ from hardware.rig import RigError
 from hardware.rigconfig import RigConfigError
 from hardware.rigconfig import load as load_config
 
+from .errors import CliError
+
 __all__ = ["add_rig_parser"]
 
 
 def _config(args: argparse.Namespace):
-    from .cli import CliError
-
     try:
         cfg = load_config(args.config)
     except RigConfigError as exc:

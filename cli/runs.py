@@ -26,7 +26,6 @@ The helpers :func:`settings_of`, :func:`differing`, :func:`metrics_side_by_side`
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import re
@@ -34,14 +33,16 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from .errors import FieldError, NotFound
+from server.compare import differing, metrics_side_by_side, samples_csv
+from server.store import jsonsafe
+
+from .errors import CliError
 
 if TYPE_CHECKING:  # the store (numpy, sqlite-utils) is imported when a command runs, not to build the parser
-    import numpy as np
 
-    from .store import Store
+    from server.store import Store
 
-__all__ = ["add_runs_parser", "settings_of", "differing", "metrics_side_by_side", "samples_csv", "open_store",
+__all__ = ["add_runs_parser", "open_store",
            "cmd_list", "cmd_show", "cmd_export", "cmd_compare", "cmd_delete", "cmd_tag", "cmd_note"]
 
 MAX_TAGS = 50
@@ -50,79 +51,33 @@ TAG_MAX_LEN = 64
 RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 
 
-def jsonsafe(obj: Any) -> Any:
-    from .store import jsonsafe as _jsonsafe
-
-    return _jsonsafe(obj)
-
-
-# -- shared with the REST API ----------------------------------------------------------------------
-def settings_of(run: dict[str, Any]) -> dict[str, Any]:
-    """The settings of a run as flat ``name -> value``: ``controller``, ``setpoint.theta``,
-    ``gains.kp``, ``params.D0``, ``sensors.seed``, ..."""
-    flat: dict[str, Any] = {}
-    for k in ("rig", "plant", "controller", "preset", "scenario", "rate", "duration", "realtime"):
-        flat[k] = run.get(k)
-    for k, v in (run.get("setpoint") or {}).items():
-        flat[f"setpoint.{k}"] = v
-    for part in ("gains", "parameters", "sensors"):
-        for k, v in (run.get(part) or {}).items():
-            flat[f"{'params' if part == 'parameters' else part}.{k}"] = v
-    return flat
-
-
-def differing(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """The settings whose values are not all equal: ``{"gains.kp": {"<id>": value, ...}}``."""
-    flats = [settings_of(r) for r in runs]
-    keys = list(dict.fromkeys(k for f in flats for k in f))
-    return {k: {str(r["id"]): f.get(k) for r, f in zip(runs, flats, strict=True)} for k in keys
-            if len({repr(jsonsafe(f.get(k))) for f in flats}) > 1}
-
-
-def metrics_side_by_side(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """``{"theta_iae": {"<id>": value, ...}, ...}`` over every metric any of the runs has."""
-    names = list(dict.fromkeys(k for r in runs for k in (r.get("metrics") or {})))
-    return {k: {str(r["id"]): (r.get("metrics") or {}).get(k) for r in runs} for k in names}
-
-
-def samples_csv(data: np.ndarray, channels: Sequence[str]) -> str:
-    """A header row of channel names, then one row per sample (``%.9g``, like ``softpneu simulate --out``)."""
-    import numpy as np
-
-    buf = io.StringIO()
-    buf.write(",".join(channels) + "\n")
-    if data.size:
-        np.savetxt(buf, data, delimiter=",", fmt="%.9g")
-    return buf.getvalue()
-
-
 # -- argument checks --------------------------------------------------------------------------------
 def open_store(path: str) -> Store:
-    from .store import Store, StoreError
+    from server.store import Store, StoreError
 
     try:
         return Store.open_direct(path)
     except StoreError as exc:
-        raise FieldError(("--db",), str(exc)) from None
+        raise CliError("--db", str(exc)) from None
 
 
 def _run_id(text: Any, loc: str = "ID") -> int:
     s = str(text).strip()
     if not re.fullmatch(r"[0-9]{1,18}", s) or int(s) < 1:
-        raise FieldError((loc,), f"{text!r} is not a run id (a positive integer)")
+        raise CliError(loc, f"{text!r} is not a run id (a positive integer)")
     return int(s)
 
 
 def _get_run(store: Store, rid: int, loc: str = "ID") -> dict[str, Any]:
     run = store.get_run(rid)
     if run is None:
-        raise NotFound((loc,), f"no run {rid} in {store.path}")
+        raise CliError(loc, f"no run {rid} in {store.path}")
     return run
 
 
 def _positive(value: int | None, flag: str, top: int = 10**12) -> None:
     if value is not None and not 1 <= value <= top:
-        raise FieldError((flag,), f"must be between 1 and {top}, got {value}")
+        raise CliError(flag, f"must be between 1 and {top}, got {value}")
 
 
 def _tags(items: Sequence[str]) -> list[str]:
@@ -130,9 +85,9 @@ def _tags(items: Sequence[str]) -> list[str]:
     for t in items:
         t = t.strip()
         if not t:
-            raise FieldError(("TAG",), "a tag must not be empty")
+            raise CliError("TAG", "a tag must not be empty")
         if len(t) > TAG_MAX_LEN:
-            raise FieldError(("TAG",), f"a tag has at most {TAG_MAX_LEN} characters, got {len(t)}")
+            raise CliError("TAG", f"a tag has at most {TAG_MAX_LEN} characters, got {len(t)}")
         out.append(t)
     return out
 
@@ -171,7 +126,7 @@ def _short(text: str | None, n: int = 40) -> str:
 def cmd_list(args: argparse.Namespace) -> int:
     """Runs, newest first, with filters."""
     if args.status is not None and args.status not in RUN_STATUSES:
-        raise FieldError(("--status",), f"unknown status {args.status!r} (known: {', '.join(RUN_STATUSES)})")
+        raise CliError("--status", f"unknown status {args.status!r} (known: {', '.join(RUN_STATUSES)})")
     _positive(args.limit, "--limit", 100_000)
     store = open_store(args.db)
     total, runs = store.list_runs(controller=args.controller, status=args.status, tag=args.tag, limit=args.limit)
@@ -231,7 +186,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if fmt is None:
         fmt = "json" if args.out and args.out.lower().endswith(".json") else "csv"
     if fmt not in ("csv", "json"):
-        raise FieldError(("--format",), f"must be csv or json, got {fmt!r}")
+        raise CliError("--format", f"must be csv or json, got {fmt!r}")
     _positive(args.every, "--every")
     store = open_store(args.db)
     run = _get_run(store, rid)
@@ -241,11 +196,11 @@ def cmd_export(args: argparse.Namespace) -> int:
         want = [c.strip() for c in args.channels.split(",") if c.strip()]
         for c in want:
             if c not in have:
-                raise FieldError(("--channels",), f"run {rid} has no channel {c!r} (channels: {', '.join(have)})")
+                raise CliError("--channels", f"run {rid} has no channel {c!r} (channels: {', '.join(have)})")
         chans = list(dict.fromkeys(["t", *want]))
     import numpy as np
 
-    from .store import float_list
+    from server.store import float_list
 
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
     if fmt == "csv":
@@ -261,7 +216,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         with open(args.out, "w", newline="") as fh:
             fh.write(text)
     except OSError as exc:
-        raise FieldError(("--out",), f"cannot write {args.out}: {exc.strerror or exc}") from None
+        raise CliError("--out", f"cannot write {args.out}: {exc.strerror or exc}") from None
     sys.stderr.write(f"run {rid}: {data.shape[0]} samples x {len(chans)} channels -> {args.out}\n")
     return 0
 
@@ -270,7 +225,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """Metrics side by side and the settings (gains, parameters, ...) that differ."""
     ids = list(dict.fromkeys(_run_id(x) for x in args.ids))
     if len(ids) < 2:
-        raise FieldError(("ID",), "give at least two different run ids to compare")
+        raise CliError("ID", "give at least two different run ids to compare")
     store = open_store(args.db)
     runs = [_get_run(store, rid) for rid in ids]
     metrics, differ = metrics_side_by_side(runs), differing(runs)
@@ -297,7 +252,7 @@ def cmd_delete(args: argparse.Namespace) -> int:
     store = open_store(args.db)
     run = _get_run(store, rid)
     if run.get("status") == "running" and not args.force:
-        raise FieldError(("ID",), f"run {rid} is running (a server may be writing it); stop its session first, "
+        raise CliError("ID", f"run {rid} is running (a server may be writing it); stop its session first, "
                                   "or --force")
     store.delete_run(rid)
     sys.stdout.write(f"deleted run {rid} ({run.get('samples')} samples)\n")
@@ -313,7 +268,7 @@ def cmd_tag(args: argparse.Namespace) -> int:
     have = list(run.get("tags") or [])
     new = [t for t in have if t not in tags] if args.remove else list(dict.fromkeys(have + tags))
     if len(new) > MAX_TAGS:
-        raise FieldError(("TAG",), f"a run has at most {MAX_TAGS} tags, this would make {len(new)}")
+        raise CliError("TAG", f"a run has at most {MAX_TAGS} tags, this would make {len(new)}")
     store.set_tags_notes(rid, tags=new)
     sys.stdout.write(f"run {rid}: tags {', '.join(new) or '(none)'}\n")
     return 0
@@ -328,7 +283,7 @@ def cmd_note(args: argparse.Namespace) -> int:
     if args.append and run.get("notes"):
         text = run["notes"].rstrip("\n") + "\n" + text
     if len(text) > 20_000:
-        raise FieldError(("TEXT",), f"notes have at most 20000 characters, got {len(text)}")
+        raise CliError("TEXT", f"notes have at most 20000 characters, got {len(text)}")
     store.set_tags_notes(rid, notes=text)
     sys.stdout.write(f"run {rid}: notes set ({len(text)} characters)\n")
     return 0

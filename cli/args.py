@@ -1,0 +1,91 @@
+"""Arguments shared by the commands: NAME=VALUE pairs, gains, the model, the controller, the setpoint."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from .errors import CliError
+
+__all__ = ["pairs", "gains", "finite", "params_from", "controller_from", "json_default", "clean", "add_common"]
+
+
+def pairs(flag: str, items: Sequence[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise CliError(flag, f"expected NAME=VALUE, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def gains(flag: str, items: Sequence[str] | None) -> dict[str, float]:
+    out = {}
+    for name, value in pairs(flag, items).items():
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise CliError(flag, f"{name}={value}: not a number") from None
+    return out
+
+
+def finite(flag: str, v: float | None, positive: bool = False) -> None:
+    if v is None:
+        return
+    if not math.isfinite(v):
+        raise CliError(flag, f"must be finite, got {v}")
+    if positive and v <= 0:
+        raise CliError(flag, f"must be positive, got {v:g}")
+
+
+def params_from(args: argparse.Namespace) -> Any:
+    from softpneu.params import ParamError, preset
+
+    try:
+        p = preset(args.preset)
+    except ParamError as e:
+        raise CliError("--preset", e.message) from None
+    try:
+        p = p.with_overrides(pairs("--set", args.set))
+    except ParamError as e:
+        raise CliError("--set", str(e)) from None
+    if getattr(args, "tip_force", None) is not None:
+        finite("--tip-force", args.tip_force)
+        p = p.replace(f0=args.tip_force)
+    return p
+
+
+def controller_from(args: argparse.Namespace) -> Any:
+    from softpneu.controllers import Controller, ControllerError, GainError
+
+    values = gains("--gain", args.gain)
+    try:
+        return Controller(args.controller, args.plant, values)
+    except ControllerError as e:
+        raise CliError("--plant" if e.field == "plant" else "--controller", str(e)) from None
+    except GainError as e:
+        raise CliError("--gain", str(e)) from None
+
+
+def json_default(o: Any) -> Any:
+    if isinstance(o, float) and not math.isfinite(o):
+        return str(o)
+    raise TypeError(type(o))
+
+
+def clean(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v)) for k, v in d.items()}
+
+
+def add_common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> None:
+    p.add_argument("--plant", choices=("planar", "spatial"), default="planar")
+    p.add_argument("--controller", required=True,
+                   help="idapbc (16)/(63), backstepping (40), pid (44), smc (Fig. 5), regulator (Fig. 9)")
+    p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="a gain (repeatable)")
+    p.add_argument("--preset", default="paper-sim", help="parameter preset (paper-sim, paper-sim-clipped, prototype)")
+    p.add_argument("--set", action="append", metavar="PARAM=VALUE", help="a model parameter override (repeatable)")
+    p.add_argument("--setpoint", type=float, default=setpoint_default, metavar="THETA", help="theta* (rad)")
+    p.add_argument("--setpoint-gamma", type=float, default=0.0, metavar="GAMMA", help="gamma* (rad, spatial)")
