@@ -27,11 +27,12 @@ from numba import njit, prange
 
 from . import _layout as L
 from .controllers import Controller
-from .controllers._dispatch import ctrl_init, ctrl_step
+from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .params import Params
-from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes, substeps_for
-from .simulate import _NB, _NCOL, BASE_CHANNELS, EXTRA_CHANNELS, SimResult, SimulationError, _record, prepare
+from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
+from .simulate import _NB, _NCOL, BASE_CHANNELS, EXTRA_CHANNELS, SimResult, SimulationError, prepare
+from .tick import run_chunk
 
 __all__ = ["BatchResult", "simulate_batch", "parallel_backend"]
 
@@ -42,15 +43,13 @@ _OK, _NONFINITE = 0, 1
 
 
 @njit(cache=True)
-def _run_one(r, X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
-    """Run ``r`` of the batch: the tick of ``run_loop``, recording every ``dec``-th sample."""
+def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+    """Run ``r`` of the batch: :func:`~softpneu.tick.run_chunk` over all ticks, every ``dec``-th recorded."""
     par = PAR[r]
-    g = G[r]
     nx = NX[r]
     x = np.empty(nx)
     for i in range(nx):
         x[i] = X[r, i]
-    nsub = NSUB[r]
     y = np.empty(L.NY)
     u = np.zeros(2)
     uin = np.zeros(2)
@@ -60,30 +59,14 @@ def _run_one(r, X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout
     sp = np.empty(2)
     sp[0] = SP[r, 0]
     sp[1] = SP[r, 1]
+    uoff = np.zeros(2)
+    noref = np.zeros(0)
     K, _ = plant_sizes(par)
     sc = make_scratch(K, nx)
-    outr = out[r]
-    eoutr = eout[r]
     measure(0.0, x, uin, par, y)
-    ctrl_init(cid, y, g, par, cs)
-    code = _OK
-    ticks = nticks
-    for k in range(nticks):
-        t = k * dt
-        measure(t, x, uin, par, y)
-        ctrl_step(cid, y, sp, g, par, cs, dt, u, est)
-        actuate(u, x, servo, par, dt, uin)
-        if k % dec == 0:
-            _record(outr, k // dec, y, sp, u, uin, est, nest, eoutr)
-        advance(t, x, uin, par, dt / nsub, nsub, sc, method)
-        bad = False
-        for i in range(nx):
-            if not math.isfinite(x[i]):
-                bad = True
-        if bad:
-            code = _NONFINITE
-            ticks = k + 1
-            break
+    ctrl_init(cid, y, G[r], par, cs)
+    ticks, code = run_chunk(0, nticks, x, uin, servo, cs, y, sp, u, est, uoff, False, cid, native, G[r], par, dt,
+                            NSUB[r], method, sc, noref, noref, False, out[r], eout[r], nest, dec)
     for i in range(nx):
         X[r, i] = x[i]
     NREC[r] = ticks
@@ -91,15 +74,15 @@ def _run_one(r, X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+def _batch_parallel(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
     for r in prange(X.shape[0]):
-        _run_one(r, X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
+        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
 
 
 @njit(cache=True)
-def _batch_serial(X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+def _batch_serial(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
     for r in range(X.shape[0]):
-        _run_one(r, X, NX, cid, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
+        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
 
 
 @njit(cache=True, parallel=True)
@@ -321,7 +304,7 @@ def simulate_batch(
     spatial = plant == "spatial"
     ctrls = [Controller(controller, plant, gl) for gl in glist]
     plist = [prepare(c, p, plant) for c, p in zip(ctrls, plist, strict=True)]
-    if check:
+    if check and ctrls[0].spec.uses_setpoint:
         checked: set[tuple[Params, float, float]] = set()
         for p, (th, ga) in zip(plist, sp, strict=True):
             key = (p, float(th), float(ga))
@@ -360,7 +343,8 @@ def simulate_batch(
     method = INTEGRATORS.index(integrator)
     cid = ctrls[0].spec.cid
     use_par = parallel_backend() is not None if parallel is None else bool(parallel)
-    args = (X, NX, cid, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, eout, nest, NREC, CODE)
+    native = ctrls[0].spec.command == "native"
+    args = (X, NX, cid, native, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, eout, nest, NREC, CODE)
     t0 = time.perf_counter()
     if use_par:
         try:

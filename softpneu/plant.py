@@ -440,21 +440,33 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
 
 
 @njit(cache=True, error_model="numpy")
-def actuate(u, x, servo, par, dt, uin):
+def actuate(u, x, servo, par, dt, uin, native=False):
     """Turn the controller's command into the plant input held over the next period.
 
     Ideal flow: the command clipped to ``[u_min, u_max]``. Servo needle valve: the
     servo position that would deliver the demanded flow at the present pressure,
     reached through the servo's dead band and slew limit (``servo`` is its state).
     Pressure regulator: the pressure command itself.
+
+    With ``native`` the command is already in the actuator's own unit (the ``openloop``
+    law): a servo position, clipped to [0, 1] and still moved through the dead band and
+    the slew limit; a flow, clipped to ``[u_min, u_max]``; a pressure, clipped to
+    ``[Patm, P0]``. Only the flow-to-position map of the servo is bypassed.
     """
     K, nch = plant_sizes(par)
     act = par[L.ACT]
     for ch in range(nch):
         if act > 1.5:
-            uin[ch] = u[ch]
+            if native:
+                uin[ch] = min(max(u[ch], par[L.PATM]), par[L.PSUP])
+            else:
+                uin[ch] = u[ch]
         elif act > 0.5:
-            servo[ch] = servo_move(servo[ch], servo_target(u[ch], x[2 * K + ch], par), dt, par)
+            if native:
+                target = min(max(u[ch], 0.0), 1.0)
+            else:
+                target = servo_target(u[ch], x[2 * K + ch], par)
+            servo[ch] = servo_move(servo[ch], target, dt, par)
             uin[ch] = servo[ch]
         else:
             uin[ch] = clip_flow(u[ch], par)
@@ -477,6 +489,8 @@ class Plant:
     spatial: bool = False
     integrator: str = "ros2"
     substeps: int | None = None
+    #: The command written is in the actuator's own unit (``openloop``); set by ClosedLoop.
+    native: bool = False
 
     def __post_init__(self) -> None:
         if self.integrator not in INTEGRATORS:
@@ -508,7 +522,7 @@ class Plant:
 
     def write(self, u: np.ndarray, dt: float) -> None:
         """Apply command ``u`` through the actuator and integrate one period ``dt``."""
-        actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin)
+        actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin, self.native)
         nsub = self.nsub(dt)
         advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
         self.t += dt

@@ -15,17 +15,18 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from numba import njit
 
 from . import _layout as L
 from .controllers import Controller
-from .controllers._dispatch import ctrl_init, ctrl_step
+from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .errors import InputError
 from .params import Params
-from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes, substeps_for
+from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
+from .tick import run_chunk
 
-__all__ = ["BASE_CHANNELS", "SimResult", "simulate", "ClosedLoop", "SimulationError", "Schedule"]
+__all__ = ["BASE_CHANNELS", "EXTRA_CHANNELS", "SimResult", "simulate", "Stepper", "ClosedLoop", "SimulationError",
+           "Schedule"]
 
 #: Sample channels of every run (pressures absolute), followed by the controller's estimates.
 BASE_CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
@@ -41,58 +42,6 @@ class SimulationError(InputError):
 
 #: A setpoint schedule: ``[(t, theta*, gamma*), ...]`` with the first entry at t = 0.
 Schedule = Sequence[tuple[float, float, float]]
-
-
-@njit(cache=True)
-def _record(out, k, y, sp, u, uin, est, nest, eout):
-    out[k, 0] = y[L.Y_T]
-    out[k, 1] = y[L.Y_THETA]
-    out[k, 2] = y[L.Y_GAMMA]
-    out[k, 3] = sp[0]
-    out[k, 4] = sp[1]
-    out[k, 5] = y[L.Y_P1]
-    out[k, 6] = y[L.Y_P2]
-    out[k, 7] = u[0]
-    out[k, 8] = u[1]
-    out[k, 9] = y[L.Y_THETA_DOT]
-    out[k, 10] = y[L.Y_GAMMA_DOT]
-    out[k, 11] = uin[0]
-    out[k, 12] = uin[1]
-    for i in range(nest):
-        eout[k, i] = est[i]
-
-
-@njit(cache=True)
-def run_loop(x, cid, g, par, sched_t, sched_v, dt, nticks, nsub, method, out, eout, nest):
-    """The compiled closed loop. Returns ``(ticks recorded, 0 ok | 1 non-finite state)``."""
-    y = np.empty(L.NY)
-    u = np.zeros(2)
-    uin = np.zeros(2)
-    servo = np.zeros(2)
-    est = np.zeros(L.NEST)
-    cs = np.zeros(L.NCS)
-    sp = np.empty(2)
-    K, _ = plant_sizes(par)
-    sc = make_scratch(K, x.shape[0])
-    measure(0.0, x, uin, par, y)
-    ctrl_init(cid, y, g, par, cs)
-    si = 0
-    nsched = sched_t.shape[0]
-    for k in range(nticks):
-        t = k * dt
-        while si + 1 < nsched and sched_t[si + 1] <= t + 1e-9:
-            si += 1
-        sp[0] = sched_v[si, 0]
-        sp[1] = sched_v[si, 1]
-        measure(t, x, uin, par, y)
-        ctrl_step(cid, y, sp, g, par, cs, dt, u, est)
-        actuate(u, x, servo, par, dt, uin)
-        _record(out, k, y, sp, u, uin, est, nest, eout)
-        advance(t, x, uin, par, dt / nsub, nsub, sc, method)
-        for i in range(x.shape[0]):
-            if not math.isfinite(x[i]):
-                return k + 1, 1
-    return nticks, 0
 
 
 @dataclass
@@ -185,38 +134,217 @@ def simulate(
         sub-stepped to the fastest mechanical mode (accurate, slower, see docs/model.md).
     """
     plant = plant or controller.spec.plant
-    spatial = plant == "spatial"
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise SimulationError("duration", f"must be a positive number of seconds, got {duration!r}")
-    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and 1.0 <= rate <= 1e5):
+    _check_settings(rate, integrator)
+    sched_t, sched_v = _schedule(setpoint, schedule)
+    if check and controller.spec.uses_setpoint:
+        run_params = prepare(controller, params, plant)
+        for th, ga in sched_v:
+            check_setpoint(run_params, plant == "spatial", float(th), float(ga))
+    nticks = int(round(duration * rate))
+    dt = 1.0 / rate
+    # the setpoint of tick k: the last schedule entry at or before t = k dt
+    si = np.searchsorted(sched_t, np.arange(nticks) * dt + 1e-9, side="right") - 1
+    st = Stepper(params, controller, (float(sched_v[0, 0]), float(sched_v[0, 1])), plant=plant, rate=rate,
+                 integrator=integrator, substeps=substeps, check=False)
+    data = st.advance(nticks, theta_ref=sched_v[si, 0], gamma_ref=sched_v[si, 1])
+    status = "completed" if st.status == "running" else "failed"
+    return SimResult(
+        channels=st.channels, data=data, extra=st.extra, status=status, message=st.message,
+        controller=controller.name, plant=plant, gains=dict(controller.gains), params=st.params, rate=rate,
+        integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state))
+
+
+def _check_settings(rate: float, integrator: str) -> None:
+    if isinstance(rate, bool) or not (isinstance(rate, (int, float)) and math.isfinite(rate) and 1.0 <= rate <= 1e5):
         raise SimulationError("rate", f"must be between 1 and 100000 Hz, got {rate!r}")
     if integrator not in INTEGRATORS:
         raise SimulationError("integrator", f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-    params = prepare(controller, params, plant)
-    sched_t, sched_v = _schedule(setpoint, schedule)
-    if check:
-        for th, ga in sched_v:
-            check_setpoint(params, spatial, float(th), float(ga))
-    par = params.to_array(spatial)
-    dt = 1.0 / rate
-    nticks = int(round(duration * rate))
-    if substeps is None:
-        substeps = 1 if integrator == "ros2" else substeps_for(par, dt)
-    x = Plant(params, spatial).initial_state()
-    nest = len(controller.estimate_names)
-    out = np.zeros((nticks, _NCOL))
-    eout = np.zeros((nticks, L.NEST))
-    nrec, code = run_loop(x, controller.spec.cid, controller.g, par, sched_t, sched_v, dt, nticks,
-                          substeps, INTEGRATORS.index(integrator), out, eout, nest)
-    data = np.concatenate([out[:nrec, :_NB], eout[:nrec, :nest]], axis=1)
-    status, message = "completed", ""
-    if code == 1:
-        status = "failed"
-        message = f"the state became non-finite at t = {(nrec - 1) * dt:.4g} s"
-    return SimResult(
-        channels=BASE_CHANNELS + tuple(controller.estimate_names), data=data, extra=out[:nrec, _NB:],
-        status=status, message=message, controller=controller.name, plant=plant, gains=dict(controller.gains),
-        params=params, rate=rate, integrator=integrator, meta=dict(substeps=substeps, final_state=x.copy()))
+
+
+def _finite_pair(value: Any, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise SimulationError(name, f"must be a pair of numbers, got {value!r}") from None
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise SimulationError(name, f"must be two finite numbers, got {value!r}")
+    return arr
+
+
+class Stepper:
+    """The compiled closed loop of :func:`simulate`, resumable: advanced in chunks from Python.
+
+    ``advance(n)`` runs ``n`` ticks in one compiled call (:func:`softpneu.tick.run_chunk`,
+    the same tick as ``simulate``), so any chunking gives the rows of one ``simulate`` of the
+    same settings bit for bit; between chunks the setpoint, the parameters (disturbances) or
+    a command offset may change. For Gymnasium environments, live twins and experiment plans.
+
+    Parameters
+    ----------
+    params : Params
+        The model; a pressure-commanding law switches it to the regulator, as in ``simulate``.
+    controller : Controller
+        The law and its gains (its internal state is the Stepper's own, not ``controller.cs``).
+    setpoint : (theta*, gamma*)
+        Used by every ``advance`` that is not given per-tick references; settable.
+    plant, rate, integrator, substeps, check
+        As for :func:`simulate`; ``check`` validates each setpoint (laws that ignore the
+        setpoint, ``openloop``, are never checked).
+    """
+
+    def __init__(self, params: Params, controller: Controller, setpoint: tuple[float, float], *,
+                 plant: str | None = None, rate: float = 1000.0, integrator: str = "ros2",
+                 substeps: int | None = None, check: bool = True) -> None:
+        self.plant = plant or controller.spec.plant
+        if self.plant not in ("planar", "spatial"):
+            raise SimulationError("plant", f"must be planar or spatial, got {self.plant!r}")
+        _check_settings(rate, integrator)
+        self.controller = controller
+        self.spatial = self.plant == "spatial"
+        self.rate = float(rate)
+        self.dt = 1.0 / rate
+        self.integrator = integrator
+        self.check = check
+        self._method = INTEGRATORS.index(integrator)
+        self._cid = controller.spec.cid
+        self._native = controller.spec.command == "native"
+        self._g = controller.g.copy()
+        self._nest = len(controller.estimate_names)
+        self.channels: tuple[str, ...] = BASE_CHANNELS + tuple(controller.estimate_names)
+        self._set_params(params)
+        if substeps is None:
+            substeps = 1 if integrator == "ros2" else substeps_for(self._par, self.dt)
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+            raise SimulationError("substeps", f"must be a positive integer, got {substeps!r}")
+        self.substeps = int(substeps)
+        self._sp = np.zeros(2)
+        self.setpoint = setpoint
+        self._x = Plant(self.params, self.spatial).initial_state()
+        K, _ = plant_sizes(self._par)
+        self._sc = make_scratch(K, self._x.shape[0])
+        self._uin = np.zeros(2)
+        self._servo = np.zeros(2)
+        self._cs = np.zeros(L.NCS)
+        self._y = np.empty(L.NY)
+        self._u = np.zeros(2)
+        self._est = np.zeros(L.NEST)
+        self._zero = np.zeros(2)
+        self._noref = np.zeros(0)
+        measure(0.0, self._x, self._uin, self._par, self._y)
+        ctrl_init(self._cid, self._y, self._g, self._par, self._cs)
+        self.ticks = 0
+        self.status = "running"
+        self.message = ""
+        #: ``EXTRA_CHANNELS`` rows of the last :meth:`advance` (``theta_dot, gamma_dot, act1, act2``).
+        self.extra = np.zeros((0, len(EXTRA_CHANNELS)))
+
+    def _set_params(self, params: Params) -> None:
+        self.params = prepare(self.controller, params, self.plant)
+        self._par = self.params.to_array(self.spatial)
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the next tick (``ticks * dt``)."""
+        return self.ticks * self.dt
+
+    @property
+    def setpoint(self) -> tuple[float, float]:
+        return float(self._sp[0]), float(self._sp[1])
+
+    @setpoint.setter
+    def setpoint(self, value: tuple[float, float]) -> None:
+        sp = _finite_pair(value, "setpoint")
+        if self.check and self.controller.spec.uses_setpoint:
+            check_setpoint(self.params, self.spatial, float(sp[0]), float(sp[1]))
+        self._sp[:] = sp
+
+    @property
+    def measurement(self) -> np.ndarray:
+        """What the loop would measure now (layout ``Y_*``: t, theta, gamma, theta', gamma', P1-P3)."""
+        y = np.empty(L.NY)
+        measure(self.t, self._x, self._uin, self._par, y)
+        return y
+
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the plant state ``x``."""
+        return self._x.copy()
+
+    @property
+    def estimates(self) -> np.ndarray:
+        """The law's estimates after the last tick (``controller.estimate_names``)."""
+        return self._est[: self._nest].copy()
+
+    def set_params(self, params: Params) -> None:
+        """Switch parameters between chunks (disturbances: ``f0``, ``tip_mass``, ``sigma``...).
+
+        The plant's structure (``n``, planar or spatial) must stay: :class:`ValueError` otherwise.
+        """
+        if not isinstance(params, Params):
+            raise SimulationError("params", f"must be Params, got {type(params).__name__}")
+        if params.n != self.params.n:
+            raise SimulationError("n", f"the plant's structure cannot change between chunks ({self.params.n} links, "
+                                  f"got {params.n})")
+        self._set_params(params)
+
+    def advance(self, n: int, *, theta_ref: np.ndarray | None = None, gamma_ref: np.ndarray | None = None,
+                hold: bool = False, u_offset: Sequence[float] | None = None) -> np.ndarray:
+        """Run ``n`` ticks in one compiled call; returns their rows ``(n_done, len(channels))``.
+
+        Parameters
+        ----------
+        n : int
+            Ticks to run (fewer are returned if the state becomes non-finite: ``status`` is then
+            ``"failed"``, and a failed Stepper refuses to advance).
+        theta_ref, gamma_ref : array (n,), optional
+            Per-tick setpoints (ramps, sines); a missing one holds the current setpoint's value.
+            Not checked against the equilibrium; ``setpoint`` is left at the last tick's.
+        hold : bool
+            A pause: the law is not stepped (integrators and observers frozen), the command is zero
+            (valves closed, on the regulator atmospheric pressure); the plant keeps evolving.
+        u_offset : (u1, u2), optional
+            Added to the law's command before the actuator (residual policies); ignored with ``hold``.
+
+        Returns
+        -------
+        ndarray
+            Rows in ``channels`` order, as ``SimResult.data``; :attr:`extra` holds the other channels.
+        """
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise SimulationError("n", f"must be a non-negative integer number of ticks, got {n!r}")
+        if self.status == "failed":
+            raise RuntimeError(f"the run failed ({self.message}); build a new Stepper")
+        n = int(n)
+        refs = []
+        for name, ref, col in (("theta_ref", theta_ref, 0), ("gamma_ref", gamma_ref, 1)):
+            if ref is None:
+                refs.append(None if (theta_ref is None and gamma_ref is None) else np.full(n, self._sp[col]))
+                continue
+            arr = np.ascontiguousarray(ref, dtype=float)
+            if arr.shape != (n,):
+                raise SimulationError(name, f"must have one value per tick (shape ({n},)), got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise SimulationError(name, "must be finite")
+            refs.append(arr)
+        useref = refs[0] is not None
+        thref, garef = (refs[0], refs[1]) if useref else (self._noref, self._noref)
+        uoff = self._zero if (u_offset is None or hold) else _finite_pair(u_offset, "u_offset")
+        out = np.empty((n, _NCOL))
+        eout = np.empty((n, L.NEST))
+        done, code = run_chunk(self.ticks, n, self._x, self._uin, self._servo, self._cs, self._y, self._sp, self._u,
+                               self._est, uoff, bool(hold), self._cid, self._native, self._g, self._par, self.dt,
+                               self.substeps, self._method, self._sc, thref, garef, useref, out, eout,
+                               self._nest, 1)
+        self.ticks += done
+        if code == 1:
+            self.status = "failed"
+            self.message = f"the state became non-finite at t = {(self.ticks - 1) * self.dt:.4g} s"
+        self.extra = out[:done, _NB:]
+        if self._nest:
+            return np.concatenate([out[:done, :_NB], eout[:done, :self._nest]], axis=1)
+        return out[:done, :_NB].copy()
 
 
 class Rig(Protocol):
@@ -241,6 +369,8 @@ class ClosedLoop:
         self.dt = 1.0 / rate
         self.setpoint = np.array(setpoint, dtype=float)
         self.ticks = 0
+        if controller.spec.command == "native" and isinstance(io, Plant):
+            io.native = True  # openloop: the command is already in the actuator's unit
         self.controller.reset(par, io.read())
 
     def tick(self) -> np.ndarray:

@@ -41,8 +41,9 @@ from .equilibrium import THETA_MAX, SetpointError, check_setpoint
 from .errors import InputError
 from .model import h_of_theta, mass_matrix, orientation
 from .params import Params, preset
-from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes, substeps_for
+from .plant import INTEGRATORS, Plant, actuate, make_scratch, measure, plant_sizes, substeps_for
 from .simulate import prepare
+from .tick import tick
 
 __all__ = [
     "StabilityError",
@@ -730,7 +731,7 @@ class _Loop:
     """The closed loop as a map ``X -> F(X)`` over one control period, with the compiled kernels.
 
     ``X = [plant x, controller cs (all NCS slots), held actuator input uin (2)]``; the order of
-    the kernels is that of :func:`softpneu.simulate.run_loop` (measure, law, actuator, plant).
+    the map is the closed loop's one tick, :func:`softpneu.tick.tick` (measure, law, actuator, plant).
     """
 
     def __init__(self, controller: Controller, params: Params, plant: str, setpoint: tuple[float, float],
@@ -761,6 +762,8 @@ class _Loop:
         self.u = np.zeros(2)
         self.est = np.zeros(L.NEST)
         self.servo = np.zeros(2)
+        self.uoff = np.zeros(2)
+        self.native = controller.spec.command == "native"
         self.labels = self._labels()
         self.floors = self._floors()
 
@@ -786,9 +789,9 @@ class _Loop:
         x = X[:self.nx].copy()
         cs = X[self.nx:self.nx + L.NCS].copy()
         uin = X[self.nx + L.NCS:].copy()
-        self.command(x, cs, uin, par)
-        actuate(self.u, x, self.servo, par, self.dt, uin)
-        advance(0.0, x, uin, par, self.dt / self.nsub, self.nsub, self.sc, self.method)
+        # the closed loop's one tick (softpneu.tick), at t = 0: the map is autonomous
+        tick(0, self.dt, x, uin, self.servo, cs, self.y, self.sp, self.u, self.est, self.uoff, False,
+             self.controller.spec.cid, self.native, self.controller.g, par, self.nsub, self.method, self.sc)
         return np.concatenate([x, cs, uin])
 
     def command(self, x: np.ndarray, cs: np.ndarray, uin: np.ndarray, par: np.ndarray) -> np.ndarray:

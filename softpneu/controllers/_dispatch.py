@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from numba import njit
 
-from . import backstepping, idapbc, idapbc3d, pid, regulator, smc
+from . import backstepping, idapbc, idapbc3d, openloop, pid, regulator, smc
 
-IDAPBC, BACKSTEPPING, PID, SMC, REGULATOR, IDAPBC3D = range(6)
+IDAPBC, BACKSTEPPING, PID, SMC, REGULATOR, IDAPBC3D, OPENLOOP = range(7)
 
 
 @njit(cache=True, error_model="numpy")
@@ -23,6 +23,8 @@ def ctrl_init(cid, y, g, par, cs):
         smc.init(y, g, par, cs)
     elif cid == REGULATOR:
         regulator.init(y, g, par, cs)
+    elif cid == OPENLOOP:
+        openloop.init(y, g, par, cs)
     else:
         idapbc3d.init(y, g, par, cs)
 
@@ -39,5 +41,7 @@ def ctrl_step(cid, y, sp, g, par, cs, dt, u, est):
         smc.step(y, sp, g, par, cs, dt, u, est)
     elif cid == REGULATOR:
         regulator.step(y, sp, g, par, cs, dt, u, est)
+    elif cid == OPENLOOP:
+        openloop.step(y, sp, g, par, cs, dt, u, est)
     else:
         idapbc3d.step(y, sp, g, par, cs, dt, u, est)

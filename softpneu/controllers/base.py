@@ -73,14 +73,15 @@ class ControllerSpec:
     description: str
     gains: tuple[GainSpec, ...]
     estimates: tuple[str, ...]
-    command: str = "flow"  # or "pressure" (the regulator)
+    command: str = "flow"  # or "pressure" (the regulator), "native" (the actuator's own unit: openloop)
+    uses_setpoint: bool = True  # False: the law ignores the setpoint (openloop), nothing to check
 
     def defaults(self) -> dict[str, float]:
         return {g.name: g.default for g in self.gains}
 
     def as_dict(self) -> dict[str, Any]:
         return dict(name=self.name, plant=self.plant, equation=self.equation,
-                    description=self.description, command=self.command,
+                    description=self.description, command=self.command, uses_setpoint=self.uses_setpoint,
                     gains=[g.as_dict() for g in self.gains], estimates=list(self.estimates))
 
 
@@ -143,6 +144,15 @@ _register(ControllerSpec(
      _g("kv", 1.0, "velocity gain (k_v/k_m theta')", hi=1e4, lo_open=False),
      _g("alpha", 10.0, "rate of the disturbance observer (17)")),
     ("delta0_hat", "P_cmd"), command="pressure"))
+_OPEN = ("constant command of chamber {i} in the actuator's own unit: servo position 0..1 (servo needle valve), "
+         "flow (ideal actuator, clipped to [u_min, u_max]) or absolute pressure (regulator, within [Patm, P0])")
+for _plant in PLANTS:
+    _register(ControllerSpec(
+        "openloop", _plant, D.OPENLOOP, "-",
+        "open loop: a constant command per chamber in the actuator's own unit; ignores the setpoint",
+        tuple(_g(f"u{i}", 0.0, _OPEN.format(i=i), hi=1e6, lo_open=False)
+              for i in range(1, 3 if _plant == "spatial" else 2)),
+        (), command="native", uses_setpoint=False))
 
 
 def controller_names() -> list[str]:
