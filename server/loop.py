@@ -106,6 +106,9 @@ class StepperBody:
     """The simulator's own compiled loop, advanced a chunk at a time (the sim rig, ideal sensors)."""
 
     def __init__(self, spec: SessionSpec, stepper_cls: Any) -> None:
+        # a scratch tick first: the kernel is compiled or loaded from numba's cache before the clock starts
+        scratch = Controller(spec.controller.name, spec.plant, spec.controller.gains)
+        stepper_cls(spec.params, scratch, spec.setpoint, plant=spec.plant, rate=spec.rate, check=False).advance(1)
         self.stepper = stepper_cls(spec.params, spec.controller, spec.setpoint, plant=spec.plant, rate=spec.rate,
                                    check=False)
 

@@ -16,11 +16,15 @@ from test_server_live import Viewer
 
 from cli import main
 from server.app import create_app
+from softpneu.controllers import Controller
+from softpneu.params import preset
+from softpneu.simulate import simulate
 
 
 @pytest.fixture
 def cpu_hog():
-    """A busy loop on the other core for the length of the test."""
+    """A busy loop on the other core for the length of the test (the kernels compiled before it starts)."""
+    simulate(preset("paper-sim"), Controller("idapbc", "planar"), (0.5, 0.0), 0.01)
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         yield hog
