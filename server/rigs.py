@@ -145,6 +145,7 @@ class EmulatorProcess:
             chunk = os.read(fd, 4096)  # unbuffered: select() sees every byte not yet read
             if not chunk:
                 code = self.proc.wait(5)
+                self.stop()  # closes its pipe: nothing of it is left behind
                 raise FieldError(("body", "rig"), f"the device emulator exited (code {code})")
             buf += chunk
             while b"\n" in buf:

@@ -60,3 +60,26 @@ def test_beyond_the_cap_a_409_names_it_and_no_emulator_is_started(tmp_path):
 
 def test_the_default_cap_is_the_number_of_cores():
     assert ServerConfig().max_realtime == (os.cpu_count() or 1)
+
+
+def _prepare_broken_emulator(spec):
+    from server.rigs import EmulatorProcess
+
+    EmulatorProcess(spec.spatial, extra=["--set", "no_such_parameter=1"]).start()  # exits at once: 422
+
+
+def test_a_failed_start_leaves_no_child_process_and_no_run(tmp_path):
+    from server.rigkinds import RigKind
+    from server.rigs import SIM
+
+    with TestClient(create_app(app_config(tmp_path / "x.db"))) as c:
+        c.app.state.rigs.register(RigKind("broken", make=SIM.make, defaults=SIM.defaults,
+                                          prepare=_prepare_broken_emulator))
+        before, runs = children(), c.get("/api/runs").json()["total"]
+        r = c.post("/api/sessions", json={"rig": "broken", "setpoint": {"theta": 0.5}, "duration": 1.0})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "rig"]
+        assert "emulator exited" in r.json()["detail"][0]["msg"]
+        assert children() == before and c.get("/api/runs").json()["total"] == runs
+        # the slot it was admitted to is free again
+        assert c.post("/api/sessions", json={"setpoint": {"theta": 0.5}, "duration": 0.1, "wait": True}).json()[
+            "status"] == "completed"
