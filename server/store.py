@@ -6,7 +6,13 @@ Tables (plain SQLite, readable in Datasette or the ``sqlite3`` shell):
     one row per run: ``id, rig, plant, controller, gains (JSON), setpoint (JSON {theta, gamma}),
     parameters (JSON), preset, sensors (JSON), scenario, rate, duration, realtime, status, error,
     metrics (JSON), tags (JSON list), notes, channels (JSON list), ticks, skipped, overruns,
-    created, started, ended`` (timestamps ISO 8601, UTC).
+    created, started, ended`` (timestamps ISO 8601, UTC), ``plan`` (JSON, the run's experiment
+    plan), ``provenance`` (JSON: versions, git commit, host), ``experiment_id`` and ``trial`` (the
+    experiment the run is a trial of, and its index from 0; NULL for a lone run).
+``experiments``
+    one row per experiment: ``id, name, plan (JSON), controllers (JSON list of {controller, gains}),
+    rig, trials`` (per controller), ``order`` (``sequential`` or ``random``), ``seed, rest`` (s),
+    ``status, error, notes, created, ended``. Its runs are ``runs WHERE experiment_id = id``.
 ``samples``
     one row per control tick: ``run_id, t`` and one REAL column per channel (``theta, gamma,
     theta_ref, gamma_ref, P1, P2, u1, u2`` and the controllers' estimates, added as new
@@ -52,7 +58,8 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-__all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "float_list", "sample_rowid", "BASE_SAMPLE_COLUMNS",
+__all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "float_list", "sample_rowid", "metric_summary",
+           "BASE_SAMPLE_COLUMNS",
            "RUN_STATUSES", "FINAL_STATUSES", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
 
 log = logging.getLogger("softpneu.store")
@@ -62,7 +69,9 @@ BASE_SAMPLE_COLUMNS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P
 #: ``runs.status`` values. ``running`` while a session runs; the others are final.
 RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 FINAL_STATUSES = RUN_STATUSES[1:]
-JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info")
+JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info", "plan",
+                "provenance")
+EXPERIMENT_JSON_COLUMNS = ("plan", "controllers")
 
 #: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).
 SAMPLE_ROWID_BITS = 32
@@ -81,7 +90,12 @@ RUNS_SCHEMA: dict[str, Any] = {
     "parameters": str, "preset": str, "sensors": str, "rig_info": str, "scenario": str,
     "rate": float, "duration": float, "realtime": int, "status": str, "error": str, "metrics": str,
     "tags": str, "notes": str, "channels": str, "ticks": int, "skipped": int, "overruns": int,
-    "created": str, "started": str, "ended": str,
+    "created": str, "started": str, "ended": str, "plan": str, "provenance": str, "experiment_id": int,
+    "trial": int,
+}
+EXPERIMENTS_SCHEMA: dict[str, Any] = {
+    "id": int, "name": str, "plan": str, "controllers": str, "rig": str, "trials": int, "order": str,
+    "seed": int, "rest": float, "status": str, "error": str, "notes": str, "created": str, "ended": str,
 }
 EVENTS_SCHEMA: dict[str, Any] = {"id": int, "run_id": int, "t": float, "kind": str, "data": str, "at": str}
 
@@ -138,6 +152,51 @@ def sample_rowid(run_id: int, k: int = 0) -> int:
     return (int(run_id) << SAMPLE_ROWID_BITS) + int(k)
 
 
+def _flat_numbers(obj: Any, prefix: str = "") -> dict[str, float]:
+    """Numeric leaves of stored metrics as ``{"theta_settling_time": v, "steps[1].theta_overshoot": v}``."""
+    out: dict[str, float] = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(_flat_numbers(v, f"{prefix}.{k}" if prefix else str(k)))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out.update(_flat_numbers(v, f"{prefix}[{i}]"))
+    elif isinstance(obj, bool):
+        pass
+    elif isinstance(obj, (int, float)):
+        out[prefix] = float(obj)
+    elif obj in ("inf", "-inf"):  # jsonsafe's spelling of infinities
+        out[prefix] = float(obj)
+    return out
+
+
+def metric_summary(metrics: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per metric over several runs' stored metrics: ``mean, sd, min, max`` of its finite values and ``n``.
+
+    ``sd`` is the sample standard deviation (``None`` below two values); a metric that is infinite
+    in some runs (a settling time never reached) says so in ``nonfinite``, its count.
+    Nested metrics (per-step lists) are flattened to ``steps[1].theta_overshoot``.
+    """
+    values: dict[str, list[float]] = {}
+    for m in metrics:
+        for k, v in _flat_numbers(m).items():
+            values.setdefault(k, []).append(v)
+    out: dict[str, dict[str, Any]] = {}
+    for k, vs in values.items():
+        a = np.asarray(vs, dtype=float)
+        fin = a[np.isfinite(a)]
+        d: dict[str, Any] = dict(n=int(fin.size))
+        if fin.size:
+            d.update(mean=float(fin.mean()), sd=float(fin.std(ddof=1)) if fin.size > 1 else None,
+                     min=float(fin.min()), max=float(fin.max()))
+        else:
+            d.update(mean=None, sd=None, min=None, max=None)
+        if fin.size < a.size:
+            d["nonfinite"] = int(a.size - fin.size)
+        out[k] = d
+    return out
+
+
 def _dumps(obj: Any) -> str:
     return json.dumps(jsonsafe(obj), allow_nan=False)
 
@@ -182,6 +241,10 @@ class Store:
                                "error = COALESCE(error, 'the server stopped during the run') "
                                "WHERE status = 'running'", [now_iso()])
                 log.warning("marked %d run(s) interrupted: %s", len(self.interrupted), self.interrupted)
+            with db.conn:
+                db.execute("UPDATE experiments SET status = 'interrupted', ended = COALESCE(ended, ?), "
+                           "error = COALESCE(error, 'the server stopped during the experiment') "
+                           "WHERE status = 'running'", [now_iso()])
             self._columns = set(db["samples"].columns_dict)
         finally:
             db.close()
@@ -240,6 +303,16 @@ class Store:
                     runs.add_column(name, kind)
         runs.create_index(["status"], if_not_exists=True)
         runs.create_index(["controller"], if_not_exists=True)
+        runs.create_index(["experiment_id", "trial"], if_not_exists=True)
+        experiments = db["experiments"]
+        if not experiments.exists():
+            experiments.create(EXPERIMENTS_SCHEMA, pk="id", not_null=["status", "created"],
+                               defaults={"notes": "", "order": "sequential"})
+        else:
+            have = set(experiments.columns_dict)
+            for name, kind in EXPERIMENTS_SCHEMA.items():
+                if name not in have:
+                    experiments.add_column(name, kind)
         samples = db["samples"]
         if not samples.exists():
             cols: dict[str, Any] = {"run_id": int}
@@ -487,6 +560,47 @@ class Store:
 
         return self._submit(op)
 
+    # -- experiments ------------------------------------------------------------------------------
+    def create_experiment(self, **fields: Any) -> int:
+        """Insert an experiment (status ``running`` unless given) and return its id.
+
+        Fields are the ``experiments`` columns: ``plan`` and ``controllers`` as JSON data.
+        """
+        row = self._encode_experiment(fields)
+        row.setdefault("status", "running")
+        row.setdefault("created", now_iso())
+
+        def op(db: sqlite_utils.Database) -> int:
+            with db.conn:
+                return int(db["experiments"].insert(row).last_pk)
+
+        return self._submit(op)
+
+    def update_experiment(self, experiment_id: int, **fields: Any) -> None:
+        row = self._encode_experiment(fields)
+
+        def op(db: sqlite_utils.Database) -> None:
+            db["experiments"].update(experiment_id, row)
+
+        self._submit(op)
+
+    def finish_experiment(self, experiment_id: int, status: str, error: str | None = None) -> None:
+        """Set an experiment's final status (``completed``, ``stopped``, ``aborted``, ``failed``, ...)."""
+        if status not in FINAL_STATUSES:
+            raise ValueError(f"status must be one of {FINAL_STATUSES}, got {status!r}")
+        self.update_experiment(experiment_id, status=status, error=error, ended=now_iso())
+
+    @staticmethod
+    def _encode_experiment(fields: dict[str, Any]) -> dict[str, Any]:
+        out = {}
+        for k, v in fields.items():
+            if k not in EXPERIMENTS_SCHEMA:
+                raise StoreError(f"experiments has no column {k!r}")
+            if k in EXPERIMENT_JSON_COLUMNS and v is not None and not isinstance(v, str):
+                v = _dumps(v)
+            out[k] = v
+        return out
+
     @staticmethod
     def _encode(fields: dict[str, Any]) -> dict[str, Any]:
         out = {}
@@ -623,3 +737,67 @@ class Store:
     def sample_count(self, run_id: int) -> int:
         with self._read() as conn:
             return self._count(conn, run_id)
+
+    @staticmethod
+    def _has_experiments(conn: sqlite3.Connection) -> bool:
+        return conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'experiments'").fetchone() \
+            is not None  # a file no server has opened since experiments came (open_direct)
+
+    def list_experiments(self, limit: int = 50, offset: int = 0) -> tuple[int, list[dict[str, Any]]]:
+        """``(total, experiments newest first)``, each with ``runs``: how many of its runs are stored."""
+        with self._read() as conn:
+            if not self._has_experiments(conn):
+                return 0, []
+            total = conn.execute("SELECT COUNT(*) FROM experiments").fetchone()[0]
+            rows = conn.execute("SELECT e.*, (SELECT COUNT(*) FROM runs WHERE experiment_id = e.id) AS runs "
+                                "FROM experiments e ORDER BY e.id DESC LIMIT ? OFFSET ?", [limit, offset]).fetchall()
+        return total, [self._decode_experiment(r) for r in rows]
+
+    def experiment(self, experiment_id: int) -> dict[str, Any] | None:
+        """An experiment with its trials and, per controller, statistics of each metric over its trials.
+
+        Returns ``None`` for an unknown id. Else the ``experiments`` row plus ``runs``: its runs in
+        trial order (``id, trial, controller, gains, status, metrics``), and ``per_controller``: one entry
+        per controller and gains, in the order they first ran, with ``trials`` (its runs),
+        ``completed`` and ``metrics``: :func:`metric_summary` over its *completed* trials (an
+        aborted or failed trial's metrics describe a partial run; its status is in ``runs``).
+        """
+        if not 0 <= experiment_id <= MAX_RUN_ID:
+            return None
+        with self._read() as conn:
+            if not self._has_experiments(conn):
+                return None
+            row = conn.execute("SELECT * FROM experiments WHERE id = ?", [experiment_id]).fetchone()
+            if row is None:
+                return None
+            exp = self._decode_experiment(row)
+            runs = [self._decode(r) for r in conn.execute(
+                "SELECT id, trial, controller, gains, status, metrics FROM runs WHERE experiment_id = ? "
+                "ORDER BY trial, id", [experiment_id]).fetchall()]
+        groups: dict[tuple[str, str], dict[str, Any]] = {}
+        for run in runs:
+            key = (run["controller"], json.dumps(run["gains"], sort_keys=True))
+            g = groups.setdefault(key, dict(controller=run["controller"], gains=run["gains"], trials=0,
+                                            completed=0, runs=[], _metrics=[]))
+            g["trials"] += 1
+            g["runs"].append(run["id"])
+            if run["status"] == "completed":
+                g["completed"] += 1
+                g["_metrics"].append(run["metrics"] or {})
+        exp["runs"] = runs
+        exp["per_controller"] = []
+        for g in groups.values():
+            g["metrics"] = metric_summary(g.pop("_metrics"))
+            exp["per_controller"].append(g)
+        return exp
+
+    @staticmethod
+    def _decode_experiment(row: sqlite3.Row) -> dict[str, Any]:
+        d = dict(row)
+        for k in EXPERIMENT_JSON_COLUMNS:
+            if isinstance(d.get(k), str):
+                try:
+                    d[k] = json.loads(d[k])
+                except ValueError:
+                    pass
+        return d

@@ -1,13 +1,26 @@
-"""Step-response metrics of a run (per axis: theta, and gamma on the spatial plant)."""
+"""Step-response metrics of a run (per axis: theta, and gamma on the spatial plant), per run and per plan step.
+
+:func:`step_metrics` scores a run's last setpoint segment; :func:`plan_step_metrics` scores every
+step of an experiment plan (:mod:`softpneu.plan`): after a setpoint change its settling time,
+overshoot and steady error, after a disturbance step the peak deviation and the recovery time.
+:func:`align_offsets` gives the time offset per run that lines runs up on a chosen step.
+"""
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["step_metrics", "axis_metrics", "METRIC_NAMES"]
+from .errors import InputError
+
+if TYPE_CHECKING:
+    from .plan import Plan
+
+__all__ = ["step_metrics", "axis_metrics", "disturbance_metrics", "plan_step_metrics", "setpoint_changes",
+           "align_offsets", "METRIC_NAMES", "STEP_METRIC_NAMES"]
 
 METRIC_NAMES = ("settling_time", "rise_time", "overshoot", "steady_state_error", "iae",
                 "vibration", "u_peak", "u_variation", "P_peak")
@@ -88,4 +101,156 @@ def step_metrics(result: Any) -> dict[str, float]:
     out["u_peak"] = float(np.max(np.abs(u)))
     out["u_variation"] = float(np.sum(np.abs(np.diff(u, axis=0))))
     out["P_peak"] = float(max(np.max(result["P1"][s:]), np.max(result["P2"][s:])))
+    return out
+
+
+#: Per-step metrics (prefixed by the axis, ``theta_`` or ``gamma_``): setpoint steps take
+#: :func:`axis_metrics`' names, disturbance steps these, sine steps ``rms_error``.
+STEP_METRIC_NAMES = ("peak_deviation", "recovery_time", "steady_state_error")
+
+
+def disturbance_metrics(t: np.ndarray, x: np.ndarray, ref: np.ndarray, band: float = 0.02,
+                        tol: float | None = None) -> dict[str, float]:
+    """How a loop rides out a disturbance switched on at ``t[0]``: peak deviation and recovery time.
+
+    Parameters
+    ----------
+    t, x, ref : ndarray
+        Times from the disturbance step on, the axis and its setpoint at each time.
+    band : float
+        The deviation counts as recovered once it stays within ``band`` of its peak (as a settling
+        time stays within ``band`` of the step).
+    tol : float, optional
+        An absolute recovery band (rad) instead, e.g. a sensor's noise floor.
+
+    Returns
+    -------
+    dict
+        ``peak_deviation`` (max ``|ref - x|``, rad), ``recovery_time`` (s from ``t[0]`` until the
+        deviation stays within the band; 0 if it never leaves it, inf if it has not come back by the
+        end) and ``steady_state_error`` (mean ``|ref - x|`` over the last tenth).
+    """
+    e = np.abs(np.asarray(ref, dtype=float) - np.asarray(x, dtype=float))
+    if t.size == 0:
+        return dict(peak_deviation=math.nan, recovery_time=math.nan, steady_state_error=math.nan)
+    peak = float(np.max(e))
+    within = band * peak if tol is None else float(tol)
+    outside = np.nonzero(e > within)[0]
+    if outside.size == 0:
+        rec = 0.0
+    elif outside[-1] == t.size - 1:
+        rec = math.inf
+    else:
+        rec = float(t[outside[-1] + 1] - t[0])
+    tail = max(1, t.size // 10)
+    return dict(peak_deviation=peak, recovery_time=rec, steady_state_error=float(np.mean(e[-tail:])))
+
+
+def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | None = None) -> list[dict[str, Any]]:
+    """Metrics of every step of ``plan`` that the run reached.
+
+    A step's window runs from its ``at`` to the next step (of any kind) with a later time, or to
+    the end of the run, so a disturbance that follows a setpoint change does not count against
+    the change's settling. Steps at the same time share a window.
+
+    Parameters
+    ----------
+    result : SimResult or mapping of channels
+        Indexable by channel name (``t``, ``theta``, ``theta_ref``, ``gamma``, ...); its ``plant``
+        attribute (or ``"plant"`` key), if any, adds gamma on the spatial plant.
+    plan : Plan
+    band : float
+        Settling and recovery band (fraction of the step, of the peak deviation).
+    tol : float, optional
+        Absolute recovery band for disturbance steps (see :func:`disturbance_metrics`).
+
+    Returns
+    -------
+    list of dict
+        One per reached step: ``step`` (index in the plan), ``at``, ``kind`` and, per axis the step
+        moves or every axis for a disturbance, ``<axis>_<metric>``: a setpoint step
+        :func:`axis_metrics` (settling time from ``at``, so including a ramp; overshoot in % of the
+        step from the value at ``at``; steady-state error), a disturbance step
+        :func:`disturbance_metrics`, a sine step ``rms_error`` while the sine runs.
+    """
+    t = np.asarray(result["t"], dtype=float)
+    plant = getattr(result, "plant", None)
+    if plant is None and isinstance(result, dict):
+        plant = result.get("plant")
+    axes = ("theta", "gamma") if plant == "spatial" else ("theta",)
+    starts = [int(np.searchsorted(t, s.at - 1e-9)) for s in plan.steps]
+    ends = [t.size] * len(plan.steps)  # the start of the next step with a later time (times do not decrease)
+    for i in range(len(plan.steps) - 2, -1, -1):
+        later = plan.steps[i + 1].at > plan.steps[i].at
+        ends[i] = starts[i + 1] if later else ends[i + 1]
+    out: list[dict[str, Any]] = []
+    for i, s in enumerate(plan.steps):
+        a, b = starts[i], ends[i]
+        if a >= t.size:
+            continue
+        row: dict[str, Any] = dict(step=i, at=s.at, kind=s.kind)
+        tw = t[a:b]
+        for ax in axes:
+            x = np.asarray(result[ax], dtype=float)[a:b]
+            ref = np.asarray(result[f"{ax}_ref"], dtype=float)[a:b]
+            if s.setpoint is not None:
+                if ax not in s.setpoint:
+                    continue
+                m = axis_metrics(tw, x, float(s.setpoint[ax]), x0=float(x[0]), band=band)
+            elif s.sine is not None:
+                if ax != s.sine.axis:
+                    continue
+                u = int(np.searchsorted(tw, s.sine.until - 1e-9))
+                m = dict(rms_error=float(np.sqrt(np.mean((ref[:u] - x[:u]) ** 2))) if u else math.nan)
+            else:
+                m = disturbance_metrics(tw, x, ref, band=band, tol=tol)
+            row.update({f"{ax}_{k}": v for k, v in m.items()})
+        out.append(row)
+    return out
+
+
+def setpoint_changes(t: np.ndarray, theta_ref: np.ndarray, gamma_ref: np.ndarray | None = None) -> list[float]:
+    """Times of a run's setpoint steps: its start, then every tick where the setpoint changes.
+
+    For runs without a plan (a constant setpoint, a schedule). A ramp or sine changes the
+    setpoint every tick: align plan runs on the plan's step times instead.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return []
+    refs = np.asarray(theta_ref, dtype=float)[:, None]
+    if gamma_ref is not None:
+        refs = np.concatenate([refs, np.asarray(gamma_ref, dtype=float)[:, None]], axis=1)
+    changes = np.nonzero(np.any(np.diff(refs, axis=0) != 0, axis=1))[0] + 1
+    return [float(t[0])] + [float(v) for v in t[changes]]
+
+
+def align_offsets(step_times: Sequence[Sequence[float]], step: int) -> list[float]:
+    """The time offset per run that lines the runs up on their step ``step``.
+
+    Parameters
+    ----------
+    step_times : sequence of sequences of float
+        Per run, the times of its steps: a plan's ``[s.at for s in plan.steps]``, or
+        :func:`setpoint_changes` for a run without a plan (step 0 is its start, 1 its first change).
+    step : int
+        The step to align on.
+
+    Returns
+    -------
+    list of float
+        Per run, the time of its step ``step``: plot ``t - offset`` to put every run's step at 0.
+
+    Raises
+    ------
+    InputError
+        ``field="step"`` when ``step`` is negative or a run has fewer steps.
+    """
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+        raise InputError("step", f"must be a step index (0, 1, ...), got {step!r}")
+    out = []
+    for r, times in enumerate(step_times):
+        if step >= len(times):
+            raise InputError("step", f"run {r} has no step {step} (it has {len(times)})")
+        out.append(float(times[step]))
     return out
