@@ -96,43 +96,78 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
     return {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v)) for k, v in d.items()}
 
 
+def _plan_arg(args: argparse.Namespace) -> Any:
+    """The ``--plan`` file, which replaces ``--setpoint``, ``--setpoint-gamma`` and ``--duration``."""
+    from softpneu.plan import PlanError, load_plan
+
+    if args.plan is None:
+        return None
+    for flag, value in (("--setpoint", args.setpoint), ("--setpoint-gamma", args.setpoint_gamma),
+                        ("--duration", args.duration)):
+        if value is not None:
+            raise CliError(flag, "the plan gives the setpoints and the duration: leave it out with --plan")
+    try:
+        return load_plan(args.plan)
+    except PlanError as e:
+        raise CliError("--plan", str(e)) from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from softpneu.equilibrium import SetpointError
+    from softpneu.metrics import plan_step_metrics
+    from softpneu.plan import PlanError
     from softpneu.simulate import SimulationError, simulate
 
-    _finite("--setpoint", args.setpoint)
-    _finite("--setpoint-gamma", args.setpoint_gamma)
-    _finite("--duration", args.duration, positive=True)
+    plan = _plan_arg(args)
+    setpoint = (0.5 if args.setpoint is None else args.setpoint, args.setpoint_gamma or 0.0)
+    duration = 10.0 if args.duration is None else args.duration
+    _finite("--setpoint", setpoint[0])
+    _finite("--setpoint-gamma", setpoint[1])
+    _finite("--duration", duration, positive=True)
     _finite("--rate", args.rate, positive=True)
     params = _params(args)
     ctrl = _controller(args)
     try:
-        res = simulate(params, ctrl, (args.setpoint, args.setpoint_gamma), args.duration, plant=args.plant,
-                       rate=args.rate, integrator=args.integrator)
+        if plan is not None:
+            res = simulate(params, ctrl, plan=plan, plant=args.plant, rate=args.rate, integrator=args.integrator)
+        else:
+            res = simulate(params, ctrl, setpoint, duration, plant=args.plant, rate=args.rate,
+                           integrator=args.integrator)
+    except PlanError as e:
+        raise CliError("--plan", str(e)) from None
     except SetpointError as e:
         raise CliError("--setpoint-gamma" if e.field == "gamma" else "--setpoint", e.message) from None
     except SimulationError as e:
         flag = {"duration": "--duration", "rate": "--rate", "integrator": "--integrator"}.get(e.field, "--set")
         raise CliError(flag, e.message) from None
     metrics = res.metrics()
+    steps = plan_step_metrics(res, plan) if plan is not None else None
     if args.out:
         if args.out.endswith(".json"):
             with open(args.out, "w") as fh:
                 json.dump(dict(channels=list(res.channels), samples=res.data.tolist(), status=res.status,
-                               metrics=_clean(metrics)), fh)
+                               metrics=_clean(metrics), steps=[_clean(m) for m in steps or []]), fh)
         elif args.out.endswith(".csv"):
             res.to_csv(args.out)
         else:
             raise CliError("--out", f"must end in .csv or .json, got {args.out!r}")
     summary = dict(controller=res.controller, plant=res.plant, status=res.status, message=res.message,
-                   gains=res.gains, setpoint=dict(theta=args.setpoint, gamma=args.setpoint_gamma),
-                   duration=args.duration, rate=args.rate, metrics=_clean(metrics))
+                   gains=res.gains, setpoint=dict(theta=setpoint[0], gamma=setpoint[1]),
+                   duration=duration, rate=args.rate, metrics=_clean(metrics))
+    if plan is not None:
+        summary.update(setpoint=dict(zip(("theta", "gamma"), plan.first_setpoint, strict=True)),
+                       duration=plan.duration, plan=plan.as_dict(), steps=[_clean(m) for m in steps or []])
     if args.json:
         print(json.dumps(summary, indent=2, default=_json_default))
     else:
         print(f"{res.controller} on the {res.plant} plant: {res.status} {res.message}".rstrip())
         for k, v in metrics.items():
             print(f"  {k:28s} {v:.6g}")
+        for m in steps or []:
+            print(f"  step {m['step']} at {m['at']:g} s ({m['kind']})")
+            for k, v in m.items():
+                if k not in ("step", "at", "kind"):
+                    print(f"    {k:26s} {v:.6g}")
     return 0 if res.status == "completed" else 1
 
 
@@ -211,7 +246,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> None:
+def _common(p: argparse.ArgumentParser, setpoint_default: float | None = 0.5,
+            gamma_default: float | None = 0.0) -> None:
     p.add_argument("--plant", choices=("planar", "spatial"), default="planar")
     p.add_argument("--controller", required=True,
                    help="idapbc (16)/(63), backstepping (40), pid (44), smc (Fig. 5), regulator (Fig. 9)")
@@ -219,7 +255,7 @@ def _common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> None:
     p.add_argument("--preset", default="paper-sim", help="parameter preset (paper-sim, paper-sim-clipped, prototype)")
     p.add_argument("--set", action="append", metavar="PARAM=VALUE", help="a model parameter override (repeatable)")
     p.add_argument("--setpoint", type=float, default=setpoint_default, metavar="THETA", help="theta* (rad)")
-    p.add_argument("--setpoint-gamma", type=float, default=0.0, metavar="GAMMA", help="gamma* (rad, spatial)")
+    p.add_argument("--setpoint-gamma", type=float, default=gamma_default, metavar="GAMMA", help="gamma* (rad, spatial)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -227,8 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="run one closed loop and print its metrics")
-    _common(s)
-    s.add_argument("--duration", type=float, default=10.0, metavar="S")
+    _common(s, setpoint_default=None, gamma_default=None)  # None: not given (0.5, 0); --plan replaces them
+    s.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default 10)")
+    s.add_argument("--plan", default=None, metavar="FILE",
+                   help="an experiment plan (.json or .toml: steps, ramps, sines, disturbances) instead of "
+                        "--setpoint and --duration")
     s.add_argument("--tip-force", type=float, default=None, metavar="F", help="tip force f0 (Section 5.1)")
     s.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="control rate")
     s.add_argument("--integrator", choices=("ros2", "rk4"), default="ros2")

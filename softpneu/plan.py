@@ -463,7 +463,7 @@ class CompiledPlan:
         return p
 
 
-def compile_plan(plan: Plan, params: Params, spatial: bool, rate: float) -> CompiledPlan:
+def compile_plan(plan: Plan, params: Params, spatial: bool, rate: float, check: bool = True) -> CompiledPlan:
     """Check the plan (:func:`check_plan`) and compile it to per-tick setpoints and parameter switches.
 
     Parameters
@@ -475,6 +475,9 @@ def compile_plan(plan: Plan, params: Params, spatial: bool, rate: float) -> Comp
     rate : float
         Control rate (Hz); tick ``k`` is at ``k / rate`` s and a step at ``at`` takes effect at
         :func:`tick_of` ``(at)``, the first tick at or after it.
+    check : bool
+        Check reachability (:func:`check_plan`); off for a law that ignores its setpoint
+        (``openloop``). Disturbance values are validated either way.
 
     Returns
     -------
@@ -494,7 +497,10 @@ def compile_plan(plan: Plan, params: Params, spatial: bool, rate: float) -> Comp
         if s.sine is not None and s.sine.frequency > rate / 2:
             raise PlanError(("plan", "steps", i, "sine", "frequency"), f"{s.sine.frequency:g} Hz is above half the "
                             f"control rate ({rate / 2:g} Hz)")
-    check_plan(plan, params, spatial)
+    if check:
+        check_plan(plan, params, spatial)
+    else:
+        _regimes(plan, params)  # the disturbance values still have to be parameters
     t = np.arange(nticks) * (1.0 / rate)  # the kernel's tick times, k * dt
     theta_ref = np.empty(nticks)
     gamma_ref = np.empty(nticks)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,6 +24,9 @@ from .errors import InputError
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
 from .tick import run_chunk
+
+if TYPE_CHECKING:
+    from .plan import Plan
 
 __all__ = ["BASE_CHANNELS", "EXTRA_CHANNELS", "SimResult", "simulate", "Stepper", "ClosedLoop", "SimulationError",
            "Schedule"]
@@ -114,6 +117,7 @@ def simulate(
     integrator: str = "ros2",
     substeps: int | None = None,
     check: bool = True,
+    plan: Plan | None = None,
 ) -> SimResult:
     """Run one closed loop on virtual time.
 
@@ -132,7 +136,14 @@ def simulate(
     integrator : {"ros2", "rk4"}
         ``ros2``: L-stable second-order W-method, one step per tick; ``rk4``: explicit,
         sub-stepped to the fastest mechanical mode (accurate, slower, see docs/model.md).
+    plan : Plan, optional
+        An experiment plan (:mod:`softpneu.plan`) in place of ``setpoint``, ``schedule`` and
+        ``duration``: checked, compiled to per-tick setpoints, and run chunk by chunk between
+        its disturbance switches; ``meta["plan"]`` holds it.
     """
+    if plan is not None:
+        return _simulate_plan(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
+                              substeps=substeps, check=check, setpoint=setpoint, schedule=schedule)
     plant = plant or controller.spec.plant
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise SimulationError("duration", f"must be a positive number of seconds, got {duration!r}")
@@ -154,6 +165,34 @@ def simulate(
         channels=st.channels, data=data, extra=st.extra, status=status, message=st.message,
         controller=controller.name, plant=plant, gains=dict(controller.gains), params=st.params, rate=rate,
         integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state))
+
+
+def _simulate_plan(params: Params, controller: Controller, plan: Plan, *, plant: str | None, rate: float,
+                   integrator: str, substeps: int | None, check: bool, setpoint: Any, schedule: Any) -> SimResult:
+    """``simulate(plan=...)``: one Stepper advanced from one disturbance switch to the next."""
+    from .plan import compile_plan
+
+    if setpoint is not None or schedule is not None:
+        raise SimulationError("plan", "the plan gives the setpoints: leave setpoint and schedule out")
+    plant = plant or controller.spec.plant
+    _check_settings(rate, integrator)
+    cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
+                      check=check and controller.spec.uses_setpoint)
+    st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
+                 rate=rate, integrator=integrator, substeps=substeps, check=False)
+    rows, extra = [], []
+    for a, b, p in cp.chunks():
+        if a:
+            st.set_params(p)
+        rows.append(st.advance(b - a, theta_ref=cp.theta_ref[a:b], gamma_ref=cp.gamma_ref[a:b]))
+        extra.append(st.extra)
+        if st.status == "failed":
+            break
+    return SimResult(
+        channels=st.channels, data=np.concatenate(rows), extra=np.concatenate(extra),
+        status="completed" if st.status == "running" else "failed", message=st.message,
+        controller=controller.name, plant=plant, gains=dict(controller.gains), params=cp.switches[0][1], rate=rate,
+        integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state, plan=plan))
 
 
 def _check_settings(rate: float, integrator: str) -> None:
