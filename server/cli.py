@@ -141,7 +141,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         flag = {"duration": "--duration", "rate": "--rate", "integrator": "--integrator"}.get(e.field, "--set")
         raise CliError(flag, e.message) from None
     metrics = res.metrics()
-    steps = plan_step_metrics(res, plan) if plan is not None else None
+    steps = plan_step_metrics(res, plan, times=res.meta["step_times"]) if plan is not None else None
     if args.out:
         if args.out.endswith(".json"):
             with open(args.out, "w") as fh:

@@ -146,7 +146,8 @@ def disturbance_metrics(t: np.ndarray, x: np.ndarray, ref: np.ndarray, band: flo
     return dict(peak_deviation=peak, recovery_time=rec, steady_state_error=float(np.mean(e[-tail:])))
 
 
-def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | None = None) -> list[dict[str, Any]]:
+def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | None = None,
+                      times: Sequence[float | None] | None = None) -> list[dict[str, Any]]:
     """Metrics of every step of ``plan`` that the run reached.
 
     A step's window runs from its ``at`` to the next step (of any kind) with a later time, or to
@@ -163,6 +164,9 @@ def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | 
         Settling and recovery band (fraction of the step, of the peak deviation).
     tol : float, optional
         Absolute recovery band for disturbance steps (see :func:`disturbance_metrics`).
+    times : sequence of float or None, optional
+        The run time at which each step began (``SimResult.meta["step_times"]``: a pause shifts
+        the later steps; None for a step not reached); default the plan's ``at``.
 
     Returns
     -------
@@ -178,7 +182,8 @@ def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | 
     if plant is None and isinstance(result, dict):
         plant = result.get("plant")
     axes = ("theta", "gamma") if plant == "spatial" else ("theta",)
-    starts = [int(np.searchsorted(t, s.at - 1e-9)) for s in plan.steps]
+    when = [s.at for s in plan.steps] if times is None else list(times)
+    starts = [t.size if w is None else int(np.searchsorted(t, w - 1e-9)) for w in when]
     ends = [t.size] * len(plan.steps)  # the start of the next step with a later time (times do not decrease)
     for i in range(len(plan.steps) - 2, -1, -1):
         later = plan.steps[i + 1].at > plan.steps[i].at
@@ -189,6 +194,8 @@ def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | 
         if a >= t.size:
             continue
         row: dict[str, Any] = dict(step=i, at=s.at, kind=s.kind)
+        if when[i] != s.at:
+            row["t"] = float(when[i])
         tw = t[a:b]
         for ax in axes:
             x = np.asarray(result[ax], dtype=float)[a:b]
@@ -200,7 +207,7 @@ def plan_step_metrics(result: Any, plan: Plan, band: float = 0.02, tol: float | 
             elif s.sine is not None:
                 if ax != s.sine.axis:
                     continue
-                u = int(np.searchsorted(tw, s.sine.until - 1e-9))
+                u = int(np.searchsorted(tw, tw[0] + s.sine.until - s.at - 1e-9))
                 m = dict(rms_error=float(np.sqrt(np.mean((ref[:u] - x[:u]) ** 2))) if u else math.nan)
             else:
                 m = disturbance_metrics(tw, x, ref, band=band, tol=tol)

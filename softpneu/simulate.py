@@ -139,7 +139,9 @@ def simulate(
     plan : Plan, optional
         An experiment plan (:mod:`softpneu.plan`) in place of ``setpoint``, ``schedule`` and
         ``duration``: checked, compiled to per-tick setpoints, and run chunk by chunk between
-        its disturbance switches; ``meta["plan"]`` holds it.
+        its disturbance switches, its suspenders acting at the tick (:class:`~softpneu.plan_runner.PlanRunner`);
+        ``status`` may then be ``"aborted"``; ``meta`` holds the ``plan``, its ``events`` (trips, pauses,
+        resumes) and ``step_times`` (the run time each step began).
     """
     if plan is not None:
         return _simulate_plan(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
@@ -169,30 +171,22 @@ def simulate(
 
 def _simulate_plan(params: Params, controller: Controller, plan: Plan, *, plant: str | None, rate: float,
                    integrator: str, substeps: int | None, check: bool, setpoint: Any, schedule: Any) -> SimResult:
-    """``simulate(plan=...)``: one Stepper advanced from one disturbance switch to the next."""
-    from .plan import compile_plan
+    """``simulate(plan=...)``: the plan's runner to its end (setpoints per tick, switches, suspenders)."""
+    from .plan_runner import PlanRunner
 
     if setpoint is not None or schedule is not None:
         raise SimulationError("plan", "the plan gives the setpoints: leave setpoint and schedule out")
-    plant = plant or controller.spec.plant
     _check_settings(rate, integrator)
-    cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
-                      check=check and controller.spec.uses_setpoint)
-    st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
-                 rate=rate, integrator=integrator, substeps=substeps, check=False)
-    rows, extra = [], []
-    for a, b, p in cp.chunks():
-        if a:
-            st.set_params(p)
-        rows.append(st.advance(b - a, theta_ref=cp.theta_ref[a:b], gamma_ref=cp.gamma_ref[a:b]))
-        extra.append(st.extra)
-        if st.status == "failed":
-            break
+    runner = PlanRunner.build(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
+                              substeps=substeps, check=check)
+    out = runner.run()
+    st = runner.stepper
     return SimResult(
-        channels=st.channels, data=np.concatenate(rows), extra=np.concatenate(extra),
-        status="completed" if st.status == "running" else "failed", message=st.message,
-        controller=controller.name, plant=plant, gains=dict(controller.gains), params=cp.switches[0][1], rate=rate,
-        integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state, plan=plan))
+        channels=st.channels, data=out.rows, extra=out.extra, status=runner.status, message=runner.message,
+        controller=controller.name, plant=st.plant, gains=dict(controller.gains), params=runner.compiled.switches[0][1],
+        rate=rate, integrator=integrator,
+        meta=dict(substeps=st.substeps, final_state=st.state, plan=plan, events=out.events,
+                  step_times=runner.step_times()))
 
 
 def _check_settings(rate: float, integrator: str) -> None:

@@ -239,6 +239,14 @@ class Watch:
         self._since: list[float | None] = [None] * len(self.suspenders)
         self._holding = [False] * len(self.suspenders)
 
+    def snapshot(self) -> tuple:
+        """The evaluator's state, for :meth:`restore` (a loop that re-runs a block up to a trip)."""
+        return self.ticks, self.aborted, list(self._since), list(self._holding)
+
+    def restore(self, state: tuple) -> None:
+        self.ticks, self.aborted = state[0], state[1]
+        self._since, self._holding = list(state[2]), list(state[3])
+
     @property
     def paused(self) -> bool:
         """Whether a pause suspender holds the run (tripped and not yet clear for its ``resume_after``)."""

@@ -1,0 +1,271 @@
+"""A plan run on the compiled loop: the plan's clock, pause and resume, suspenders that act at the tick.
+
+:class:`PlanRunner` drives one :class:`~softpneu.simulate.Stepper` through a compiled plan
+(:func:`softpneu.plan.compile_plan`): per-tick setpoints, the disturbance switches at their ticks,
+and the plan's suspenders (:class:`~softpneu.suspenders.Watch`). ``simulate(..., plan=...)`` is
+``PlanRunner.build(...).run()``; a server's virtual-time sim session can call :meth:`advance` in
+its own chunks (any chunking gives the same rows) and :meth:`pause` / :meth:`resume` between them.
+
+- **Pause** (by the user, or by a ``pause`` suspender): the Stepper runs with ``hold``: commands
+  zero (valves closed, chambers venting through the exhaust), the law's integrators and observers
+  frozen; the plant keeps evolving and every tick is still a row. The plan's clock stops: on
+  resume the plan continues from the tick where it stopped, so a run paused for ``p`` seconds has
+  ``duration + p`` seconds of samples.
+- **Suspenders act at the very tick**: a block is run, the watch looks at its rows, and if
+  something tripped at row ``j`` the block is run again from a snapshot up to ``j`` only (the loop
+  is deterministic, so the rows are the same); the next tick is already held, or the run ends
+  (``abort``). So a ceiling is overshot by at most one tick's rise.
+
+Events (the run's, for the store): ``{"kind": "suspender", "t", "data": trip}`` for each trip,
+``{"kind": "pause" | "resume", "t", "data": {"by": "user" | "suspender", ...}}`` when the run
+pauses or resumes; ``t`` is the run time of the first held (or first resumed) tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .controllers import Controller
+from .params import Params
+from .plan import CompiledPlan, Plan, compile_plan
+from .simulate import EXTRA_CHANNELS, Stepper, prepare
+from .suspenders import INPUT_CHANNELS, Trip, Watch
+
+__all__ = ["PlanRunner", "Block", "CHUNK"]
+
+#: Ticks per compiled call at most (the rows do not depend on it).
+CHUNK = 1000
+
+
+@dataclass
+class Block:
+    """Rows of an :meth:`PlanRunner.advance` (``channels`` order), their extra channels, and events."""
+
+    rows: np.ndarray
+    extra: np.ndarray
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _snapshot(obj: Any) -> dict[str, Any]:
+    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in vars(obj).items()}
+
+
+def _restore(obj: Any, snap: dict[str, Any]) -> None:
+    for k, v in snap.items():
+        cur = getattr(obj, k, None)
+        if isinstance(v, np.ndarray) and isinstance(cur, np.ndarray) and cur.shape == v.shape:
+            cur[...] = v  # in place: views of it stay valid
+        else:
+            setattr(obj, k, v)
+
+
+class PlanRunner:
+    """One plan run on one Stepper (build it with :meth:`build`).
+
+    Parameters
+    ----------
+    stepper : Stepper
+        At tick 0, with the plan's first parameters (``compiled.switches[0]``).
+    compiled : CompiledPlan
+    """
+
+    def __init__(self, stepper: Stepper, compiled: CompiledPlan) -> None:
+        self.stepper = stepper
+        self.compiled = compiled
+        self.plan: Plan = compiled.plan
+        self.channels = stepper.channels
+        #: Values the caller may set between blocks for the input channels (``lateness_ms``, ...).
+        self.inputs = {name: 0.0 for name in INPUT_CHANNELS}
+        self.watch = Watch(self.plan.suspenders, self.channels + INPUT_CHANNELS) if self.plan.suspenders else None
+        self.plan_tick = 0
+        self.status = "running"
+        self.message = ""
+        self.user_paused = False
+        #: Consecutive ticks held so far (0 when running).
+        self.held_ticks = 0
+        #: The run tick at which each plan step took effect (None: not yet).
+        self.step_run_ticks: list[int | None] = [None] * len(self.plan.steps)
+        self._switch = dict(compiled.switches)
+        self._next_switch = sorted(self._switch)
+
+    @classmethod
+    def build(cls, params: Params, controller: Controller, plan: Plan, *, plant: str | None = None,
+              rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
+              check: bool = True) -> PlanRunner:
+        """Check and compile ``plan`` for this loop and set up its Stepper (the arguments of ``simulate``)."""
+        plant = plant or controller.spec.plant
+        cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
+                          check=check and controller.spec.uses_setpoint)
+        st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
+                     rate=rate, integrator=integrator, substeps=substeps, check=False)
+        return cls(st, cp)
+
+    # -- state -------------------------------------------------------------------------------------
+    @property
+    def paused(self) -> bool:
+        return self.user_paused or (self.watch is not None and self.watch.paused)
+
+    @property
+    def done(self) -> bool:
+        return self.status != "running"
+
+    @property
+    def t(self) -> float:
+        """Run time of the next tick (pauses included)."""
+        return self.stepper.t
+
+    @property
+    def plan_t(self) -> float:
+        """Plan time of the next tick (pauses excluded)."""
+        return self.plan_tick / self.compiled.rate
+
+    def step_times(self) -> list[float | None]:
+        """The run time at which each plan step took effect (for per-step metrics and alignment)."""
+        dt = self.stepper.dt
+        return [None if k is None else k * dt for k in self.step_run_ticks]
+
+    def pause(self) -> dict[str, Any] | None:
+        """Pause from the next tick on; the ``pause`` event, or None if it already was paused or is over."""
+        if self.done or self.user_paused:
+            return None
+        was = self.paused
+        self.user_paused = True
+        return None if was else dict(kind="pause", t=self.t, data=dict(by="user"))
+
+    def resume(self) -> dict[str, Any] | None:
+        """Lift a user's pause; the ``resume`` event (None if not paused by the user, or a suspender still holds)."""
+        if self.done or not self.user_paused:
+            return None
+        self.user_paused = False
+        if self.paused:
+            return None
+        self.held_ticks = 0
+        return dict(kind="resume", t=self.t, data=dict(by="user"))
+
+    # -- running -----------------------------------------------------------------------------------
+    def _mark_steps(self, k0: int, n: int, run0: int) -> None:
+        """The plan ran its ticks ``k0 .. k0 + n - 1`` from run tick ``run0``: note the steps that began there."""
+        for i, k in enumerate(self.compiled.step_ticks):
+            if k0 <= k < k0 + n and self.step_run_ticks[i] is None:
+                self.step_run_ticks[i] = run0 + k - k0
+
+    def _with_inputs(self, rows: np.ndarray) -> np.ndarray:
+        extra = np.broadcast_to(np.array([self.inputs[n] for n in INPUT_CHANNELS], dtype=float),
+                                (rows.shape[0], len(INPUT_CHANNELS)))
+        return np.concatenate([rows, extra], axis=1)
+
+    def _event(self, trip: Trip, paused_before: bool) -> list[dict[str, Any]]:
+        s = self.plan.suspenders[trip.suspender]
+        if trip.kind == "clear":
+            if self.paused or not paused_before:
+                return []
+            self.held_ticks = 0
+            return [dict(kind="resume", t=self.t, data=dict(by="suspender", suspender=trip.suspender,
+                                                            channel=trip.channel, value=trip.value))]
+        out = [dict(kind="suspender", t=trip.t, data=trip.as_event(s))]
+        if trip.action == "abort":
+            self.status = "aborted"
+            self.message = (f"suspenders[{trip.suspender}] ({s.describe()}) tripped at t = {trip.t:.4g} s with "
+                            f"{trip.channel} = {trip.value:.6g}")
+        elif not paused_before:
+            out.append(dict(kind="pause", t=self.t, data=dict(by="suspender", suspender=trip.suspender,
+                                                              channel=trip.channel, value=trip.value)))
+        return out
+
+    def advance(self, n: int) -> Block:
+        """Run up to ``n`` ticks (fewer when the run ends); their rows and the events in them."""
+        st, cp = self.stepper, self.compiled
+        rows: list[np.ndarray] = []
+        extra: list[np.ndarray] = []
+        events: list[dict[str, Any]] = []
+        left = int(n)
+        while left > 0 and not self.done:
+            k = self.plan_tick
+            if k >= cp.nticks:
+                self.status = "completed"
+                break
+            paused = self.paused
+            if paused:
+                m = min(left, CHUNK)
+                last = max(k - 1, 0)
+                thr, gar = np.full(m, cp.theta_ref[last]), np.full(m, cp.gamma_ref[last])
+            else:
+                if k in self._switch and k:
+                    st.set_params(self._switch[k])
+                nxt = next((s for s in self._next_switch if s > k), cp.nticks)
+                m = min(left, nxt - k, CHUNK)
+                thr, gar = cp.theta_ref[k:k + m], cp.gamma_ref[k:k + m]
+            snap = _snapshot(st) if self.watch is not None else None
+            run0 = st.ticks
+            r = st.advance(m, theta_ref=thr, gamma_ref=gar, hold=paused)
+            trips: list[Trip] = []
+            if self.watch is not None and r.shape[0]:
+                wstate = self.watch.snapshot()
+                trips = self.watch.feed(self._with_inputs(r))
+                if trips:
+                    cut = trips[0].tick - wstate[0] + 1  # the rows up to and including the tripping tick
+                    if cut < r.shape[0]:
+                        assert snap is not None
+                        _restore(st, snap)
+                        self.watch.restore(wstate)
+                        r = st.advance(cut, theta_ref=thr[:cut], gamma_ref=gar[:cut], hold=paused)
+                        trips = self.watch.feed(self._with_inputs(r))
+            got = r.shape[0]
+            rows.append(r)
+            extra.append(st.extra)
+            left -= got
+            if paused:
+                self.held_ticks += got
+            else:
+                self._mark_steps(k, got, run0)
+                self.plan_tick += got
+            if st.status == "failed":
+                self.status, self.message = "failed", st.message
+                break
+            for trip in trips:
+                events += self._event(trip, paused)
+                if self.done:
+                    break
+        if not self.done and self.plan_tick >= cp.nticks:
+            self.status = "completed"
+        width = len(self.channels)
+        return Block(rows=np.concatenate(rows) if rows else np.zeros((0, width)),
+                     extra=np.concatenate(extra) if extra else np.zeros((0, st.extra.shape[1])), events=events)
+
+    def run(self, max_pause: float | None = None) -> Block:
+        """Advance to the end of the plan (no user: virtual time).
+
+        Parameters
+        ----------
+        max_pause : float, optional
+            A suspender's pause that has not cleared after this many seconds ends the run as
+            ``aborted`` (nobody is there to decide); default the plan's duration.
+
+        Returns
+        -------
+        Block
+            Every row and event of the run.
+        """
+        limit = self.plan.duration if max_pause is None else float(max_pause)
+        if not (math.isfinite(limit) and limit >= 0):
+            raise ValueError(f"max_pause must be a non-negative number of seconds, got {max_pause!r}")
+        limit_ticks = int(round(limit * self.compiled.rate))
+        blocks = []
+        while not self.done:
+            n = CHUNK
+            if self.paused:  # no further than one tick past the limit
+                n = max(1, min(CHUNK, limit_ticks + 1 - self.held_ticks))
+            blocks.append(self.advance(n))
+            if self.paused and self.held_ticks > limit_ticks:
+                held = self.watch.holding() if self.watch is not None else []
+                self.status = "aborted"
+                self.message = (f"paused by suspenders{held} and not clear after {limit:g} s: the run ends "
+                                "(simulate has nobody to resume it)")
+        rows = [b.rows for b in blocks]
+        return Block(rows=np.concatenate(rows) if rows else np.zeros((0, len(self.channels))),
+                     extra=np.concatenate([b.extra for b in blocks]) if blocks else np.zeros((0, len(EXTRA_CHANNELS))),
+                     events=[e for b in blocks for e in b.events])
