@@ -197,6 +197,8 @@ def _first_held(hit: np.ndarray, t: np.ndarray, start: int, since: float | None,
     seg = hit[start:]
     if seg.size == 0:
         return -1, since
+    if not seg.any():  # the usual case: nothing to look at
+        return -1, None
     idx = np.arange(seg.size)
     last_miss = np.maximum.accumulate(np.where(seg, -1, idx))
     first = np.minimum(last_miss + 1, seg.size - 1)
