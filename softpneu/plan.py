@@ -137,7 +137,7 @@ class Plan:
         """``(theta*, gamma*)`` of the step at 0 s."""
         sp = next(s.setpoint for s in self.steps if s.setpoint is not None)
         assert sp is not None
-        return float(sp["theta"]) if "theta" in sp else math.nan, float(sp.get("gamma", 0.0))
+        return float(sp["theta"]), float(sp.get("gamma", 0.0))
 
 
 def _number(v: Any, loc: tuple, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -218,21 +218,25 @@ def _parse_step(d: Any, loc: tuple, duration: float) -> Step:
     return Step(at=at, disturbances=values)
 
 
-def parse_plan(data: Any, loc: tuple = ("plan",)) -> Plan:
+def parse_plan(data: Any) -> Plan:
     """A :class:`Plan` from its JSON form, its structure checked (times, kinds, names, numbers).
 
     Parameters
     ----------
     data : mapping
         ``{"duration": s, "steps": [...], "suspenders": [...]}`` (see the module docstring).
-    loc : tuple
-        The errors' ``loc`` prefix (``("plan",)``).
 
     Returns
     -------
     Plan
         Reachability and parameter values are checked by :func:`check_plan` (they need the model).
+
+    Raises
+    ------
+    PlanError
+        ``loc`` starts with ``"plan"``: ``("plan", "steps", 2, "at")``.
     """
+    loc = ("plan",)
     d = _object(data, loc, _PLAN_FIELDS, '{"duration": 30, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}]}')
     if "duration" not in d:
         raise PlanError((*loc, "duration"), "missing: the plan's length in seconds")
@@ -311,11 +315,10 @@ class _Regime:
 
 @dataclass(frozen=True)
 class _Hold:
-    """Setpoint values the plan holds over ``[start, stop)``, set by ``step``."""
+    """Setpoint values the plan holds over ``[start, stop)``."""
 
     start: float
     stop: float
-    step: int
     values: tuple[tuple[float, float, tuple], ...]  # (theta, gamma, loc of the field that sets them)
 
 
@@ -356,8 +359,8 @@ def _holds(plan: Plan, spatial: bool) -> list[_Hold]:
             gamma = s.setpoint.get("gamma", gamma)
             set_by = i
             if s.ramp:  # both ends while it ramps (the values between lie between them)
-                out.append(_Hold(s.at, s.at + s.ramp, i, (before, (theta, gamma, sp_loc(i)))))
-            out.append(_Hold(s.at + s.ramp, stop, i, ((theta, gamma, sp_loc(i)),)))
+                out.append(_Hold(s.at, s.at + s.ramp, (before, (theta, gamma, sp_loc(i)))))
+            out.append(_Hold(s.at + s.ramp, stop, ((theta, gamma, sp_loc(i)),)))
             continue
         sine = s.sine
         assert sine is not None
@@ -369,9 +372,9 @@ def _holds(plan: Plan, spatial: bool) -> list[_Hold]:
             vals = ((theta + sine.amplitude, gamma, loc), (theta - sine.amplitude, gamma, loc))
         else:
             vals = ((theta, gamma + sine.amplitude, loc), (theta, gamma - sine.amplitude, loc))
-        out.append(_Hold(s.at, sine.until, i, vals))
+        out.append(_Hold(s.at, sine.until, vals))
         if sine.until < stop:  # back to the setpoint it was about
-            out.append(_Hold(sine.until, stop, set_by, ((theta, gamma, sp_loc(set_by)),)))
+            out.append(_Hold(sine.until, stop, ((theta, gamma, sp_loc(set_by)),)))
     return out
 
 
