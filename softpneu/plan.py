@@ -286,7 +286,19 @@ def parse_plan(data: Any) -> Plan:
 
 
 def load_plan(path: str | os.PathLike) -> Plan:
-    """Read and parse a plan file (``.json`` or ``.toml``); unreadable files are a :class:`PlanError` too."""
+    """Read and parse a plan file.
+
+    Parameters
+    ----------
+    path : str or path
+        A ``.json`` or ``.toml`` file holding the plan's JSON form.
+
+    Returns
+    -------
+    Plan
+        As :func:`parse_plan`; a missing, unreadable or malformed file is a :class:`PlanError`
+        with ``loc == ("plan",)``.
+    """
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".json", ".toml"):
@@ -429,7 +441,21 @@ def check_plan(plan: Plan, params: Params, spatial: bool) -> None:
 
 
 def tick_of(t: float, rate: float) -> int:
-    """The first control tick at or after time ``t`` (the kernel's tick ``k`` is at ``k / rate``)."""
+    """The first control tick at or after time ``t``.
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    rate : float
+        Control rate (Hz); the kernel's tick ``k`` is at ``k / rate``.
+
+    Returns
+    -------
+    int
+        ``ceil(t * rate)``, with a millionth of a tick of slack for rounding (12 s at 1 kHz is
+        tick 12000, not 12001).
+    """
     return max(0, math.ceil(t * rate - 1e-6))
 
 

@@ -259,9 +259,18 @@ class Watch:
         return [i for i, h in enumerate(self._holding) if h]
 
     def feed(self, rows: np.ndarray) -> list[Trip]:
-        """Evaluate the next rows (one per tick, columns in ``channels`` order); the trips and clears in them.
+        """Evaluate the next rows; the trips and clears in them.
 
-        Rows after an ``abort`` trip are ignored, and so is every later call: the run is over.
+        Parameters
+        ----------
+        rows : ndarray (n, len(channels))
+            One row per tick, in order, columns in ``channels`` order.
+
+        Returns
+        -------
+        list of Trip
+            In tick order (``tick`` counts every row fed so far). Rows after an ``abort`` trip are
+            ignored, and so is every later call: the run is over.
         """
         rows = np.asarray(rows, dtype=float)
         if rows.ndim != 2 or rows.shape[1] != len(self.channels):

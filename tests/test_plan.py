@@ -277,3 +277,39 @@ action = "abort"
         with pytest.raises(PlanError) as exc:
             load_plan(path)
         assert exc.value.loc == ("plan",) and text in str(exc.value)
+
+
+def _paths(obj, prefix=()):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _paths(v, (*prefix, i))
+    yield prefix
+
+
+def test_any_mangled_plan_is_a_plan_error_or_a_plan_never_a_crash():
+    rng = np.random.default_rng(2024)
+    garbage = [None, "x", "", [], {}, [1, 2], {"theta": 1}, -1, 0, 1e308, -1e308, float("nan"), float("inf"), True,
+               0.3, 12, "theta", "gamma", "abort", {"f0": "2"}]
+    paths = [p for p in _paths(EXAMPLE) if p]
+    outcomes = {"ok": 0, "error": 0}
+    for _ in range(400):
+        d = copy.deepcopy(EXAMPLE)
+        for _ in range(int(rng.integers(1, 4))):
+            path = paths[int(rng.integers(len(paths)))]
+            obj = d
+            try:
+                for p in path[:-1]:
+                    obj = obj[p]
+                obj[path[-1]] = garbage[int(rng.integers(len(garbage)))]
+            except (KeyError, IndexError, TypeError):
+                continue  # an earlier change removed the path
+        try:
+            compile_plan(parse_plan(d), SIM, spatial=bool(rng.integers(2)), rate=100.0)
+            outcomes["ok"] += 1
+        except PlanError as exc:
+            assert exc.loc[0] == "plan" and exc.message
+            outcomes["error"] += 1
+    assert outcomes["ok"] >= 3 and outcomes["error"] > 200  # both kinds of outcome are exercised
