@@ -80,7 +80,8 @@ class PlanRunner:
         self.channels = stepper.channels
         #: Values the caller may set between blocks for the input channels (``lateness_ms``, ...).
         self.inputs = {name: 0.0 for name in INPUT_CHANNELS}
-        self.watch = Watch(self.plan.suspenders, self.channels + INPUT_CHANNELS) if self.plan.suspenders else None
+        self.watch = (Watch(self.plan.suspenders, self.channels + EXTRA_CHANNELS + INPUT_CHANNELS)
+                      if self.plan.suspenders else None)
         self.plan_tick = 0
         self.status = "running"
         self.message = ""
@@ -153,10 +154,11 @@ class PlanRunner:
             if k0 <= k < k0 + n and self.step_run_ticks[i] is None:
                 self.step_run_ticks[i] = run0 + k - k0
 
-    def _with_inputs(self, rows: np.ndarray) -> np.ndarray:
-        extra = np.broadcast_to(np.array([self.inputs[n] for n in INPUT_CHANNELS], dtype=float),
-                                (rows.shape[0], len(INPUT_CHANNELS)))
-        return np.concatenate([rows, extra], axis=1)
+    def _watched(self, rows: np.ndarray) -> np.ndarray:
+        """The columns the watch sees: the rows, the Stepper's extra channels, the inputs."""
+        inputs = np.broadcast_to(np.array([self.inputs[n] for n in INPUT_CHANNELS], dtype=float),
+                                 (rows.shape[0], len(INPUT_CHANNELS)))
+        return np.concatenate([rows, self.stepper.extra, inputs], axis=1)
 
     def _event(self, trip: Trip, paused_before: bool) -> list[dict[str, Any]]:
         s = self.plan.suspenders[trip.suspender]
@@ -205,7 +207,7 @@ class PlanRunner:
             trips: list[Trip] = []
             if self.watch is not None and r.shape[0]:
                 wstate = self.watch.snapshot()
-                trips = self.watch.feed(self._with_inputs(r))
+                trips = self.watch.feed(self._watched(r))
                 if trips:
                     cut = trips[0].tick - wstate[0] + 1  # the rows up to and including the tripping tick
                     if cut < r.shape[0]:
@@ -213,7 +215,7 @@ class PlanRunner:
                         _restore(st, snap)
                         self.watch.restore(wstate)
                         r = st.advance(cut, theta_ref=thr[:cut], gamma_ref=gar[:cut], hold=paused)
-                        trips = self.watch.feed(self._with_inputs(r))
+                        trips = self.watch.feed(self._watched(r))
             got = r.shape[0]
             rows.append(r)
             extra.append(st.extra)

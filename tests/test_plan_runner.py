@@ -7,7 +7,7 @@ import pytest
 
 from softpneu.controllers import Controller
 from softpneu.params import preset
-from softpneu.plan import parse_plan
+from softpneu.plan import PlanError, parse_plan
 from softpneu.plan_runner import PlanRunner
 from softpneu.simulate import simulate
 
@@ -119,3 +119,15 @@ def test_any_chunking_of_advance_gives_the_same_run():
     assert bit.status == whole.status
     np.testing.assert_array_equal(np.concatenate(rows), a.rows)
     assert events == a.events and len(events) >= 3
+
+
+def test_suspenders_see_the_in_memory_channels_and_refuse_ones_the_run_lacks():
+    free = simulate(SIM, IDA, plan=parse_plan(HIGH))
+    ceiling = 0.5 * float(np.max(free["theta_dot"]))
+    res = simulate(SIM, IDA, plan=_plan(channel="theta_dot", above=ceiling, action="abort"))
+    assert res.status == "aborted" and res.meta["events"][0]["data"]["channel"] == "theta_dot"
+    k = res.t.size - 1
+    assert res["theta_dot"][k] > ceiling and np.all(res["theta_dot"][:k] <= ceiling)
+    with pytest.raises(PlanError) as exc:  # the 3D law's bending-plane estimate on the planar law
+        simulate(SIM, IDA, plan=_plan(channel="eta_hat", above=1.0))
+    assert exc.value.loc == ("plan", "suspenders", 0, "channel")
