@@ -160,22 +160,26 @@ class PlanRunner:
                                  (rows.shape[0], len(INPUT_CHANNELS)))
         return np.concatenate([rows, self.stepper.extra, inputs], axis=1)
 
-    def _event(self, trip: Trip, paused_before: bool) -> list[dict[str, Any]]:
-        s = self.plan.suspenders[trip.suspender]
-        if trip.kind == "clear":
-            if self.paused or not paused_before:
-                return []
-            self.held_ticks = 0
-            return [dict(kind="resume", t=self.t, data=dict(by="suspender", suspender=trip.suspender,
-                                                            channel=trip.channel, value=trip.value))]
-        out = [dict(kind="suspender", t=trip.t, data=trip.as_event(s))]
-        if trip.action == "abort":
-            self.status = "aborted"
-            self.message = (f"suspenders[{trip.suspender}] ({s.describe()}) tripped at t = {trip.t:.4g} s with "
-                            f"{trip.channel} = {trip.value:.6g}")
-        elif not paused_before:
-            out.append(dict(kind="pause", t=self.t, data=dict(by="suspender", suspender=trip.suspender,
-                                                              channel=trip.channel, value=trip.value)))
+    def _events(self, trips: list[Trip], paused_before: bool) -> list[dict[str, Any]]:
+        """The run's events for the trips of one block (they all fall on its last tick)."""
+        out = []
+        for trip in trips:
+            if trip.kind != "trip":
+                continue
+            s = self.plan.suspenders[trip.suspender]
+            out.append(dict(kind="suspender", t=trip.t, data=trip.as_event(s)))
+            if trip.action == "abort":
+                self.status = "aborted"
+                self.message = (f"suspenders[{trip.suspender}] ({s.describe()}) tripped at t = {trip.t:.4g} s with "
+                                f"{trip.channel} = {trip.value:.6g}")
+                return out
+        now = self.paused
+        if now != paused_before:
+            why = next(tr for tr in trips if tr.kind == ("trip" if now else "clear"))
+            data = dict(by="suspender", suspender=why.suspender, channel=why.channel, value=why.value)
+            out.append(dict(kind="pause" if now else "resume", t=self.t, data=data))
+            if not now:
+                self.held_ticks = 0
         return out
 
     def advance(self, n: int) -> Block:
@@ -228,10 +232,8 @@ class PlanRunner:
             if st.status == "failed":
                 self.status, self.message = "failed", st.message
                 break
-            for trip in trips:
-                events += self._event(trip, paused)
-                if self.done:
-                    break
+            if trips:
+                events += self._events(trips, paused)
         if not self.done and self.plan_tick >= cp.nticks:
             self.status = "completed"
         width = len(self.channels)

@@ -131,3 +131,13 @@ def test_suspenders_see_the_in_memory_channels_and_refuse_ones_the_run_lacks():
     with pytest.raises(PlanError) as exc:  # the 3D law's bending-plane estimate on the planar law
         simulate(SIM, IDA, plan=_plan(channel="eta_hat", above=1.0))
     assert exc.value.loc == ("plan", "suspenders", 0, "channel")
+
+
+def test_two_suspenders_tripping_at_one_tick_pause_the_run_once():
+    both = parse_plan({**HIGH, "suspenders": [{"channel": "P1", "above": 8.0, "action": "pause", "resume_after": 0.3},
+                                              {"channel": "P1", "above": 8.0, "action": "pause", "resume_after": 0.3}]})
+    res = simulate(SIM, IDA, plan=both)
+    ev = res.meta["events"]
+    assert [e["kind"] for e in ev[:4]] == ["suspender", "suspender", "pause", "resume"]
+    assert ev[0]["t"] == ev[1]["t"] and {ev[0]["data"]["suspender"], ev[1]["data"]["suspender"]} == {0, 1}
+    assert ev[2]["t"] == pytest.approx(ev[0]["t"] + 1e-3)  # held from the next tick
