@@ -80,7 +80,8 @@ def clean(d: dict[str, Any]) -> dict[str, Any]:
     return {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v)) for k, v in d.items()}
 
 
-def add_common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> None:
+def add_common(p: argparse.ArgumentParser, setpoint_default: float | None = 0.5,
+               gamma_default: float | None = 0.0) -> None:
     p.add_argument("--plant", choices=("planar", "spatial"), default="planar")
     p.add_argument("--controller", required=True,
                    help="idapbc (16)/(63), backstepping (40), pid (44), smc (Fig. 5), regulator (Fig. 9)")
@@ -88,4 +89,4 @@ def add_common(p: argparse.ArgumentParser, setpoint_default: float = 0.5) -> Non
     p.add_argument("--preset", default="paper-sim", help="parameter preset (paper-sim, paper-sim-clipped, prototype)")
     p.add_argument("--set", action="append", metavar="PARAM=VALUE", help="a model parameter override (repeatable)")
     p.add_argument("--setpoint", type=float, default=setpoint_default, metavar="THETA", help="theta* (rad)")
-    p.add_argument("--setpoint-gamma", type=float, default=0.0, metavar="GAMMA", help="gamma* (rad, spatial)")
+    p.add_argument("--setpoint-gamma", type=float, default=gamma_default, metavar="GAMMA", help="gamma* (rad, spatial)")

@@ -13,43 +13,78 @@ from .errors import CliError
 __all__ = ["add_science_parsers", "cmd_simulate", "cmd_reproduce", "cmd_check"]
 
 
+def _plan_arg(args: argparse.Namespace) -> Any:
+    """The ``--plan`` file, which replaces ``--setpoint``, ``--setpoint-gamma`` and ``--duration``."""
+    from softpneu.plan import PlanError, load_plan
+
+    if args.plan is None:
+        return None
+    for flag, value in (("--setpoint", args.setpoint), ("--setpoint-gamma", args.setpoint_gamma),
+                        ("--duration", args.duration)):
+        if value is not None:
+            raise CliError(flag, "the plan gives the setpoints and the duration: leave it out with --plan")
+    try:
+        return load_plan(args.plan)
+    except PlanError as e:
+        raise CliError("--plan", str(e)) from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from softpneu.equilibrium import SetpointError
+    from softpneu.metrics import plan_step_metrics
+    from softpneu.plan import PlanError
     from softpneu.simulate import SimulationError, simulate
 
-    finite("--setpoint", args.setpoint)
-    finite("--setpoint-gamma", args.setpoint_gamma)
-    finite("--duration", args.duration, positive=True)
+    plan = _plan_arg(args)
+    setpoint = (0.5 if args.setpoint is None else args.setpoint, args.setpoint_gamma or 0.0)
+    duration = 10.0 if args.duration is None else args.duration
+    finite("--setpoint", setpoint[0])
+    finite("--setpoint-gamma", setpoint[1])
+    finite("--duration", duration, positive=True)
     finite("--rate", args.rate, positive=True)
     params = params_from(args)
     ctrl = controller_from(args)
     try:
-        res = simulate(params, ctrl, (args.setpoint, args.setpoint_gamma), args.duration, plant=args.plant,
-                       rate=args.rate, integrator=args.integrator)
+        if plan is not None:
+            res = simulate(params, ctrl, plan=plan, plant=args.plant, rate=args.rate, integrator=args.integrator)
+        else:
+            res = simulate(params, ctrl, setpoint, duration, plant=args.plant, rate=args.rate,
+                           integrator=args.integrator)
+    except PlanError as e:
+        raise CliError("--plan", str(e)) from None
     except SetpointError as e:
         raise CliError("--setpoint-gamma" if e.field == "gamma" else "--setpoint", e.message) from None
     except SimulationError as e:
         flag = {"duration": "--duration", "rate": "--rate", "integrator": "--integrator"}.get(e.field, "--set")
         raise CliError(flag, e.message) from None
     metrics = res.metrics()
+    steps = plan_step_metrics(res, plan, times=res.meta["step_times"]) if plan is not None else None
     if args.out:
         if args.out.endswith(".json"):
             with open(args.out, "w") as fh:
                 json.dump(dict(channels=list(res.channels), samples=res.data.tolist(), status=res.status,
-                               metrics=clean(metrics)), fh)
+                               metrics=clean(metrics), steps=[clean(m) for m in steps or []]), fh)
         elif args.out.endswith(".csv"):
             res.to_csv(args.out)
         else:
             raise CliError("--out", f"must end in .csv or .json, got {args.out!r}")
     summary = dict(controller=res.controller, plant=res.plant, status=res.status, message=res.message,
-                   gains=res.gains, setpoint=dict(theta=args.setpoint, gamma=args.setpoint_gamma),
-                   duration=args.duration, rate=args.rate, metrics=clean(metrics))
+                   gains=res.gains, setpoint=dict(theta=setpoint[0], gamma=setpoint[1]),
+                   duration=duration, rate=args.rate, metrics=clean(metrics))
+    if plan is not None:
+        summary.update(setpoint=dict(zip(("theta", "gamma"), plan.first_setpoint, strict=True)),
+                       duration=plan.duration, plan=plan.as_dict(), steps=[clean(m) for m in steps or []])
     if args.json:
         print(json.dumps(summary, indent=2, default=json_default))
     else:
         print(f"{res.controller} on the {res.plant} plant: {res.status} {res.message}".rstrip())
         for k, v in metrics.items():
             print(f"  {k:28s} {v:.6g}")
+        for m in steps or []:
+            print(f"  step {m['step']} at {m['at']:g} s ({m['kind']})")
+            for k, v in m.items():
+                if k not in ("step", "at", "kind"):
+                    print(f"    {k:26s} {v:.6g}")
     return 0 if res.status == "completed" else 1
 
 
@@ -104,8 +139,11 @@ def cmd_check(args: argparse.Namespace) -> int:
 def add_science_parsers(sub: Any) -> None:
     """``simulate``, ``reproduce`` and ``check``: the science core from the command line."""
     s = sub.add_parser("simulate", help="run one closed loop and print its metrics")
-    add_common(s)
-    s.add_argument("--duration", type=float, default=10.0, metavar="S")
+    add_common(s, setpoint_default=None, gamma_default=None)  # None: not given (0.5, 0); --plan replaces them
+    s.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default 10)")
+    s.add_argument("--plan", default=None, metavar="FILE",
+                   help="an experiment plan (.json or .toml: steps, ramps, sines, disturbances) instead of "
+                        "--setpoint and --duration")
     s.add_argument("--tip-force", type=float, default=None, metavar="F", help="tip force f0 (Section 5.1)")
     s.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="control rate")
     s.add_argument("--integrator", choices=("ros2", "rk4"), default="ros2")
