@@ -179,7 +179,8 @@ from dataclasses import replace
 import numpy as np
 from server.config import ServerConfig
 from server.documents import Rows
-from server.loop import TickBody, drive, set_fifo
+from server.bodies import RigPlanBody
+from server.loop import drive, set_fifo
 from server.rigs import SIM, default_rig_kinds
 from server.spec import build_spec
 duration, prio = float(sys.argv[1]), int(sys.argv[2])
@@ -189,7 +190,7 @@ spec.kind = replace(SIM, virtual_time=False)  # the wall clock of a hardware rig
 rig = spec.kind.make(spec)
 rig.open()
 rig.arm()
-body = TickBody(spec, rig)
+body = RigPlanBody(spec, rig)
 gc.collect()
 gc.freeze()
 sched = set_fifo(prio) if prio else "normal"
@@ -197,6 +198,7 @@ late = []
 class Control:
     def stop_reason(self): return None
     def take_setpoint(self): return None
+    def take_commands(self): return []
     def wait(self, timeout):
         select.select([], [], [], timeout)
         return False

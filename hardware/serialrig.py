@@ -333,6 +333,7 @@ class SerialRig(Rig):
             why = "its process failed" if self.tracker.failed else f"no frame for {self.config.tracker_timeout_s:g} s"
             raise RigError(f"tracker: {why}")
         self.pose.update(s)
+        self._pose_t = s.t
         y = np.zeros(L.NY)
         y[L.Y_T] = now - self._t0
         y[L.Y_THETA], y[L.Y_GAMMA], y[L.Y_THETA_DOT], y[L.Y_GAMMA_DOT] = self.pose.pose
@@ -340,6 +341,12 @@ class SerialRig(Rig):
         if not self.spatial:
             y[L.Y_P2] = y[L.Y_P3] = self.params.Patm
         return y
+
+    @property
+    def tracker_age_ms(self) -> float:
+        """Milliseconds since the tracker's newest frame arrived (a suspender's ``tracker_age_ms``)."""
+        t = getattr(self, "_pose_t", None)
+        return 0.0 if t is None else (time.monotonic() - t) * 1e3
 
     def servo_command(self, u: np.ndarray) -> tuple[int, ...]:
         """Pulse widths for flow command ``u``: the valve opening that delivers it at the measured pressure

@@ -17,9 +17,12 @@ Pacing is the session's strategy (its :class:`Clock`), not the loop's:
   (``realtime: false``) run chunks of :data:`FAST_CHUNK_SECONDS` as fast as the CPU allows.
   A setpoint change or a stop takes effect at the next chunk boundary.
 
-The sim rig with ideal sensors runs the compiled loop itself (:class:`StepperBody`, the
-simulator's kernel); every other rig runs :class:`softpneu.simulate.ClosedLoop` one tick at a
-time on the rig (:class:`TickBody`).
+Every session runs a plan (the one it was given, or a one-step plan of its setpoint and
+duration) on a body (:mod:`server.bodies`): the sim rig with ideal sensors runs the simulator's
+own compiled loop (:class:`~server.bodies.SimPlanBody`); every other rig runs
+:class:`softpneu.simulate.ClosedLoop` one tick at a time on the rig
+(:class:`~server.bodies.RigPlanBody`). Pause and resume (the user's, or a suspender's) take
+effect at the next chunk; a suspender acts at the very tick that trips it.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from hardware.simrig import SimRig
 from softpneu.controllers import Controller
 from softpneu.simulate import ClosedLoop
 
+from .bodies import RigPlanBody, SimPlanBody
 from .documents import Document, Event, Rows, Start, Stop
 from .spec import SessionSpec
 from .store import jsonsafe
@@ -62,6 +66,10 @@ class Control(Protocol):
 
     def take_setpoint(self) -> tuple[float, float] | None: ...
 
+    def take_commands(self) -> list[str]:
+        """``pause`` / ``resume`` asked for since the last call, in order."""
+        ...
+
     def wait(self, timeout: float) -> bool:
         """Sleep up to ``timeout`` s; True when woken early by a command."""
         ...
@@ -72,74 +80,26 @@ def make_sim_rig(spec: SessionSpec) -> Rig:
     return SimRig(spec.params, spec.spatial, spec.sensors)
 
 
-# -- the loop's bodies: what one chunk of ticks is ----------------------------------------------------
-class TickBody:
-    """``ClosedLoop`` on a rig, one tick at a time (any rig)."""
-
-    def __init__(self, spec: SessionSpec, rig: Rig) -> None:
-        self.rig = rig
-        self.loop = ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial), spec.setpoint, spec.rate)
-        self.ncol = len(spec.channels)
-
-    def set_setpoint(self, sp: tuple[float, float]) -> None:
-        self.loop.setpoint[:] = sp
-
-    def run(self, n: int) -> np.ndarray:
-        out = np.empty((n, self.ncol))
-        for i in range(n):
-            out[i] = self.loop.tick()
-        return out
-
-    def hold(self, dt: float, n: int) -> None:
-        self.rig.hold(dt, n)
-
-
-def _stepper_class() -> Any:
-    try:
-        from softpneu.simulate import Stepper
-    except ImportError:  # an older core: the tick-by-tick body serves
-        return None
-    return Stepper
-
-
-class StepperBody:
-    """The simulator's own compiled loop, advanced a chunk at a time (the sim rig, ideal sensors)."""
-
-    def __init__(self, spec: SessionSpec, stepper_cls: Any) -> None:
-        # a scratch tick first: the kernel is compiled or loaded from numba's cache before the clock starts
-        scratch = Controller(spec.controller.name, spec.plant, spec.controller.gains)
-        stepper_cls(spec.params, scratch, spec.setpoint, plant=spec.plant, rate=spec.rate, check=False).advance(1)
-        self.stepper = stepper_cls(spec.params, spec.controller, spec.setpoint, plant=spec.plant, rate=spec.rate,
-                                   check=False)
-
-    def set_setpoint(self, sp: tuple[float, float]) -> None:
-        self.stepper.setpoint = sp
-
-    def run(self, n: int) -> np.ndarray:
-        return self.stepper.advance(n)
-
-    def hold(self, dt: float, n: int) -> None:  # never called: virtual time skips nothing
-        raise AssertionError("a virtual-time loop never skips ticks")
-
-
 # -- the loop ------------------------------------------------------------------------------------------
 def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Document], None],
           counters: dict[str, Any]) -> tuple[str, str | None]:
-    """Run the ticks of one session; returns ``(status, error)``: completed, stopped, or failed on a
-    non-finite sample. A rig fault or any other exception propagates. ``counters`` (ticks, skipped,
-    overruns, t) is updated as it goes."""
+    """Run one session's plan on ``body`` (:mod:`server.bodies`) until it ends; ``(status, error)``.
+
+    ``completed`` (the plan's end), ``stopped``, ``aborted`` (a suspender), or ``failed`` on a
+    non-finite sample. A rig fault or any other exception propagates. ``counters`` (ticks,
+    skipped, overruns, t) is updated as it goes.
+    """
     dt = 1.0 / spec.rate
-    nticks = spec.ticks
     virtual, realtime = spec.virtual_time, spec.realtime
     chunk = 1
     if virtual:
         chunk = max(1, int(round((CHUNK_SECONDS if realtime else FAST_CHUNK_SECONDS) * spec.rate)))
     last_overrun_log, unlogged_skips = -math.inf, 0
     status, error = "completed", None
-    k = 0
+    k = 0  # run ticks so far (pauses included), skipped ones too
     t0 = time.perf_counter()
-    pending_sp_event: tuple[float, float] | None = None
-    while k < nticks:
+    pending_sp: tuple[float, float] | None = None
+    while not body.done:
         late = math.nan
         now = 0.0
         if realtime:
@@ -150,17 +110,22 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
                     break
                 now = time.perf_counter()
             late = now - deadline
+            body.inputs["lateness_ms"] = late * 1e3
         reason = control.stop_reason()
         if reason is not None:
             status = "stopped"
             emit(Event(counters["t"], "stop", dict(reason=reason)))
             break
+        for cmd in control.take_commands():
+            ev = body.pause() if cmd == "pause" else body.resume()
+            if ev is not None:
+                emit(ev)
         new_sp = control.take_setpoint()
         if new_sp is not None:
             body.set_setpoint(new_sp)
-            pending_sp_event = new_sp
+            pending_sp = new_sp
         if not virtual and late >= dt:  # a stall on the wall clock: skip what it missed, no burst
-            skip = min(int(late // dt), nticks - k)
+            skip = int(late // dt)
             body.hold(dt, skip)
             k += skip
             counters["skipped"] += skip
@@ -169,29 +134,34 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
             if now - last_overrun_log >= 1.0:
                 emit(Event(k * dt, "overrun", dict(skipped=unlogged_skips)))
                 last_overrun_log, unlogged_skips = now, 0
-            if k >= nticks:
+            if body.done:
                 break
-        n = min(chunk, nticks - k)
-        rows = body.run(n)
+        rows, events = body.run(chunk)
         bad = ~np.isfinite(rows).all(axis=1)
         if bad.any():
             rows = rows[: int(np.argmax(bad)) + 1]
         lates = np.full(rows.shape[0], np.nan)
         if rows.shape[0]:
             lates[0] = late
-        k += rows.shape[0]
-        counters["ticks"] += rows.shape[0]
-        if rows.shape[0]:
+            k += rows.shape[0]
+            counters["ticks"] += rows.shape[0]
             counters["t"] = float(rows[-1, 0])
         emit(Rows(rows, lates))
-        if pending_sp_event is not None and rows.shape[0]:  # at the time of the first sample that has it
-            emit(Event(float(rows[0, 0]), "setpoint", dict(theta=pending_sp_event[0], gamma=pending_sp_event[1])))
-            pending_sp_event = None
+        for ev in events:
+            emit(ev)
+        if pending_sp is not None and rows.shape[0]:  # at the time of the first sample that has it
+            emit(Event(float(rows[0, 0]), "setpoint", dict(theta=pending_sp[0], gamma=pending_sp[1])))
+            pending_sp = None
         if bad.any():
             status = "failed"
             error = f"non-finite measurement or command at t = {counters['t']:.6g} s"
             emit(Event(counters["t"], "fault", dict(message=error)))
             break
+    else:
+        if body.status == "aborted":
+            status, error = "aborted", body.message
+        elif body.status == "failed":
+            status, error = "failed", body.message or "the state became non-finite"
     if unlogged_skips:
         emit(Event(counters["t"], "overrun", dict(skipped=unlogged_skips)))
     return status, error
@@ -264,16 +234,15 @@ def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], 
     scheduling = "normal"
     try:
         _warm_up(spec)
-        stepper = _stepper_class() if spec.virtual_time and spec.sensors.ideal and spec.rig == "sim" else None
-        if stepper is not None:
-            body: Any = StepperBody(spec, stepper)
+        if spec.virtual_time and spec.sensors.ideal and spec.rig == "sim":
+            body: Any = SimPlanBody(spec)
             rig_info: dict[str, Any] = dict(kind="sim", plant=spec.plant, actuator=spec.params.actuator,
                                             integrator="ros2", sensors=spec.sensors.as_dict(), virtual_time=True)
         else:
             rig = spec.kind.make(spec)
             rig.open()
             rig.arm()
-            body = TickBody(spec, rig)
+            body = RigPlanBody(spec, rig)
             rig_info = rig.describe()
         if own_process:
             gc.collect()

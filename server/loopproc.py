@@ -24,12 +24,13 @@ from .documents import Document, Rows, encode
 from .loop import run_session
 from .spec import SessionSpec
 
-__all__ = ["spawn", "send_command", "ChildControl", "ChildEmitter", "PUBLISH_INTERVAL", "CMD_STOP", "CMD_SETPOINT"]
+__all__ = ["spawn", "send_command", "ChildControl", "ChildEmitter", "PUBLISH_INTERVAL", "CMD_STOP", "CMD_SETPOINT",
+           "CMD_PAUSE", "CMD_RESUME"]
 
 #: The loop's process sends its newest documents at least this often (s).
 PUBLISH_INTERVAL = 0.002
 _HDR = struct.Struct("<cI")
-CMD_STOP, CMD_SETPOINT = b"X", b"P"
+CMD_STOP, CMD_SETPOINT, CMD_PAUSE, CMD_RESUME = b"X", b"P", b"H", b"R"
 
 #: The checkout (or install) root that holds softpneu/, hardware/ and server/.
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -83,6 +84,7 @@ class ChildControl:
         self._buf = bytearray()
         self.stop: str | None = None
         self.setpoint: tuple[float, float] | None = None
+        self.commands: list[str] = []
         self.gone = False
 
     def read(self) -> None:
@@ -107,6 +109,8 @@ class ChildControl:
                     self.stop = self.stop or payload.decode(errors="replace")
                 elif kind == CMD_SETPOINT:
                     self.setpoint = struct.unpack("<dd", payload)
+                elif kind in (CMD_PAUSE, CMD_RESUME):
+                    self.commands.append("pause" if kind == CMD_PAUSE else "resume")
 
     def server_gone(self) -> None:
         self.gone = True
@@ -118,6 +122,10 @@ class ChildControl:
     def take_setpoint(self) -> tuple[float, float] | None:
         sp, self.setpoint = self.setpoint, None
         return sp
+
+    def take_commands(self) -> list[str]:
+        out, self.commands = self.commands, []
+        return out
 
     def wait(self, timeout: float) -> bool:
         ready, _, _ = select.select([self.fd], [], [], max(0.0, timeout))

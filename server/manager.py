@@ -18,6 +18,7 @@ import time
 
 from .config import ServerConfig
 from .errors import Conflict
+from .provenance import provenance
 from .session import Session
 from .spec import SessionSpec
 from .store import Store
@@ -69,7 +70,7 @@ class SessionManager:
             if spec.kind.prepare is not None:
                 spec.rig_options = spec.kind.prepare(spec)
             try:
-                sid = self.store.create_run(status="running", **spec.run_row())
+                sid = self.store.create_run(status="running", provenance=provenance(), **spec.run_row())
             except BaseException:
                 if spec.kind.release is not None:
                     spec.kind.release(spec)

@@ -30,7 +30,7 @@ import numpy as np
 from .documents import Document, Event, FrameReader, Rows, Start, Stop
 from .errors import Conflict
 from .loop import run_session
-from .loopproc import CMD_SETPOINT, CMD_STOP, send_command, spawn
+from .loopproc import CMD_PAUSE, CMD_RESUME, CMD_SETPOINT, CMD_STOP, send_command, spawn
 from .spec import SessionSpec, finite_setpoint
 from .store import Store, now_iso
 
@@ -58,6 +58,9 @@ class Live:
     def __init__(self, spec: SessionSpec) -> None:
         self.latest: tuple[int, np.ndarray | None] = (0, None)
         self.setpoint = tuple(spec.setpoint)
+        self.paused = False
+        self.step: int | None = None  # the plan step in force
+        self.step_times: list[float | None] = [None] * (len(spec.plan.steps) if spec.plan is not None else 0)
         self._late = np.zeros(LATENESS_WINDOW)
         self._nlate = 0
 
@@ -70,8 +73,14 @@ class Live:
                 idx = (self._nlate + np.arange(late.size)) % LATENESS_WINDOW
                 self._late[idx] = late
                 self._nlate += late.size
-        elif isinstance(doc, Event) and doc.kind == "setpoint":
-            self.setpoint = (doc.data["theta"], doc.data["gamma"])
+        elif isinstance(doc, Event):
+            if doc.kind == "setpoint":
+                self.setpoint = (doc.data["theta"], doc.data["gamma"])
+            elif doc.kind in ("pause", "resume"):
+                self.paused = doc.kind == "pause"
+            elif doc.kind == "step":
+                self.step = doc.data["step"]
+                self.step_times[doc.data["step"]] = doc.t
 
     def lateness(self) -> dict[str, float] | None:
         return lateness_summary(self._late[:min(self._nlate, LATENESS_WINDOW)])
@@ -128,8 +137,9 @@ class Recorder:
         elif isinstance(doc, Stop):
             self.push()
             self.store.add_event(s.id, s.t_latest(), "end", dict(status=doc.status))
-            self.store.finish_run(s.id, doc.status, doc.error, metrics=s.metrics, ticks=doc.ticks,
-                                  skipped=doc.skipped, overruns=doc.overruns, ended=s.ended, timing=s.timing())
+            self.store.finish_run(s.id, doc.status, doc.error, metrics=s.metrics, step_metrics=s.step_metrics,
+                                  ticks=doc.ticks, skipped=doc.skipped, overruns=doc.overruns, ended=s.ended,
+                                  timing=s.timing())
 
     def push(self) -> None:
         if self.buf:
@@ -156,6 +166,14 @@ class _ThreadControl:
             sp, s._pending_sp = s._pending_sp, None
         return sp
 
+    def take_commands(self) -> list[str]:
+        s = self.s
+        if not s._commands:
+            return []
+        with s._lock:
+            out, s._commands = s._commands, []
+        return out
+
     def wait(self, timeout: float) -> bool:
         woken = self.s._wake.wait(timeout)
         if woken:
@@ -181,6 +199,9 @@ class Session:
         self.status = "starting"
         self.error: str | None = None
         self.metrics: dict[str, Any] | None = None
+        #: Per plan step (runs with a plan of their own): settling, overshoot, steady error after a
+        #: setpoint step; peak deviation and recovery after a disturbance step.
+        self.step_metrics: list[dict[str, Any]] | None = None
         self.created = now_iso()
         self.started: str | None = None
         self.ended: str | None = None
@@ -193,6 +214,7 @@ class Session:
         self.recorder = Recorder(self, chunk_seconds)
         self._lock = threading.Lock()
         self._pending_sp: tuple[float, float] | None = None
+        self._commands: list[str] = []
         self._stop_reason: str | None = None
         self._done = threading.Event()
         self._wake = threading.Event()
@@ -241,6 +263,10 @@ class Session:
                             message=stop.error or "", controller=spec.controller.name, plant=spec.plant,
                             gains=dict(spec.controller.gains), params=spec.params, rate=spec.rate,
                             integrator="ros2", meta={})
+            if spec.plan_given and spec.plan is not None:
+                from softpneu.metrics import plan_step_metrics
+
+                self.step_metrics = plan_step_metrics(res, spec.plan, times=self.live.step_times)
             return dict(step_metrics(res))
         except Exception as exc:  # noqa: BLE001 - metrics never fail the end of a run
             log.warning("session %s: metrics failed: %s", self.id, exc)
@@ -287,6 +313,29 @@ class Session:
             send_command(self._cmd, CMD_SETPOINT, struct.pack("<dd", theta, gamma))
         return theta, gamma
 
+    def pause(self) -> None:
+        """Pause the run (commands zero, the law frozen, the plan's clock stopped); 409 unless running."""
+        self._command("pause", CMD_PAUSE, lambda: self.status == "running" and not self.live.paused,
+                      "is not running")
+
+    def resume(self) -> None:
+        """Resume a paused run (the current step re-applied, the plan goes on); 409 unless paused."""
+        self._command("resume", CMD_RESUME, lambda: self.status == "running" and self.live.paused, "is not paused")
+
+    def _command(self, name: str, kind: bytes, allowed: Any, why: str) -> None:
+        with self._lock:
+            if self.done or self._stop_reason is not None or not allowed():
+                state = "paused" if self.live.paused and not self.done else self.status
+                raise Conflict(("path", "id"), f"session {self.id} {why} (it is {state})")
+            if self.loop == "thread":
+                self._commands.append(name)
+            send_command(self._cmd, kind)
+        self._wake.set()
+
+    @property
+    def paused(self) -> bool:
+        return self.live.paused
+
     @property
     def setpoint(self) -> tuple[float, float]:
         return self.live.setpoint
@@ -312,7 +361,8 @@ class Session:
             skipped=self.skipped, overruns=self.overruns, lateness_ms=self.lateness(), latest=latest,
             created=self.created, started=self.started, ended=self.ended, metrics=self.metrics,
             started_wall=self.t0_wall, loop=self.loop, scheduling=self.scheduling, loop_pid=self.pid,
-            clock="virtual" if self.spec.virtual_time else "wall")
+            clock="virtual" if self.spec.virtual_time else "wall", paused=self.live.paused, step=self.live.step,
+            step_metrics=self.step_metrics)
 
     # -- where the loop runs -------------------------------------------------------------------------
     def _run_thread(self) -> None:

@@ -22,6 +22,7 @@ from softpneu.equilibrium import check_setpoint
 from softpneu.errors import InputError
 from softpneu.params import Params
 from softpneu.params import preset as get_preset
+from softpneu.plan import Plan, check_plan, parse_plan
 from softpneu.simulate import BASE_CHANNELS, prepare
 
 from .errors import FieldError, field_error
@@ -67,8 +68,12 @@ class SessionIn(BaseModel):
     plant: str = Field("planar", description="planar or spatial")
     controller: str = Field("idapbc", description="controller name, see GET /api/controllers")
     gains: dict[str, Any] = Field(default_factory=dict, description="gains by name; missing ones take the defaults")
-    setpoint: SetpointIn
-    duration: Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(10.0, description="seconds")
+    setpoint: SetpointIn | None = Field(None, description="constant setpoint (or give a plan)")
+    duration: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        None, description="seconds (default 10; a plan gives its own)")
+    plan: dict[str, Any] | None = Field(None, description="an experiment plan in place of setpoint and duration: "
+                                        "duration, steps (setpoint, ramp, sine, disturbances), suspenders "
+                                        "(docs/plans.md)")
     rate: Annotated[float, Field(ge=1, le=MAX_RATE, allow_inf_nan=False)] | None = Field(
         None, description="control Hz (default: the rig's, 1000 for sim)")
     realtime: bool = Field(True, description="paced by the wall clock; false: as fast as possible")
@@ -98,6 +103,8 @@ class SessionSpec:
     duration: float
     rate: float
     realtime: bool
+    plan: Plan | None = None  # the session's plan: given, or a one-step plan of its setpoint and duration
+    plan_given: bool = False
     sensors: SensorModel = field(default_factory=SensorModel)
     overrides: dict[str, Any] = field(default_factory=dict)
     scenario: str | None = None
@@ -131,13 +138,15 @@ class SessionSpec:
                     gains=dict(self.controller.gains), setpoint=self.setpoint_dict(),
                     parameters=self.params.as_dict(), preset=self.preset, sensors=self.sensors.as_dict(),
                     scenario=self.scenario, rate=self.rate, duration=self.duration, realtime=self.realtime,
-                    tags=list(self.tags), notes=self.notes, channels=list(self.channels))
+                    tags=list(self.tags), notes=self.notes, channels=list(self.channels),
+                    plan=self.plan.as_dict() if self.plan_given and self.plan is not None else None)
 
     def describe(self) -> dict[str, Any]:
         """The settings part of a session snapshot (same names as the stored run's)."""
         return dict(rig=self.rig, plant=self.plant, controller=self.controller.name,
                     gains=dict(self.controller.gains), duration=self.duration, rate=self.rate,
-                    realtime=self.realtime, channels=list(self.channels))
+                    realtime=self.realtime, channels=list(self.channels),
+                    plan=self.plan.as_dict() if self.plan_given and self.plan is not None else None)
 
 
 def fits_float(loc: tuple, value: Any) -> Any:
@@ -212,24 +221,44 @@ def build_spec(body: SessionIn | dict[str, Any], rigs: RigKinds) -> SessionSpec:
     except InputError as exc:
         group = "params" if type(exc).__name__ == "SimulationError" else None
         raise field_error(exc, group=group) from None
-    theta, gamma = req.setpoint.theta, req.setpoint.gamma
-    try:
-        check_setpoint(par, req.plant == "spatial", theta, gamma)
-    except InputError as exc:
-        raise field_error(exc) from None
-    ticks = int(round(req.duration * rate))
+    spatial = req.plant == "spatial"
+    if req.plan is not None:
+        for name in ("setpoint", "duration"):
+            if getattr(req, name) is not None:
+                raise FieldError(("body", name), "the plan gives the setpoints and the duration: leave it out")
+        try:
+            plan = parse_plan(req.plan)
+            if ctrl.spec.uses_setpoint:
+                check_plan(plan, par, spatial)
+        except InputError as exc:
+            raise field_error(exc) from None
+        theta, gamma = plan.first_setpoint
+        duration = plan.duration
+    else:
+        if req.setpoint is None:
+            raise FieldError(("body", "setpoint"), "give a setpoint (or a plan)")
+        theta, gamma = req.setpoint.theta, req.setpoint.gamma
+        duration = 10.0 if req.duration is None else req.duration
+        if ctrl.spec.uses_setpoint:
+            try:
+                check_setpoint(par, spatial, theta, gamma)
+            except InputError as exc:
+                raise field_error(exc) from None
+        plan = parse_plan(dict(duration=duration, steps=[dict(at=0.0, setpoint=dict(theta=theta, gamma=gamma))]))
+    ticks = int(round(duration * rate))
+    where = ("body", "plan", "duration") if req.plan is not None else ("body", "duration")
     if ticks < 1:
-        raise FieldError(("body", "duration"), f"{req.duration:g} s is shorter than one control period at {rate:g} Hz")
+        raise FieldError(where, f"{duration:g} s is shorter than one control period at {rate:g} Hz")
     if ticks > MAX_TICKS:
-        raise FieldError(("body", "duration"), f"{req.duration:g} s at {rate:g} Hz is {ticks} ticks, "
-                                               f"more than {MAX_TICKS}")
+        raise FieldError(where, f"{duration:g} s at {rate:g} Hz is {ticks} ticks, more than {MAX_TICKS}")
     try:
         sens = SensorModel(**(req.sensors.model_dump() if req.sensors else {}))
     except InputError as exc:
         raise field_error(exc) from None
     spec = SessionSpec(rig=req.rig, kind=kind, plant=req.plant, controller=ctrl, params=par, preset=preset,
-                       setpoint=(float(theta), float(gamma)), duration=float(req.duration), rate=float(rate),
-                       realtime=bool(req.realtime), sensors=sens, overrides={**req.params, **req.disturbances},
+                       setpoint=(float(theta), float(gamma)), duration=float(duration), rate=float(rate),
+                       realtime=bool(req.realtime), plan=plan, plan_given=req.plan is not None, sensors=sens,
+                       overrides={**req.params, **req.disturbances},
                        scenario=req.scenario, tags=list(req.tags), notes=req.notes or "")
     if kind.check is not None:
         kind.check(spec)

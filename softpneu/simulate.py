@@ -404,12 +404,27 @@ class ClosedLoop:
         self.ticks = 0
         if controller.spec.command == "native" and isinstance(io, Plant):
             io.native = True  # openloop: the command is already in the actuator's unit
-        self.controller.reset(par, io.read())
+        self.y = io.read()
+        self.controller.reset(par, self.y)
+        # a pause commands zero flow, or atmospheric pressure to a regulator: the chambers vent
+        self._held = np.full(2, par[L.PATM] if controller.spec.command == "pressure" else 0.0)
+        self._est = np.zeros(len(controller.estimate_names))
 
-    def tick(self) -> np.ndarray:
-        """Run one control period; returns the sample row in ``BASE_CHANNELS`` + estimates order."""
-        y = self.io.read()
-        u, est = self.controller.step(y, self.setpoint, self.dt)
+    def tick(self, hold: bool = False) -> np.ndarray:
+        """Run one control period; returns the sample row in ``BASE_CHANNELS`` + estimates order.
+
+        Parameters
+        ----------
+        hold : bool
+            A pause, as :meth:`Stepper.advance`'s: the law is not stepped (its integrators and
+            observers frozen) and the command is zero (valves closed); the rig keeps running.
+        """
+        y = self.y = self.io.read()
+        if hold:
+            u, est = self._held, self._est
+        else:
+            u, est = self.controller.step(y, self.setpoint, self.dt)
+            self._est = est
         row = np.concatenate([[y[L.Y_T], y[L.Y_THETA], y[L.Y_GAMMA], self.setpoint[0], self.setpoint[1],
                                y[L.Y_P1], y[L.Y_P2], u[0], u[1]], est])
         self.io.write(u.copy(), self.dt)

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from cli import main
 
+from cli import main
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.plan import PlanError, compile_plan, parse_plan

@@ -9,6 +9,7 @@ import anyio
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict
 
+from ..errors import Conflict
 from ..spec import SessionIn, SetpointIn, build_spec
 from ..store import jsonsafe
 from .deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
@@ -66,6 +67,8 @@ def get_session(id: RunId, sessions: SessionsDep, store: StoreDep) -> dict[str, 
 def patch_session(id: RunId, body: SessionPatch, sessions: SessionsDep) -> dict[str, Any]:
     """Change the setpoint of a running session (applied at the next tick, logged as an event)."""
     s = session_or_404(sessions, id)
+    if s.spec.plan_given:
+        raise Conflict(("body", "setpoint"), f"session {id} runs a plan: its setpoints are the plan's")
     theta, gamma = s.set_setpoint(body.setpoint.theta, body.setpoint.gamma)
     snap = s.snapshot()
     snap["setpoint_pending"] = dict(theta=theta, gamma=gamma)
@@ -87,6 +90,33 @@ def _wait_ended(s: Any) -> None:
     while not s.wait(5.0 if s.status != "starting" else 0.5) and s.status == "starting":
         if time.monotonic() > deadline:
             return
+
+
+@router.post("/api/sessions/{id}/pause", dependencies=Auth)
+def pause_session(id: RunId, sessions: SessionsDep) -> dict[str, Any]:
+    """Pause a running session: commands to zero (the valves close, the chambers vent), the law's
+    integrators and observers frozen, the plan's clock stopped; logged as a ``pause`` event. 409 unless
+    it is running and not paused."""
+    s = session_or_404(sessions, id)
+    s.pause()
+    _wait_for(lambda: s.paused or s.done)
+    return jsonsafe(s.snapshot())
+
+
+@router.post("/api/sessions/{id}/resume", dependencies=Auth)
+def resume_session(id: RunId, sessions: SessionsDep) -> dict[str, Any]:
+    """Resume a paused session: the current step re-applied, the plan continues where it stopped
+    (a ``resume`` event). 409 unless it is paused."""
+    s = session_or_404(sessions, id)
+    s.resume()
+    _wait_for(lambda: not s.paused or s.done)
+    return jsonsafe(s.snapshot())
+
+
+def _wait_for(cond: Any, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.002)
 
 
 @router.post("/api/stop", dependencies=Auth)
