@@ -21,10 +21,11 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from .auth import HostOriginGuard, require_token, token_ok
 from .config import ServerConfig
 from .errors import FieldError, detail
+from .experiments import Experiments
 from .manager import SessionManager
 from .rigkinds import RigKinds
 from .rigs import default_rig_kinds
-from .routes import catalogue, runs, sessions, stream
+from .routes import catalogue, experiments, runs, sessions, stream
 from .routes.sweeps import sweeps_router
 from .store import Store, jsonsafe
 from .view3d import mount_view3d
@@ -49,9 +50,11 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
         store.start()
         app.state.store = store
         app.state.sessions = SessionManager(store, config)
+        app.state.experiments = Experiments(store, app.state.sessions, app.state.rigs)
         try:
             yield
         finally:
+            app.state.experiments.stop_all()
             await anyio.to_thread.run_sync(app.state.sessions.shutdown)
             await anyio.to_thread.run_sync(store.stop)
 
@@ -82,7 +85,7 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
                   for e in exc.errors()]
         return JSONResponse({"detail": jsonsafe(errors)}, status_code=422)
 
-    for module in (catalogue, sessions, runs, stream):
+    for module in (catalogue, sessions, runs, experiments, stream):
         app.include_router(module.router)
     mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/view3d.py)
     app.include_router(sweeps_router(config.db))  # sweeps and identification (server/routes/sweeps.py)

@@ -62,15 +62,17 @@ class SessionManager:
                                f"start this one with realtime: false")
         self._admitting += 1
 
-    def start(self, spec: SessionSpec) -> Session:
-        """Admit, prepare the rig, create the run and start its loop (FieldError/Conflict if refused)."""
+    def start(self, spec: SessionSpec, **row: object) -> Session:
+        """Admit, prepare the rig, create the run and start its loop (FieldError/Conflict if refused).
+
+        ``row``: further columns of the run (``experiment_id``, ``trial``)."""
         with self._lock:
             self._admit(spec)
         try:
             if spec.kind.prepare is not None:
                 spec.rig_options = spec.kind.prepare(spec)
             try:
-                sid = self.store.create_run(status="running", provenance=provenance(), **spec.run_row())
+                sid = self.store.create_run(status="running", provenance=provenance(), **spec.run_row(), **row)
             except BaseException:
                 if spec.kind.release is not None:
                     spec.kind.release(spec)
