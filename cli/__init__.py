@@ -1,7 +1,8 @@
 """The ``softpneu`` command line, one module per command group.
 
 ``simulate | reproduce | check`` (cli/science.py), ``serve`` (cli/serve.py), ``runs`` (cli/runs.py),
-``sweep | identify`` (cli/sweep.py), ``rig check | clear`` (cli/rig.py). Bad input exits with
+``sweep | identify`` (cli/sweep.py), ``rig check | clear`` (cli/rig.py), ``experiment``
+(cli/experiment.py). Bad input exits with
 code 2 and one line naming the flag (:class:`cli.errors.CliError`).
 """
 
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from server.errors import FieldError
 
 from .errors import CliError, Parser
+from .experiment import add_experiment_parser
 from .rig import add_rig_parser
 from .runs import add_runs_parser
 from .science import add_science_parsers
@@ -31,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_parser(sub)  # softpneu sweep
     add_identify_parser(sub)  # softpneu identify RUN
     add_rig_parser(sub)  # softpneu rig check|clear
+    add_experiment_parser(sub)  # softpneu experiment PLAN
     rs = sub.add_parser("runs", help="list, show, export, compare, delete, tag and annotate stored runs")
     add_runs_parser(rs.add_subparsers(dest="runs_command", required=True, metavar="SUBCOMMAND", parser_class=Parser))
     return ap
