@@ -90,7 +90,7 @@ import numpy as np
 from cobs import cobs
 
 from hardware import protocol as P
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.params import Params, preset
 from softpneu.plant import Plant, advance, measure
 from softpneu.pneumatics import servo_move

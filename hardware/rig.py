@@ -100,7 +100,7 @@ class Rig(ABC):
     # -- the closed loop's io ------------------------------------------------------------------
     @abstractmethod
     def read(self) -> np.ndarray:
-        """The newest measurement (``softpneu._layout`` order, pressures absolute)."""
+        """The newest measurement (``softpneu.layout`` order, pressures absolute)."""
 
     @abstractmethod
     def write(self, u: np.ndarray, dt: float) -> None:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import serial
 
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.params import Params
 from softpneu.pneumatics import servo_target
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.errors import InputError
 from softpneu.params import Params
 from softpneu.plant import Plant

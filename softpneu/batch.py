@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from . import _layout as L
+from . import layout as L
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init, ctrl_step
 from .equilibrium import check_setpoint

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 from .errors import InputError
 from .params import ParamError, Params
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 
 __all__ = [
     "chain_terms",

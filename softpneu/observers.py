@@ -10,7 +10,7 @@ import math
 
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 from .model import h_of_theta
 
 __all__ = ["disturbance_target", "disturbance_update", "outflow_beta", "outflow_update"]

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
+from . import layout as L
 from .errors import InputError
 
 __all__ = ["Params", "ParamError", "PRESETS", "preset", "ACTUATORS", "EXHAUST_MODELS"]
@@ -178,7 +178,7 @@ class Params:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def to_array(self, spatial: bool) -> np.ndarray:
-        """Pack into the float64 layout of :mod:`softpneu._layout` for the kernels."""
+        """Pack into the float64 layout of :mod:`softpneu.layout` for the kernels."""
         a = np.zeros(L.NPAR)
         a[L.N] = self.n
         a[L.MT] = self.m_T

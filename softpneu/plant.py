@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_terms
 from .params import Params
 from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow

@@ -11,7 +11,7 @@ import math
 
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 
 __all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "clip_flow", "servo_target", "servo_move"]
 

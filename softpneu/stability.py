@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
-from . import _layout as L
+from . import layout as L
 from .controllers import Controller, controller_spec
 from .controllers import _dispatch as D
 from .controllers._dispatch import ctrl_init, ctrl_step

@@ -15,7 +15,7 @@ from hardware.emulator import Emulator
 from hardware.rig import RigError
 from hardware.rigconfig import RigConfig
 from hardware.serialrig import DeviceLink, SerialRig
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.params import preset
 
 PARAMS = preset("prototype")

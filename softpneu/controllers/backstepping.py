@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from .. import _layout as L
+from .. import layout as L
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow

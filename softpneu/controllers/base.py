@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _layout as L
+from .. import layout as L
 from ..errors import InputError
 from . import _dispatch as D
 

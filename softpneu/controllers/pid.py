@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from .. import _layout as L
+from .. import layout as L
 from ..pneumatics import clip_flow
 
 KP, KD, KI = range(3)

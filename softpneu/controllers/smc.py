@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-from .. import _layout as L
+from .. import layout as L
 from ..pneumatics import clip_flow
 
 KE, KI, MU, BETA0 = range(4)
