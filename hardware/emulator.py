@@ -90,7 +90,10 @@ import numpy as np
 from cobs import cobs
 
 from hardware import protocol as P
+from hardware.tracker import mount_rotation
 from softpneu import layout as L
+from softpneu.errors import InputError
+from softpneu.pairs import parse_pairs
 from softpneu.params import Params, preset
 from softpneu.plant import Plant, advance, measure
 from softpneu.pneumatics import servo_move
@@ -320,14 +323,6 @@ def _listen(port: int, backlog: int) -> socket.socket:
     return ls
 
 
-def _rotation(mount_deg: tuple[float, float, float]) -> np.ndarray:
-    a, b, c = (math.radians(float(v)) for v in mount_deg)
-    rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rx = np.array([[1, 0, 0], [0, math.cos(c), -math.sin(c)], [0, math.sin(c), math.cos(c)]])
-    return rz @ ry @ rx
-
-
 class Emulator:
     """The rig's microcontroller and tracker, emulated over a pty or TCP (module docstring).
 
@@ -389,7 +384,7 @@ class Emulator:
         self.board_id = int(board_id)
         #: False takes the tracker's tool out of the field (status MISSING).
         self.tracker_visible = True
-        self._mount = _rotation(tracker_mount)
+        self._mount = mount_rotation(tracker_mount)
         self._origin_mm = np.array(tracker_origin_mm, float)
 
         self._rng = np.random.default_rng(seed)
@@ -576,10 +571,6 @@ class Emulator:
         if self._mode == "tcp" and self._listener is not None:
             return f"socket://127.0.0.1:{self._tcp_port}"
         return None
-
-    def pressure_to_counts(self, p_abs_bar: float) -> int:
-        """The noiseless sensor reading for an absolute pressure (the transfer of the module docstring)."""
-        return min(max(round(self.counts_offset + self.counts_per_bar * (p_abs_bar - self.params.Patm)), 0), 0xFFFF)
 
     def counts_to_pressure(self, counts: int) -> float:
         """The inverse transfer: absolute pressure (bar) of a reading."""
@@ -992,12 +983,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, v in (("--tcp", a.tcp), ("--tracker-port", a.tracker_port)):
         if v is not None and not 0 <= v <= 65535:
             ap.error(f"argument {name}: must be a port in [0, 65535], got {v}")
-    overrides = {}
-    for item in a.set:
-        if "=" not in item:
-            ap.error(f"argument --set: expected PARAM=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        overrides[k.strip()] = v
+    try:
+        overrides = parse_pairs(a.set, "--set")
+    except InputError as e:
+        ap.error(f"argument --set: {e.message}")
     try:
         emu = Emulator(a.preset, a.spatial, watchdog_ms=a.watchdog_ms, hard_limit_bar=a.hard_limit,
                        corrupt=a.corrupt, tracker_rate=a.tracker_rate, seed=a.seed,

@@ -50,12 +50,6 @@ TAG_MAX_LEN = 64
 RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 
 
-def jsonsafe(obj: Any) -> Any:
-    from .store import jsonsafe as _jsonsafe
-
-    return _jsonsafe(obj)
-
-
 # -- shared with the REST API ----------------------------------------------------------------------
 def settings_of(run: dict[str, Any]) -> dict[str, Any]:
     """The settings of a run as flat ``name -> value``: ``controller``, ``setpoint.theta``,
@@ -73,6 +67,8 @@ def settings_of(run: dict[str, Any]) -> dict[str, Any]:
 
 def differing(runs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """The settings whose values are not all equal: ``{"gains.kp": {"<id>": value, ...}}``."""
+    from .store import jsonsafe
+
     flats = [settings_of(r) for r in runs]
     keys = list(dict.fromkeys(k for f in flats for k in f))
     return {k: {str(r["id"]): f.get(k) for r, f in zip(runs, flats, strict=True)} for k in keys
@@ -139,6 +135,8 @@ def _tags(items: Sequence[str]) -> list[str]:
 
 # -- output -----------------------------------------------------------------------------------------
 def _fmt(v: Any) -> str:
+    from .store import jsonsafe
+
     if v is None:
         return "-"
     if isinstance(v, bool):
@@ -159,6 +157,8 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], out: Any) -> No
 
 
 def _print_json(obj: Any) -> None:
+    from .store import jsonsafe
+
     sys.stdout.write(json.dumps(jsonsafe(obj), indent=2, allow_nan=False) + "\n")
 
 
@@ -245,7 +245,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         chans = list(dict.fromkeys(["t", *want]))
     import numpy as np
 
-    from .store import float_list
+    from .store import float_list, jsonsafe
 
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
     if fmt == "csv":

@@ -13,6 +13,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from softpneu.errors import InputError
+from softpneu.pairs import parse_pairs
+
 from .errors import FieldError
 
 __all__ = ["add_sweep_parser", "add_identify_parser", "parse_axis", "cmd_sweep", "cmd_identify"]
@@ -64,19 +67,10 @@ def parse_axis(text: str) -> dict[str, Any]:
 
 
 def _pairs(flag: str, items: Sequence[str] | None, numeric: bool) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip() or not value.strip():
-            raise _bad(flag, f"expected NAME=VALUE, got {item!r}")
-        if numeric:
-            try:
-                out[name.strip()] = float(value)
-            except ValueError:
-                raise _bad(flag, f"{name.strip()}={value.strip()}: not a number") from None
-        else:
-            out[name.strip()] = value.strip()
-    return out
+    try:
+        return parse_pairs(items, flag, numeric)
+    except InputError as e:  # this command's error type (the lead's CLI package may drop this)
+        raise _bad(flag, e.message) from None
 
 
 def build_spec(args: argparse.Namespace) -> dict[str, Any]:

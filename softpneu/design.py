@@ -522,10 +522,6 @@ def apply_point(design: Design, point: Mapping[str, Any]) -> tuple[str, Params, 
     return ctrl, p, gains, (sp[0], sp[1])
 
 
-def _finite_or_none(v: float) -> float | None:
-    return v if math.isfinite(v) or math.isinf(v) else None
-
-
 def evaluate(design: Design, points: Sequence[tuple[int, Mapping[str, Any]]], *, parallel: bool | None = None,
              samples_every: int | None = None) -> list[dict[str, Any]]:
     """Run points of ``design`` as closed loops and return one result per point, in order.

@@ -136,14 +136,6 @@ class Params:
         """``R_s * T``: the gas constant times temperature in (3)."""
         return self.Rs * self.T
 
-    @property
-    def link_length(self) -> float:
-        return self.l_T / self.n
-
-    @property
-    def link_mass(self) -> float:
-        return self.m_T / self.n
-
     def replace(self, **changes: Any) -> Params:
         """A copy with ``changes`` applied (and validated)."""
         unknown = set(changes) - {f.name for f in fields(self)}

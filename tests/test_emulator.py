@@ -355,7 +355,7 @@ def test_cli_prints_the_path_and_answers_a_hello():
 @pytest.mark.parametrize(("args", "flag"), [
     (["--corrupt", "2"], "--corrupt"), (["--watchdog-ms", "0"], "--watchdog-ms"), (["--preset", "nope"], "--preset"),
     (["--hard-limit", "x"], "--hard-limit"), (["--bogus"], "--bogus"), (["--tcp", "70000"], "--tcp"),
-    (["--set", "k=-1"], "--set")])
+    (["--set", "k=-1"], "--set"), (["--set", "k"], "--set"), (["--set", "=1"], "--set")])
 def test_cli_bad_flags_exit_2_with_one_line_naming_the_flag(args, flag, capsys):
     from hardware.emulator import main
     with pytest.raises(SystemExit) as e:
