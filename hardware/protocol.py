@@ -41,6 +41,7 @@ import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
+from importlib.resources import files
 from pathlib import Path
 
 from cobs import cobs
@@ -56,7 +57,7 @@ MAX_CHANNELS = 4
 #: Longest encoded frame (the largest payload, CRC, COBS overhead and the delimiter), bytes.
 MAX_FRAME = 64
 #: The shared test-vector file.
-VECTORS = Path(__file__).resolve().parent / "protocol_vectors.txt"
+VECTORS = Path(str(files("hardware") / "protocol_vectors.txt"))
 
 
 class MsgType(IntEnum):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from softpneu.errors import InputError
 __all__ = ["RigConfig", "RigConfigError", "load", "from_dict", "EXAMPLE", "TRACKER_KINDS"]
 
 #: The documented example (the paper's rig on the emulator's defaults).
-EXAMPLE = Path(__file__).resolve().parent / "rig.example.toml"
+EXAMPLE = Path(str(files("hardware") / "rig.example.toml"))
 TRACKER_KINDS = ("none", "stream", "aurora")
 
 

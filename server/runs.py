@@ -34,6 +34,7 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
+from .contracts import RUN_STATUSES
 from .errors import FieldError, NotFound
 
 if TYPE_CHECKING:  # the store (numpy, sqlite-utils) is imported when a command runs, not to build the parser
@@ -46,8 +47,6 @@ __all__ = ["add_runs_parser", "settings_of", "differing", "metrics_side_by_side"
 
 MAX_TAGS = 50
 TAG_MAX_LEN = 64
-#: ``server.store.RUN_STATUSES`` (spelled out here so that building the parser imports nothing heavy).
-RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 
 
 # -- shared with the REST API ----------------------------------------------------------------------

@@ -52,16 +52,15 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
+from .contracts import BASE_CHANNELS, FINAL_STATUSES, RUN_STATUSES
+
 __all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "float_list", "sample_rowid", "BASE_SAMPLE_COLUMNS",
            "RUN_STATUSES", "FINAL_STATUSES", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
 
 log = logging.getLogger("softpneu.store")
 
 #: Channels every ``samples`` table has from the start (the core's BASE_CHANNELS).
-BASE_SAMPLE_COLUMNS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
-#: ``runs.status`` values. ``running`` while a session runs; the others are final.
-RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
-FINAL_STATUSES = RUN_STATUSES[1:]
+BASE_SAMPLE_COLUMNS = BASE_CHANNELS
 JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags", "channels", "rig_info")
 
 #: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).

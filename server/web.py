@@ -1,13 +1,16 @@
 """The browser control panel (``web/``) served by the experiment server's app.
 
 ``mount_web(app)`` adds ``GET /`` (the panel's ``index.html``) and the static files under ``/web/``
-(``/web/app.js``, ``/web/style.css``, ``/web/vendor/...``), so one address serves the page and the API.
-Nothing is mounted at ``/`` itself: the API's own 404/405 answers and the OpenAPI schema are unchanged.
+(``/web/api.js``, ``/web/app.js``, ``/web/style.css``, ``/web/vendor/...``), so one address serves the
+page and the API. Nothing is mounted at ``/`` itself: the API's own 404/405 answers and the OpenAPI
+schema are unchanged. The files are the package data of the ``web`` package, found with
+``importlib.resources``: a wheel installed anywhere serves the same page as a checkout.
 """
 
 from __future__ import annotations
 
 import logging
+from importlib.resources import files
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -16,8 +19,8 @@ from fastapi.staticfiles import StaticFiles
 
 __all__ = ["WEB_DIR", "mount_web"]
 
-#: The panel's static files (no build step): index.html, app.js, style.css, vendor/.
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+#: The panel's static files (no build step): index.html, api.js, app.js, sweeps.js, style.css, vendor/.
+WEB_DIR = Path(str(files("web")))
 
 _NO_CACHE = {"Cache-Control": "no-cache"}
 log = logging.getLogger(__name__)
@@ -29,6 +32,7 @@ def mount_web(app: FastAPI, directory: Path | str = WEB_DIR) -> FastAPI:
     Without ``directory/index.html`` (an install that did not ship ``web/``) nothing is mounted and a
     warning is logged: the API works without the panel.
     """
+    _include_meta(app)
     directory = Path(directory)
     index = directory / "index.html"
     if not index.is_file():
@@ -41,3 +45,11 @@ def mount_web(app: FastAPI, directory: Path | str = WEB_DIR) -> FastAPI:
 
     app.mount("/web", StaticFiles(directory=directory), name="web")
     return app
+
+
+def _include_meta(app: FastAPI) -> None:
+    # the page reads its contracts from GET /api/meta: make sure the app has it (once)
+    from .routes.meta import router
+
+    if not any(getattr(r, "path", None) == "/api/meta" for r in app.routes):
+        app.include_router(router)

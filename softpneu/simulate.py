@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
+from .channels import BASE_CHANNELS, EXTRA_CHANNELS
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init, ctrl_step
 from .equilibrium import check_setpoint
@@ -27,10 +28,6 @@ from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, 
 
 __all__ = ["BASE_CHANNELS", "SimResult", "simulate", "ClosedLoop", "SimulationError", "Schedule"]
 
-#: Sample channels of every run (pressures absolute), followed by the controller's estimates.
-BASE_CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
-#: Further channels kept in memory: rates and the actuator input (servo position or flow applied).
-EXTRA_CHANNELS = ("theta_dot", "gamma_dot", "act1", "act2")
 _NB = len(BASE_CHANNELS)
 _NCOL = _NB + len(EXTRA_CHANNELS)
 

@@ -16,9 +16,10 @@ from pathlib import Path
 import pytest
 from cobs import cobs
 
+import hardware
 from hardware import protocol as P
 
-FIRMWARE = Path(__file__).resolve().parents[1] / "hardware" / "firmware"
+FIRMWARE = hardware.FIRMWARE
 FLAGS = ["-std=c++17", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-Wshadow"]
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
 #: Extra warnings the embedded core (not the test harness) must pass, with exceptions and RTTI off.

@@ -55,8 +55,8 @@ def test_page_and_static_files_are_served(live):
     base, http = live
     r = http.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
-    for path in ("/web/app.js", "/web/style.css", "/web/vendor/uPlot-1.6.32.iife.min.js",
-                 "/web/vendor/uPlot-1.6.32.min.css"):
+    for path in ("/web/api.js", "/web/app.js", "/web/sweeps.js", "/web/style.css",
+                 "/web/vendor/uPlot-1.6.32.iife.min.js", "/web/vendor/uPlot-1.6.32.min.css"):
         assert http.get(path).status_code == 200, path
     assert "/" not in http.get("/openapi.json").json()["paths"]
     assert http.get("/api/nothing").json()["detail"][0]["loc"] == ["path"]
@@ -72,6 +72,14 @@ def test_page_lists_the_controllers(page, live):
     assert page.is_visible("#gamma")
     page.select_option("#plant", "planar")
     assert not page.is_visible("#gamma")
+
+
+def test_page_reads_the_statuses_and_channels_from_api_meta(page, live):
+    _, http = live
+    meta = http.get("/api/meta").json()
+    assert _js(page, "window.softpneu.meta") == meta
+    options = page.eval_on_selector_all("#f-status option", "os => os.map(o => o.value)")
+    assert options == [""] + meta["statuses"]  # "any", then the server's statuses in order
 
 
 def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page, live):

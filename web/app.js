@@ -3,11 +3,11 @@
 (function () {
   const WINDOW_S = 10;        // rolling plot window (s of session time)
   const STREAM_RATE = 30;     // Hz asked of the websocket stream
-  const BASE = ["t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2"];
-  const STATUSES = ["running", "completed", "stopped", "aborted", "failed", "interrupted"];
-  const token = new URLSearchParams(location.search).get("token");
+  const { request: api, token, withToken } = window.softpneuApi;  // web/api.js
+  let BASE = [];              // base sample channels (GET /api/meta)
 
   const S = window.softpneu = {
+    meta: null,         // GET /api/meta: channels, statuses
     catalogue: null,    // GET /api/controllers
     session: null,      // id of the session this page started (or watches)
     channels: [],       // stream header's channel names
@@ -33,17 +33,6 @@
     deleted: [],        // run ids deleted from the table
   };
   const $ = (id) => document.getElementById(id);
-
-  // -- API ------------------------------------------------------------------------------------------
-  async function api(method, path, body) {
-    const headers = {};
-    if (body !== undefined) headers["Content-Type"] = "application/json";
-    if (token) headers["X-Softpneu-Token"] = token;
-    const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
-    let data = null;
-    try { data = await r.json(); } catch (e) { data = null; }
-    return { ok: r.ok, status: r.status, data };
-  }
 
   // -- field errors ---------------------------------------------------------------------------------
   function clearErrors() {
@@ -256,9 +245,7 @@
     $("stop").disabled = false;
     setButtons(true);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    let url = `${proto}//${location.host}/api/sessions/${id}/stream?rate=${STREAM_RATE}`;
-    if (token) url += "&token=" + encodeURIComponent(token);
-    ws = new WebSocket(url);
+    ws = new WebSocket(withToken(`${proto}//${location.host}/api/sessions/${id}/stream?rate=${STREAM_RATE}`));
     ws.binaryType = "arraybuffer";
     ws.onmessage = (m) => {
       if (typeof m.data === "string") {
@@ -391,8 +378,7 @@
   // -- 3D view (viser through the app's proxy at /viser/; PUT /api/view3d chooses what it shows) --------
   function view3dUrl() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    let ws = `${proto}//${location.host}/viser/ws`;
-    if (token) ws += "?token=" + encodeURIComponent(token);
+    const ws = withToken(`${proto}//${location.host}/viser/ws`);
     // viser's client connects to its ?websocket= parameter (else to its own URL without the query)
     return "/viser/?" + (token ? "token=" + encodeURIComponent(token) + "&" : "") + "websocket=" + encodeURIComponent(ws);
   }
@@ -758,6 +744,10 @@
     } else {
       $("view3d-frame").src = view3dUrl();
     }
+    let meta;
+    try { meta = await window.softpneuApi.meta(); } catch (e) { $("conn").textContent = e.message; return; }
+    BASE = meta.channels;
+    S.meta = meta;
     const [r, pr, root] = await Promise.all([api("GET", "/api/controllers"), api("GET", "/api/presets"), api("GET", "/api")]);
     if (!r.ok) { $("conn").textContent = `cannot load the controllers (HTTP ${r.status})`; return; }
     S.catalogue = r.data;
@@ -766,7 +756,7 @@
     S.rigs = S.rigs.map((k) => (typeof k === "string" ? k : k.name || k.kind || String(k)));
     for (const k of S.rigs) $("rig").add(new Option(k, k));
     for (const c of [...new Set(S.catalogue.controllers.map((c) => c.name))]) $("f-controller").add(new Option(c, c));
-    for (const st of STATUSES) $("f-status").add(new Option(st, st));
+    for (const st of meta.statuses) $("f-status").add(new Option(st, st));
     fillPlants();
     $("plant").value = "planar";
     fillControllers();

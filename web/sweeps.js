@@ -7,16 +7,12 @@
   const state = { sweeps: [], selected: null, axes: [], metrics: [], images: {} };
   window.softpneuSweeps = state;
 
-  function token() {
-    return new URLSearchParams(location.search).get("token");
-  }
+  const API = window.softpneuApi;  // web/api.js
 
   async function api(path) {
-    const t = token();
-    const r = await fetch(path, { headers: t ? { "X-Softpneu-Token": t } : {} });
-    const body = await r.json().catch(() => null);
-    if (!r.ok) throw new Error((body && body.detail && body.detail[0] && body.detail[0].msg) || r.statusText);
-    return body;
+    const r = await API.request("GET", path);
+    if (!r.ok) throw new Error(API.message(r.data, "HTTP " + r.status));
+    return r.data;
   }
 
   function cell(text) {
@@ -93,11 +89,10 @@
   function image(img, err, url) {
     // an <img> cannot read a 422's message: fetch it, show the PNG as a blob or the server's message
     err.textContent = "";
-    const t = token();
-    return fetch(url, { headers: t ? { "X-Softpneu-Token": t } : {} }).then(async (r) => {
+    return fetch(url, { headers: API.headers(false) }).then(async (r) => {
       if (!r.ok) {
         const body = await r.json().catch(() => null);
-        err.textContent = (body && body.detail && body.detail[0] && body.detail[0].msg) || r.statusText;
+        err.textContent = API.message(body, r.statusText);
         img.hidden = true;
         state.images[img.id] = { error: err.textContent };
         return;
