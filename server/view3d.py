@@ -2,11 +2,8 @@
 
 Three layers, each usable alone:
 
-- **Geometry** (pure numpy, no viser): :func:`chain_points` is the rigid-link chain of
-  ``softpneu/model.py:chain_terms`` (same joint axes and order: ``Ry(q_i)`` then, spatial,
-  ``Rx(-q_{n+i})``; links of length ``l_T/n``; the bending frame turned about ``z`` by ``phi``);
-  :func:`centreline` is a smooth curve of length exactly ``l_T`` that hugs the chain (each joint's
-  rotation spread over a short zone around it); :func:`tube_mesh` sweeps a circle along it.
+- **Geometry** (pure numpy, no viser) is the core's :mod:`softpneu.geometry`: the chain of
+  ``chain_terms``, a smooth centre line along it and the tube swept along that.
 - **Scene** (:class:`Scene`): the drawing in a ``viser.ViserServer``: translucent body tube,
   the chambers inside it coloured by pressure, the tip frame, a ghost of the setpoint pose and
   the tip force ``f0`` as an arrow.
@@ -22,7 +19,6 @@ Three layers, each usable alone:
 from __future__ import annotations
 
 import contextlib
-import functools
 import io
 import logging
 import math
@@ -38,15 +34,20 @@ import numpy as np
 from fastapi import Depends, FastAPI, Request
 from pydantic import BaseModel, ConfigDict, Field
 
+from softpneu.geometry import (
+    centreline,
+    chamber_angles,
+    joint_rotation,
+    polyline_length,
+    pose_from_sample,
+    tube_mesh,
+    tube_vertices,
+)
 from softpneu.params import Params
 
 from .errors import Conflict, FieldError, NotFound
 
-__all__ = [
-    "Body", "PORT_ENV", "RATE", "Scene", "View3D", "centreline", "chain_points", "chamber_angles",
-    "mount_view3d", "pose_from_sample", "pressure_colour", "tube_faces", "tube_mesh", "tube_vertices",
-    "polyline_length",
-]
+__all__ = ["Body", "PORT_ENV", "RATE", "Scene", "View3D", "mount_view3d", "pressure_colour"]
 
 log = logging.getLogger("softpneu.view3d")
 
@@ -54,8 +55,6 @@ log = logging.getLogger("softpneu.view3d")
 PORT_ENV = "SOFTPNEU_VIEW3D_PORT"
 #: Redraw rate of the 3D view (Hz), the stream's rate.
 RATE = 30.0
-#: Length of each joint's smoothing zone, as a fraction of the link length (each side of the joint).
-BLEND = 0.2
 #: Drawing choices the model does not fix: the body's outer radius and a chamber's radius, in units of
 #: the chamber offset ``r`` (the distance of a chamber's centroid from the section centre).
 BODY_RADIUS = 2.0
@@ -66,201 +65,7 @@ BODY_SIDES, CHAMBER_SIDES = 20, 12
 ARROW_PER_FORCE = 0.01
 
 
-# -- geometry -----------------------------------------------------------------------------------------
-def _rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rot_minus_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _joint_rotations(q: np.ndarray, n: int) -> list[np.ndarray]:
-    """Local rotation of each joint pair, as ``chain_terms`` applies them (in-plane first)."""
-    spatial = q.shape[0] == 2 * n
-    out = []
-    for i in range(n):
-        J = _rot_y(float(q[i]))
-        if spatial:
-            J = J @ _rot_minus_x(float(q[n + i]))
-        out.append(J)
-    return out
-
-
-@dataclass(frozen=True)
-class Chain:
-    """The rigid-link chain in the base frame: ``joints[i]`` starts link ``i``, ``joints[n]`` is the tip."""
-
-    joints: np.ndarray  # (n + 1, 3)
-    frames: np.ndarray  # (n, 3, 3): link i's frame, column 2 along the link
-    phi: float
-
-    @property
-    def tip(self) -> np.ndarray:
-        return self.joints[-1]
-
-
-def chain_points(q: np.ndarray, n: int, l_T: float, phi: float = 0.0) -> Chain:
-    """Joint and tip positions of the chain for joint angles ``q`` (``n`` planar, ``2n`` spatial).
-
-    The conventions of ``softpneu.model.chain_terms`` (docs/model.md, "Geometry"): the chain
-    rests along ``+z``; joint ``i`` sits at the start of link ``i`` and turns it by ``Ry(q_i)``
-    (towards ``+x``) and, spatial, ``Rx(-q_{n+i})`` (towards ``+y``); the bending frame is turned
-    about ``z`` by ``phi`` (0 on the planar plant).
-    """
-    q = np.asarray(q, dtype=float)
-    if q.shape not in ((n,), (2 * n,)):
-        raise ValueError(f"q must have {n} or {2 * n} angles, got shape {q.shape}")
-    lk = l_T / n
-    Rz = _rot_z(phi)
-    R = np.eye(3)
-    joints = np.zeros((n + 1, 3))
-    frames = np.zeros((n, 3, 3))
-    for i, J in enumerate(_joint_rotations(q, n)):
-        R = R @ J
-        frames[i] = Rz @ R @ Rz.T
-        joints[i + 1] = joints[i] + lk * (Rz @ R[:, 2])
-    return Chain(joints=joints, frames=frames, phi=phi)
-
-
-def pose_from_sample(theta: float, gamma: float, n: int, spatial: bool) -> tuple[np.ndarray, float]:
-    """Joint angles and ``phi`` for a measured ``(theta, gamma)``: what a rig measures is the sum.
-
-    The bend is split equally over the ``n`` joints (``q_i = theta/n``); on the spatial plant the
-    out-of-plane joints are taken at 0 and the bending plane at ``phi = gamma`` (docs/model.md:
-    ``gamma = phi + sum q_{n+i}``, and ``gamma = phi`` when nothing pushes out of plane).
-    """
-    theta = float(theta) if math.isfinite(theta) else 0.0
-    gamma = float(gamma) if math.isfinite(gamma) else 0.0
-    q = np.full(2 * n if spatial else n, 0.0)
-    q[:n] = theta / n
-    return q, (gamma if spatial else 0.0)
-
-
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    """Axis times angle of a rotation matrix (angles below pi, which joint pairs are)."""
-    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
-    a = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if a < 1e-9:
-        return 0.5 * v
-    return v * (a / (2.0 * math.sin(a)))
-
-
-def _exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices of rotation vectors ``w`` (m, 3), Rodrigues' formula."""
-    a = np.linalg.norm(w, axis=1)
-    small = a < 1e-12
-    k = np.where(small[:, None], 0.0, w / np.where(small, 1.0, a)[:, None])
-    K = np.zeros((w.shape[0], 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(a)[:, None, None], np.cos(a)[:, None, None]
-    return np.eye(3)[None] + s * K + (1.0 - c) * (K @ K)
-
-
-def centreline(q: np.ndarray, n: int, l_T: float, phi: float = 0.0,
-               per_link: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """A smooth centreline along the chain: points ``(m + 1, 3)`` and cross-section frames ``(m + 1, 3, 3)``.
-
-    Joint ``i`` (at arc length ``i l_T/n``) turns the tangent gradually over ``[s_i - w, s_i + w]``
-    (``w = BLEND l_T/n``; the base joint over ``[0, w]``) instead of at a point, so the tube is
-    smooth (C1) and the links stay straight in between. The curve is built from ``m = n per_link``
-    straight pieces of equal length, each along the tangent at its midpoint, so its length is
-    exactly ``l_T``; the tip frame equals the chain's last link frame; the tip lies within about
-    ``w q / 3`` of the chain's tip. The frames carry no twist: the cross-section turns with the bend
-    only, so the chambers stay on their side of the body whatever ``phi``.
-    """
-    q = np.asarray(q, dtype=float)
-    lk = l_T / n
-    w = BLEND * lk
-    m = n * per_link
-    ds = l_T / m
-    logs = [_rotvec(J) for J in _joint_rotations(q, n)]
-    zones = [(0.0, w)] + [(i * lk - w, i * lk + w) for i in range(1, n)]
-
-    def frames_at(s: np.ndarray) -> np.ndarray:
-        R = np.broadcast_to(np.eye(3), (s.shape[0], 3, 3)).copy()
-        for (a, b), v in zip(zones, logs, strict=True):
-            f = np.clip((s - a) / (b - a), 0.0, 1.0)
-            R = R @ _exp(f[:, None] * v[None, :])
-        return R
-
-    s_nodes = np.arange(m + 1) * ds
-    s_mid = (np.arange(m) + 0.5) * ds
-    tangents = frames_at(s_mid)[:, :, 2]
-    pts = np.zeros((m + 1, 3))
-    pts[1:] = np.cumsum(tangents * ds, axis=0)
-    Rz = _rot_z(phi)
-    frames = Rz[None] @ frames_at(s_nodes) @ Rz.T[None]
-    return pts @ Rz.T, frames
-
-
-def polyline_length(points: np.ndarray) -> float:
-    """Length of a polyline ``(m, 3)``."""
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-
-
-def tube_vertices(points: np.ndarray, frames: np.ndarray, radius: float, sides: int = 20,
-                  offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """The vertices of :func:`tube_mesh` alone (float32): what changes from one sample to the next."""
-    a = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
-    ex, ey = frames[:, :, 0], frames[:, :, 1]
-    centre = points + offset[0] * ex + offset[1] * ey
-    ring = np.einsum("a,md->mad", np.cos(a) * radius, ex) + np.einsum("a,md->mad", np.sin(a) * radius, ey)
-    verts = np.empty((points.shape[0] * sides + 2, 3), np.float32)
-    verts[:-2] = (centre[:, None, :] + ring).reshape(-1, 3)
-    verts[-2], verts[-1] = centre[0], centre[-1]
-    return verts
-
-
-@functools.lru_cache(maxsize=32)
-def tube_faces(rings: int, sides: int) -> np.ndarray:
-    """Triangles (uint32) of a tube of ``rings`` cross-sections of ``sides`` vertices, end caps included."""
-    m = rings
-    i = np.arange(m - 1)[:, None] * sides
-    j = np.arange(sides)[None, :]
-    j1 = (j + 1) % sides
-    a0, a1, b0, b1 = i + j, i + j1, i + sides + j, i + sides + j1
-    side = np.stack([np.stack([a0, a1, b1], -1), np.stack([a0, b1, b0], -1)], axis=2).reshape(-1, 3)
-    c0, c1 = m * sides, m * sides + 1
-    ring0 = np.arange(sides)
-    ringN = (m - 1) * sides + np.arange(sides)
-    cap0 = np.stack([np.full(sides, c0), (ring0 + 1) % sides, ring0], -1)
-    capN = np.stack([np.full(sides, c1), ringN, (m - 1) * sides + (np.arange(sides) + 1) % sides], -1)
-    faces = np.vstack([side, cap0, capN]).astype(np.uint32)
-    faces.flags.writeable = False  # shared by every caller
-    return faces
-
-
-def tube_mesh(points: np.ndarray, frames: np.ndarray, radius: float, sides: int = 20,
-              offset: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """A closed tube of ``radius`` swept along ``points`` with cross-sections in ``frames``' x-y planes.
-
-    ``offset`` moves the tube's axis within the cross-section (a chamber beside the centre line).
-    Returns float32 vertices ``(rings * sides + 2, 3)`` and uint32 triangles (end caps included).
-    """
-    return tube_vertices(points, frames, radius, sides, offset), tube_faces(points.shape[0], sides)
-
-
-def chamber_angles(spatial: bool) -> list[float]:
-    """Where each chamber sits in the cross-section (angle from ``+x``, rad).
-
-    A pressurised chamber lengthens and bends the body away from itself. On the planar plant its one
-    chamber bends towards ``+x``, so it sits at ``pi``. On the spatial plant the orientation (1), as
-    ``softpneu.model.orientation`` reads it, bends towards -60 deg with chamber 1 alone, +60 deg with
-    chamber 2 alone and 180 deg with chamber 3: the chambers sit at 120, 240 and 0 deg.
-    """
-    return [math.pi] if not spatial else [2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0, 0.0]
-
-
+# -- drawing ------------------------------------------------------------------------------------------
 def pressure_colour(P: float, Patm: float, P_full: float) -> tuple[int, int, int]:
     """Blue at atmospheric pressure through white to red at ``P_full`` (clipped); grey if unknown."""
     if not math.isfinite(P):
@@ -344,7 +149,7 @@ class Scene:
         self.scene.configure_environment_map(None)
         self.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.scene.add_light_ambient("/light/ambient", intensity=1.2)
-        self.scene.add_light_directional("/light/key", intensity=1.5, wxyz=_wxyz(_rot_y(0.6) @ _rot_minus_x(0.5)),
+        self.scene.add_light_directional("/light/key", intensity=1.5, wxyz=_wxyz(joint_rotation(0.6, 0.5)),
                                          cast_shadow=False)
         self.scene.add_grid("/grid", width=0.3, height=0.3, cell_size=0.01, section_size=0.05,
                             plane="xy", position=(0.0, 0.0, 0.0))
