@@ -44,3 +44,37 @@ def test_every_paper_reading_note_is_in_docs_model():
         if note == 13:
             continue  # the stability matrix: docs/stability.md
         assert f"note {note}" in text or f"notes {note}" in text or f", {note})" in text, note
+
+
+# -- docs/api.md against the app's routes ---------------------------------------------------------------------
+_ROUTE_IN_DOCS = re.compile(r"\b(GET|POST|PUT|PATCH|DELETE|WS) (/[^\s`?,)]*)")
+
+
+def _app(tmp_path):
+    from server.app import create_app
+
+    return create_app(str(tmp_path / "experiments.db"))
+
+
+def test_docs_api_documents_every_route_of_the_app(tmp_path):
+    from fastapi.routing import APIRoute, APIWebSocketRoute
+
+    app = _app(tmp_path)
+    documented = set(_ROUTE_IN_DOCS.findall((ROOT / "docs" / "api.md").read_text()))
+    routes = {(method.upper(), path) for path, ops in app.openapi()["paths"].items() for method in ops}
+    routes |= {("WS", r.path) for r in app.routes if isinstance(r, APIWebSocketRoute)}
+    assert ("POST", "/api/sessions") in routes and ("WS", "/api/sessions/{id}/stream") in routes  # the walk works
+    missing = sorted(f"{m} {p}" for m, p in routes - documented)
+    assert not missing, f"routes missing from docs/api.md: {missing}"
+
+    # and nothing documented that the app does not answer (routes outside the schema count: /viser/)
+    def answered(method: str, path: str) -> bool:
+        for r in app.routes:
+            ws = isinstance(r, APIWebSocketRoute)
+            if (method == "WS") == ws and (ws or isinstance(r, APIRoute) and method in r.methods):
+                if (method, path) in routes or r.path_regex.match(path):
+                    return True
+        return False
+
+    stale = sorted(f"{m} {p}" for m, p in documented if not answered(m, p))
+    assert not stale, f"docs/api.md documents routes the app does not have: {stale}"

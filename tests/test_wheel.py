@@ -1,0 +1,141 @@
+"""A package that carries itself: the wheel, installed in a fresh venv outside the checkout, serves the whole
+panel, starts the emulator rig and finds the example rig configuration, the protocol vectors and the firmware.
+
+Slow (a fresh venv installs every dependency from the package index: a few minutes), but it runs in CI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+from livesupport import free_port, wait_for
+
+ROOT = Path(__file__).resolve().parents[1]
+# what a checkout has besides the sources: never copied into the build (a stale build/ could hide a missing file)
+_NOT_SOURCES = shutil.ignore_patterns(".git", ".venv", "venv", "build", "dist", "*.egg-info", "__pycache__",
+                                      "*.db", "*.db-*", ".pytest_cache", ".ruff_cache")
+
+pytestmark = pytest.mark.slow
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float) -> str:
+    p = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=_clean_env())
+    assert p.returncode == 0, f"{' '.join(cmd)}\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}"
+    return p.stdout
+
+
+def _clean_env() -> dict[str, str]:
+    # nothing of the checkout's venv or path may leak into the installed one
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if str(ROOT) not in p)
+    return env
+
+
+def _processes_under(prefix: str) -> list[str]:
+    """Command lines of running processes started from ``prefix`` (the fresh venv)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if prefix in cmd:
+                out.append(f"{d.name}: {cmd}")
+    return out
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """(venv python, site-packages) of the wheel installed in a fresh venv."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"
+    shutil.copytree(ROOT, src, ignore=_NOT_SOURCES)
+    _run([sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "-q", "-w", str(tmp / "dist")], src, 600)
+    wheels = list((tmp / "dist").glob("softpneu-*.whl"))
+    assert len(wheels) == 1, wheels
+    venv = tmp / "venv"
+    _run([sys.executable, "-m", "venv", str(venv)], tmp, 300)
+    py = venv / "bin" / "python"
+    _run([str(py), "-m", "pip", "install", "-q", str(wheels[0])], tmp, 1500)
+    site = _run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp, 60).strip()
+    return py, Path(site)
+
+
+def test_the_installed_package_finds_its_files(installed, tmp_path):
+    py, site = installed
+    probe = (
+        "import json, hardware, server, softpneu, web\n"
+        "from hardware import protocol, rigconfig\n"
+        "from server.web import WEB_DIR\n"
+        "cfg = rigconfig.load(rigconfig.EXAMPLE)\n"
+        "print(json.dumps(dict(modules=[m.__file__ for m in (hardware, server, softpneu, web)], web=str(WEB_DIR),\n"
+        "    example=str(rigconfig.EXAMPLE), preset=cfg.preset, vectors=str(protocol.VECTORS),\n"
+        "    n_vectors=sum(1 for ln in protocol.VECTORS.read_text().splitlines() if ln and not ln.startswith('#')),\n"
+        "    firmware=sorted(p.name for p in (hardware.FIRMWARE / 'core').iterdir()))))\n")
+    found = json.loads(_run([str(py), "-c", probe], tmp_path, 120))
+    for path in found["modules"] + [found["web"], found["example"], found["vectors"]]:
+        assert Path(path).is_relative_to(site), path  # the installed copy, not the checkout
+    assert found["preset"] == "prototype" and found["n_vectors"] > 10
+    assert {"device.cpp", "device.h", "protocol.cpp", "cobs.cpp", "crc16.cpp"} <= set(found["firmware"])
+    assert (Path(found["web"]) / "vendor" / "uPlot-1.6.32.iife.min.js").is_file()
+
+
+def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_rig(installed, tmp_path):
+    py, site = installed
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    port = free_port()
+    cmd = [str(py.parent / "softpneu"), "serve", "--port", str(port), "--db", str(tmp_path / "experiments.db"),
+           "--log-level", "warning", "--rig-config", str(site / "hardware" / "rig.example.toml")]
+    log = (tmp_path / "serve.log").open("w")
+    proc = subprocess.Popen(cmd, cwd=elsewhere, env=_clean_env(), stdout=log, stderr=subprocess.STDOUT)
+    venv = str(py.parent.parent)
+    try:
+        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
+
+        def up() -> bool:
+            assert proc.poll() is None, (tmp_path / "serve.log").read_text()
+            try:
+                return http.get("/api").status_code == 200
+            except httpx.TransportError:
+                return False
+
+        assert wait_for(up, 120.0, 0.2), "softpneu serve did not answer"
+        page = http.get("/")
+        assert page.status_code == 200 and "softpneu control panel" in page.text
+        for path in ("/web/api.js", "/web/app.js", "/web/sweeps.js", "/web/style.css",
+                     "/web/vendor/uPlot-1.6.32.iife.min.js", "/web/vendor/uPlot-1.6.32.min.css"):
+            r = http.get(path)
+            assert r.status_code == 200 and len(r.content) > 200, path
+            assert f'"{path}"' in page.text or path not in ("/web/api.js", "/web/app.js", "/web/sweeps.js")
+        viser = http.get("/viser/")  # the 3D view (viser's own client, through the proxy)
+        assert viser.status_code == 200 and "<html" in viser.text.lower()
+        assert http.get("/api/meta").json()["statuses"][0] == "running"
+        r = http.post("/api/sessions", json={"rig": "emulator", "preset": "prototype", "controller": "pid",
+                                              "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0},
+                                              "setpoint": {"theta": 0.06}, "duration": 1.0, "wait": True},
+                      timeout=180)
+        assert r.status_code == 201, r.text
+        run = r.json()
+        assert run["status"] == "completed", run.get("error")
+        info = http.get(f"/api/runs/{run['id']}").json()["rig_info"]
+        assert info["config"] == "emulator" and info["port"].startswith("/dev/pts/")
+        assert any("hardware.emulator" in c for c in _processes_under(venv))  # the server's emulator child
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(30)
+        log.close()
+    assert wait_for(lambda: not _processes_under(venv), 30.0, 0.2), _processes_under(venv)
