@@ -37,10 +37,7 @@ def running_server(db_path: str, token: str | None = None) -> Iterator[int]:
     server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning")
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()
-    deadline = time.monotonic() + 10
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.01)
+    assert wait_for(lambda: server.started or not thread.is_alive(), 60.0) and server.started, "server did not start"
     try:
         yield port
     finally:

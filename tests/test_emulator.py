@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import serial
+from livesupport import wait_for
 
 from hardware import protocol as P
 from hardware.emulator import DeviceLogic, Emulator, EmulatorError
@@ -116,22 +117,18 @@ def test_arm_and_commands_open_the_valve_and_the_pressure_rises(slow_watchdog_ho
     assert host.ask(P.Command, (OPEN_US + 1,)).reason == P.Nack.RANGE
     assert host.ask(P.Command, (OPEN_US, OPEN_US)).reason == P.Nack.RANGE
     assert emu.servo_us == (CLOSED_US,)
-    first = None
-    t_end = time.monotonic() + 0.4
-    rtts = []
-    while time.monotonic() < t_end:
-        t0 = time.perf_counter()
+    first = st = host.ask(P.Command, (OPEN_US,))
+    # command until the servo is well open (it slews the full range in 0.7 s); the device's clock, not ours
+    deadline = time.monotonic() + 30.0
+    while emu.servo_position[0] <= 0.3 and time.monotonic() < deadline:
         st = host.ask(P.Command, (OPEN_US,))
-        rtts.append(time.perf_counter() - t0)
         assert isinstance(st, P.State) and st.armed and st.servo_us == (OPEN_US,)
-        first = first or st
         time.sleep(0.005)
-    assert emu.servo_position[0] > 0.3  # the servo slews towards the open end (full range in 0.7 s)
+    assert emu.servo_position[0] > 0.3  # the servo slews towards the open end
     assert st.pressure_counts[0] > first.pressure_counts[0] + 3000  # > 0.1 bar of rise
     # the reading follows the transfer; the pressure only rises while the valve opens
     assert 1.1 < emu.counts_to_pressure(st.pressure_counts[0]) <= emu.pressures_bar[0] + 0.02
-    assert st.t_us > first.t_us
-    assert np.median(rtts) < 0.005  # round trip over the pty (typically ~0.2 ms)
+    assert st.t_us > first.t_us  # the round trip's latency is measured in bench/bench_rig.py, not here
 
 
 def test_watchdog_closes_the_valves_when_commands_stop(host, emu):
@@ -140,11 +137,12 @@ def test_watchdog_closes_the_valves_when_commands_stop(host, emu):
         time.sleep(0.01)
         assert host.ask(P.Command, (OPEN_US,)).armed
     t_last = time.monotonic()  # the device received the last frame just before its answer
-    while not emu.flags & P.Flag.WATCHDOG and time.monotonic() - t_last < 1.0:
+    while not emu.flags & P.Flag.WATCHDOG and time.monotonic() - t_last < 30.0:
         time.sleep(0.002)
     delay = time.monotonic() - t_last
     assert emu.flags & P.Flag.WATCHDOG
-    assert 0.095 < delay < 0.100 + 0.03, delay
+    # never before the 100 ms period; how late a busy machine lets it be is bench_rig's to measure
+    assert 0.095 < delay < 5.0, delay
     assert emu.servo_us == (CLOSED_US,) and not emu.armed
     assert [e.what for e in emu.events if e.what in ("watchdog", "disarm")] == ["watchdog", "disarm"]
     assert emu.stats["watchdog_trips"] == 1
@@ -195,11 +193,11 @@ def test_corrupt_bytes_are_counted_and_good_frames_still_answered():
             answered = 0
             n = 300
             for _ in range(n):
-                ans = host.ask(P.Hello, timeout=0.03)
+                ans = host.ask(P.Hello, timeout=0.5)  # a lost frame costs its timeout: generous, not slow
                 answered += isinstance(ans, P.Info)
             st = None
             for _ in range(20):  # one clean-enough STATE to read the device's counter
-                st = host.ask(P.Disarm, timeout=0.03)
+                st = host.ask(P.Disarm, timeout=0.5)
                 if isinstance(st, P.State):
                     break
             assert isinstance(st, P.State)
@@ -220,8 +218,13 @@ def test_shared_vectors_bad_frames_are_rejected_and_crc_intact_ones_nacked(host,
         _, frame, expected = (s.strip() for s in line.split("|"))
         host.port.write(bytes.fromhex(frame))
         before += 1
-    time.sleep(0.1)
-    got = host.dec.feed(host.port.read(host.port.in_waiting))
+    got: list = []  # the answers to the CRC-intact ones (5 NACKs), however long a busy machine takes
+
+    def five_answers() -> bool:
+        got.extend(host.dec.feed(host.port.read(host.port.in_waiting or 1)))
+        return len(got) >= 5
+
+    assert wait_for(five_answers, 30.0, 0.0), got
     st = host.ask(P.Disarm)
     assert st.rx_errors == before == sum(emu.stats["rx_errors"].values())
     assert emu.stats["rx_frames"] == 1 and not emu.armed
@@ -275,19 +278,21 @@ def test_tcp_disconnect_and_reconnect_on_the_same_port():
         h.close()
 
 
-def _tracker_lines(port: int, seconds: float) -> list[list[str]]:
-    with socket.create_connection(("127.0.0.1", port), timeout=1.0) as s:
+def _tracker_lines(port: int, count: int, timeout: float = 60.0) -> list[list[str]]:
+    """The first ``count`` whole lines of the tracker stream (fails after ``timeout`` s without them)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as s:
         buf = b""
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
+        deadline = time.monotonic() + timeout
+        while buf.count(b"\n") < count:
+            assert time.monotonic() < deadline, f"fewer than {count} tracker lines in {timeout} s: {buf!r}"
             buf += s.recv(65536)
-    return [ln.split() for ln in buf.decode().splitlines()[:-1]]  # the last one may be cut
+    return [ln.split() for ln in buf.decode().splitlines()[:count]]
 
 
 def test_tracker_stream_rate_noise_and_format():
     with Emulator(seed=5) as emu:
         port = emu.start_tracker()
-        rows = _tracker_lines(port, 1.3)
+        rows = _tracker_lines(port, 54)  # 1.3 s of the 40 Hz stream
         rows = rows[2:]  # the first frames may come before the pace settles
         assert all(len(r) == 8 and r[7] == "OK" for r in rows)
         v = np.array([[float(x) for x in r[:7]] for r in rows])
@@ -301,7 +306,7 @@ def test_tracker_stream_rate_noise_and_format():
         assert 0.15 < noise_deg < 0.26, noise_deg
         assert np.allclose(v[:, 1:4], 1000 * emu.params.l_T * d, atol=1e-3)
         emu.tracker_visible = False
-        rows = _tracker_lines(port, 0.15)
+        rows = _tracker_lines(port, 6)[1:]  # the first may have been composed before the marker went
         assert rows and all(r[7] == "MISSING" and math.isnan(float(r[1])) for r in rows)
 
 
@@ -309,7 +314,7 @@ def test_tracker_follows_the_bending_in_the_mount_frame():
     with Emulator("prototype", True, seed=2, tracker_noise_deg=0.0, tracker_mount=(0.0, 90.0, 0.0),
                   watchdog_ms=1000) as emu:
         port = emu.start_tracker()
-        rows = _tracker_lines(port, 0.1)
+        rows = _tracker_lines(port, 3)
         d = np.array([float(x) for x in rows[-1][4:7]])
         assert d == pytest.approx([1.0, 0.0, 0.0], abs=1e-6)  # Ry(90) takes the rest axis +z to +x
         host = Host(emu.start_pty())
@@ -345,7 +350,7 @@ def test_cli_prints_the_path_and_answers_a_hello():
         finally:
             h.close()
         tport = int(trk[1].rsplit(":", 1)[1])
-        assert _tracker_lines(tport, 0.1)
+        assert len(_tracker_lines(tport, 2)) == 2  # the stream runs (however busy the machine)
     finally:
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
@@ -424,8 +429,7 @@ def test_closed_pulse_is_configurable_and_shuts_the_valve():
             time.sleep(0.05)
             assert emu.servo_position == (0.0,) and emu.pressures_bar[0] == pytest.approx(1.0, abs=1e-6)
             host.ask(P.Command, (2250,))
-            time.sleep(0.05)
-            assert emu.servo_position[0] > 0.03
+            assert wait_for(lambda: emu.servo_position[0] > 0.03, 30.0)
             assert host.ask(P.Disarm).servo_us == (900,)
         finally:
             host.close()

@@ -48,10 +48,10 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_p
     from hardware.serialrig import DeviceLink
 
     link = DeviceLink(emu.device_path, 921600)
-    link.request(proto.Arm, timeout=0.5)
+    link.request(proto.Arm, timeout=2.0)
     deadline = time.monotonic() + 20
     while not emu.flags & proto.Flag.OVERPRESSURE and time.monotonic() < deadline:
-        link.request(proto.Command, (2250,), timeout=0.05)
+        link.request(proto.Command, (2250,), timeout=2.0)
         time.sleep(0.005)
     assert emu.flags & proto.Flag.OVERPRESSURE
     cfg = rig_toml(tmp_path, emu)
@@ -60,7 +60,7 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_p
     assert main(["rig", "check", "--config", cfg]) == 1
     assert "FAIL  faults" in capsys.readouterr().out
     while emu.pressures_bar[0] > 2.3 and time.monotonic() < deadline + 20:  # the exhaust vents it
-        link.request(proto.Disarm, timeout=0.05)
+        link.request(proto.Disarm, timeout=2.0)
         time.sleep(0.02)
     link.close()
     assert main(["rig", "clear", "--config", cfg]) == 0

@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from livesupport import free_port, running_server
+from livesupport import free_port, running_server, wait_for
 from websockets.sync.client import connect
 
 
@@ -92,11 +92,12 @@ def test_concurrent_sessions_viewers_setpoint_stop_and_stop_all(live):
     for v in viewers:
         v.start()
     for v in viewers:
-        assert v.connected.wait(10) and v.error is None
-    time.sleep(0.6)
+        assert v.connected.wait(30) and v.error is None
+    # conditions, not windows: every viewer has its first frames, then a's viewers see the new setpoint
+    assert wait_for(lambda: all(len(v.frames) >= 10 for v in viewers), 60.0), [len(v.frames) for v in viewers]
     r = http.patch(f"/api/sessions/{a}", json={"setpoint": {"theta": 0.3}})
     assert r.status_code == 200
-    time.sleep(0.6)
+    assert wait_for(lambda: all(v.col("theta_ref")[-1] == pytest.approx(0.3) for v in viewers[:2]), 60.0)
     r = http.post(f"/api/sessions/{c}/stop")
     assert r.status_code == 200 and r.json()["status"] == "stopped"
     assert {s["id"] for s in http.get("/api/sessions", params={"active": True}).json()["sessions"]} == {a, b}

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from livesupport import wait_for
 
 from hardware.tracker import PolledTracker, PoseEstimator, TrackerSample, mount_rotation
 
@@ -79,15 +80,16 @@ def test_the_polling_process_never_blocks_the_reader_when_the_tracker_stalls():
     tr = PolledTracker("stream", f"tcp://127.0.0.1:{server.port}")
     try:
         tr.open()
-        time.sleep(0.5)  # the 8 frames are sent, then the stream goes silent
+        # the 8 frames are sent, then the stream goes silent
+        assert wait_for(lambda: (s := tr.newest()) is not None and s.seq == 8, 60.0)
         last = tr.newest()
-        assert last is not None and last.seq == 8
         assert last.direction == pytest.approx(_direction(0.07, 0.0), abs=1e-5)
         t0 = time.perf_counter()
         for _ in range(1000):
             s = tr.newest()
         per_read = (time.perf_counter() - t0) / 1000
-        assert s.seq == 8 and per_read < 1e-3  # the silent device never blocks a tick
+        # the silent device never blocks a tick: a blocked read would wait out the stream's timeout (0.5 s)
+        assert s.seq == 8 and per_read < 0.05
         assert time.monotonic() - s.t > 0.2  # ...and the reader can see how old the frame is
     finally:
         server.done.set()

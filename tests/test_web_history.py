@@ -11,7 +11,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from livesupport import running_server
+from livesupport import running_server, wait_for
 from websupport import chromium, panel
 
 
@@ -255,15 +255,16 @@ def test_compare_since_the_setpoint_change(page, live):
     _, http = live
     sids = []
     for kp in (0.5, 1.0):
-        r = http.post("/api/sessions", json={"setpoint": {"theta": 0.3}, "duration": 1.2, "gains": {"kp": kp}})
+        r = http.post("/api/sessions", json={"setpoint": {"theta": 0.3}, "duration": 3.0, "gains": {"kp": kp}})
         assert r.status_code == 201
         sids.append(r.json()["id"])
-    time.sleep(0.4)
+    # each run's setpoint changes once it has run a while (when exactly, the busy machine decides)
+    assert wait_for(lambda: all((http.get(f"/api/sessions/{sid}").json()["t"] or 0) > 0.3 for sid in sids), 60.0)
     for sid in sids:
         assert http.patch(f"/api/sessions/{sid}", json={"setpoint": {"theta": 0.4}}).status_code == 200
-    for sid in sids:
-        while http.get(f"/api/sessions/{sid}").json()["status"] == "running":
-            time.sleep(0.1)
+    assert wait_for(lambda: all(http.get(f"/api/sessions/{sid}").json()["status"] != "running" for sid in sids), 60.0)
+    changed = [next(e["t"] for e in http.get(f"/api/runs/{sid}").json()["events"] if e["kind"] == "setpoint")
+               for sid in sids]
     _select(page, sids)
     page.click("#compare-runs")
     page.wait_for_function("window.softpneu.compare !== null", timeout=10_000)
@@ -271,7 +272,7 @@ def test_compare_since_the_setpoint_change(page, live):
     page.select_option("#cmp-align", "setpoint")
     page.wait_for_function("window.softpneu.compare.data.align === 'setpoint'", timeout=10_000)
     t0 = page.evaluate("window.softpneu.compare.data.runs.map(r => r.t0)")
-    assert all(0.3 < x < 0.9 for x in t0)  # each run's own setpoint change is t = 0
+    assert t0 == pytest.approx(changed, abs=0.002)  # each run's own setpoint change is t = 0
     assert "align setpoint" in page.inner_text("#compare-title")
     assert page.evaluate("window.softpneu.compare.xlabel") == "t since the setpoint change (s)"
     assert page.evaluate("window.softpneu.compare.csv").splitlines()[1].startswith("t_since_setpoint,")

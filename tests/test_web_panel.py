@@ -1,19 +1,11 @@
-"""The browser panel (web/) on a real uvicorn server, driven by Playwright with Debian's Chromium."""
+"""The browser panel (web/) on a real uvicorn server, driven by Playwright with Chromium (tests/websupport.py)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import httpx
 import pytest
 from livesupport import running_server
-from playwright import sync_api  # the test extra; .ci/run installs Debian's Chromium
-
-CHROMIUM = Path("/usr/bin/chromium")
-assert CHROMIUM.exists(), "Debian's Chromium is missing: apt-get install -y chromium (.ci/run does)"
-
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+from websupport import chromium
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +18,8 @@ def live(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    with sync_api.sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+    with chromium() as b:  # /usr/bin/chromium or $CHROMIUM; fails saying how to get it when missing
         yield b
-        b.close()
 
 
 @pytest.fixture
@@ -40,7 +30,7 @@ def page(live, browser):
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     pg.goto(base + "/")
-    pg.wait_for_function("window.softpneu && window.softpneu.ready === true", timeout=10_000)
+    pg.wait_for_function("window.softpneu && window.softpneu.ready === true", timeout=60_000)
     yield pg
     http.post("/api/stop")
     ctx.close()
