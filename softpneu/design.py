@@ -74,6 +74,11 @@ def canonical_name(name: str) -> tuple[str, str]:
 
     Gains are not checked here (they depend on the controller); any name that is not a
     parameter, a setpoint or ``controller`` is taken as a gain.
+
+    Parameters
+    ----------
+    name : str
+        An axis name, short (``D0``, ``kp``, ``theta``) or qualified (``params.D0``).
     """
     raw = name.strip()
     for prefix, kind in (("params.", "param"), ("gains.", "gain"), ("setpoint.", "setpoint")):
@@ -335,6 +340,16 @@ def design_from_spec(spec: Mapping[str, Any]) -> Design:
     ``uncertainty`` (``{"k": 0.2, ...}``, relative half-widths, montecarlo), ``metrics`` (names
     of :func:`softpneu.metrics.step_metrics` to keep; empty: all).
 
+    Parameters
+    ----------
+    spec : mapping
+        The specification, keys as above.
+
+    Returns
+    -------
+    Design
+        The validated design.
+
     Raises
     ------
     DesignError
@@ -498,6 +513,13 @@ def metric_names(plant: str) -> list[str]:
 
 def apply_point(design: Design, point: Mapping[str, Any]) -> tuple[str, Params, dict[str, float], tuple[float, float]]:
     """``(controller, params, gains, setpoint)`` of one point.
+
+    Parameters
+    ----------
+    design : Design
+        The sweep's design (base model, gains, setpoint).
+    point : mapping
+        The point's axis values by axis name.
 
     Raises
     ------

@@ -47,6 +47,22 @@ def equilibrium(params: Params, spatial: bool, theta: float, gamma: float = 0.0)
     Solves ``k q_i - tau_ext,i(q) = (p_1 + p_2) A r h(theta)`` on the bending joints (and
     ``k q_j = tau_ext,j`` out of plane) with the tip force, tip mass and weight of
     ``params``; the time-varying part sigma is left out.
+
+    Parameters
+    ----------
+    params : Params
+        The model.
+    spatial : bool
+        The spatial plant (two chambers, bending plane free) instead of the planar one.
+    theta : float
+        The total bending ``sum q_i`` (rad).
+    gamma : float
+        The bending-plane angle (rad, spatial plant).
+
+    Returns
+    -------
+    Equilibrium
+        The joint angles and the chamber pressures that hold them.
     """
     par = params.to_array(spatial)
     n = params.n
@@ -94,6 +110,22 @@ def check_setpoint(params: Params, spatial: bool, theta: float, gamma: float = 0
     The circuit only adds air, so theta* must be positive; the needle valve and the
     pressure regulator cannot exceed the supply P0 (reading note 8: the paper's ideal
     flow model has no such limit, so there only the geometry bounds theta*).
+
+    Parameters
+    ----------
+    params : Params
+        The model.
+    spatial : bool
+        The spatial plant (two chambers, bending plane free) instead of the planar one.
+    theta : float
+        theta* (rad).
+    gamma : float
+        gamma* (rad, spatial plant).
+
+    Returns
+    -------
+    Equilibrium
+        The setpoint's equilibrium, when it is reachable.
     """
     for name, v in (("theta", theta), ("gamma", gamma)):
         if not isinstance(v, (int, float)) or not math.isfinite(v):

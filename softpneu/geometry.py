@@ -83,6 +83,22 @@ def chain_points(q: np.ndarray, n: int, l_T: float, phi: float = 0.0) -> Chain:
     rests along ``+z``; joint ``i`` sits at the start of link ``i`` and turns it by ``Ry(q_i)``
     (towards ``+x``) and, spatial, ``Rx(-q_{n+i})`` (towards ``+y``); the bending frame is turned
     about ``z`` by ``phi`` (0 on the planar plant).
+
+    Parameters
+    ----------
+    q : ndarray
+        Joint angles (``n`` planar, ``2n`` spatial, in-plane first).
+    n : int
+        Number of links.
+    l_T : float
+        Total length.
+    phi : float
+        Turn of the bending frame about ``z`` (rad).
+
+    Returns
+    -------
+    Chain
+        Joint positions ``(n + 1, 3)`` (the last is the tip) and link frames ``(n, 3, 3)``.
     """
     q = np.asarray(q, dtype=float)
     if q.shape not in ((n,), (2 * n,)):
@@ -105,6 +121,22 @@ def pose_from_sample(theta: float, gamma: float, n: int, spatial: bool) -> tuple
     The bend is split equally over the ``n`` joints (``q_i = theta/n``); on the spatial plant the
     out-of-plane joints are taken at 0 and the bending plane at ``phi = gamma`` (docs/model.md:
     ``gamma = phi + sum q_{n+i}``, and ``gamma = phi`` when nothing pushes out of plane).
+
+    Parameters
+    ----------
+    theta : float
+        Measured bending (rad); not finite counts as 0.
+    gamma : float
+        Measured bending-plane angle (rad); not finite counts as 0.
+    n : int
+        Number of links.
+    spatial : bool
+        The spatial plant (two chambers, bending plane free) instead of the planar one.
+
+    Returns
+    -------
+    (ndarray, float)
+        The joint angles and ``phi``.
     """
     theta = float(theta) if math.isfinite(theta) else 0.0
     gamma = float(gamma) if math.isfinite(gamma) else 0.0
@@ -146,6 +178,19 @@ def centreline(q: np.ndarray, n: int, l_T: float, phi: float = 0.0,
     exactly ``l_T``; the tip frame equals the chain's last link frame; the tip lies within about
     ``w q / 3`` of the chain's tip. The frames carry no twist: the cross-section turns with the bend
     only, so the chambers stay on their side of the body whatever ``phi``.
+
+    Parameters
+    ----------
+    q : ndarray
+        Joint angles (``n`` planar, ``2n`` spatial, in-plane first).
+    n : int
+        Number of links.
+    l_T : float
+        Total length.
+    phi : float
+        Turn of the bending frame about ``z`` (rad).
+    per_link : int
+        Straight pieces per link.
     """
     q = np.asarray(q, dtype=float)
     lk = l_T / n
@@ -173,13 +218,43 @@ def centreline(q: np.ndarray, n: int, l_T: float, phi: float = 0.0,
 
 
 def polyline_length(points: np.ndarray) -> float:
-    """Length of a polyline ``(m, 3)``."""
+    """Length of a polyline ``(m, 3)``.
+
+    Parameters
+    ----------
+    points : ndarray (m, 3)
+        The polyline's vertices, in order.
+
+    Returns
+    -------
+    float
+        The sum of its segments' lengths.
+    """
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def tube_vertices(points: np.ndarray, frames: np.ndarray, radius: float, sides: int = 20,
                   offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """The vertices of :func:`tube_mesh` alone (float32): what changes from one sample to the next."""
+    """The vertices of :func:`tube_mesh` alone (float32): what changes from one sample to the next.
+
+    Parameters
+    ----------
+    points : ndarray (rings, 3)
+        The tube's axis (a centre line).
+    frames : ndarray (rings, 3, 3)
+        Cross-section frames: columns 0 and 1 span each ring.
+    radius : float
+        Tube radius.
+    sides : int
+        Vertices per ring.
+    offset : (float, float)
+        Shift of the axis along the frames' x and y.
+
+    Returns
+    -------
+    ndarray (rings * sides + 2, 3)
+        The rings' vertices, then the two end-cap centres.
+    """
     a = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
     ex, ey = frames[:, :, 0], frames[:, :, 1]
     centre = points + offset[0] * ex + offset[1] * ey
@@ -215,6 +290,19 @@ def tube_mesh(points: np.ndarray, frames: np.ndarray, radius: float, sides: int 
 
     ``offset`` moves the tube's axis within the cross-section (a chamber beside the centre line).
     Returns float32 vertices ``(rings * sides + 2, 3)`` and uint32 triangles (end caps included).
+
+    Parameters
+    ----------
+    points : ndarray (rings, 3)
+        The tube's axis (a centre line).
+    frames : ndarray (rings, 3, 3)
+        Cross-section frames: columns 0 and 1 span each ring.
+    radius : float
+        Tube radius.
+    sides : int
+        Vertices per ring.
+    offset : (float, float)
+        Shift of the axis along the frames' x and y.
     """
     return tube_vertices(points, frames, radius, sides, offset), tube_faces(points.shape[0], sides)
 
@@ -226,5 +314,15 @@ def chamber_angles(spatial: bool) -> list[float]:
     chamber bends towards ``+x``, so it sits at ``pi``. On the spatial plant the orientation (1), as
     ``softpneu.model.orientation`` reads it, bends towards -60 deg with chamber 1 alone, +60 deg with
     chamber 2 alone and 180 deg with chamber 3: the chambers sit at 120, 240 and 0 deg.
+
+    Parameters
+    ----------
+    spatial : bool
+        The spatial plant (two chambers, bending plane free) instead of the planar one.
+
+    Returns
+    -------
+    list of float
+        One angle per chamber (rad).
     """
     return [math.pi] if not spatial else [2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0, 0.0]

@@ -94,6 +94,8 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
         The command of each control tick (``u1, u2``; ``u2`` is ignored on the planar plant).
     rate : float
         Control rate (Hz); the command is held over each period.
+    integrator : {'ros2', 'rk4'}
+        As in :func:`softpneu.simulate.simulate`.
 
     Returns
     -------
@@ -115,6 +117,16 @@ def noise_level(y: np.ndarray) -> float:
 
     For white noise of standard deviation s the second difference has variance 6 s^2; a smooth
     signal contributes almost nothing at the control rate.
+
+    Parameters
+    ----------
+    y : ndarray
+        The samples (NaN ignored).
+
+    Returns
+    -------
+    float
+        The estimated noise standard deviation.
     """
     y = np.asarray(y, dtype=float)
     y = y[np.isfinite(y)]
@@ -198,6 +210,10 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         Starting values (default: those of ``params``).
     max_rel_std, rank_tol : float
         Identifiability thresholds (see the module's docstring).
+    integrator : {'ros2', 'rk4'}
+        As in :func:`softpneu.simulate.simulate`.
+    max_nfev : int
+        Most evaluations of the residual the least-squares solver may make.
 
     Returns
     -------

@@ -29,6 +29,24 @@ def axis_metrics(t: np.ndarray, x: np.ndarray, ref: float, x0: float | None = No
     ``vibration`` is the oscillation left after the transient: the RMS over the second
     half of the run of the rate ``x'`` minus its 0.5 s moving average (rad/s). A smooth
     exponential approach scores near zero; a limit cycle scores its rate amplitude.
+
+    Parameters
+    ----------
+    t : ndarray
+        Sample times (s).
+    x : ndarray
+        The response.
+    ref : float
+        Its setpoint.
+    x0 : float, optional
+        Where the step starts (default: ``x[0]``).
+    band : float
+        Settling band, a fraction of the step.
+
+    Returns
+    -------
+    dict
+        ``settling_time, rise_time, overshoot, steady_state_error, iae, vibration``.
     """
     if x0 is None:
         x0 = float(x[0])
@@ -72,6 +90,11 @@ def step_metrics(result: Any) -> dict[str, float]:
     Computed over the last setpoint segment (from the last setpoint change to the end).
     Keys: ``theta_<metric>`` (and ``gamma_<metric>`` on the spatial plant), ``u_peak``,
     ``u_variation`` (total variation of the commands), ``P_peak`` (absolute, bar).
+
+    Parameters
+    ----------
+    result : SimResult
+        A run's samples: ``result[name]`` gives a channel (``t``, ``theta``, ``theta_ref``, ...).
     """
     t = result["t"]
     out: dict[str, float] = {}

@@ -36,7 +36,24 @@ __all__ = [
 
 @njit(cache=True, fastmath=False, inline="always")
 def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
-    """``h(theta) = 1 + log(1 + A r theta / V0)``, the factor of the pressure torque in (5)."""
+    """``h(theta) = 1 + log(1 + A r theta / V0)``, the factor of the pressure torque in (5).
+
+    Parameters
+    ----------
+    theta : float
+        Bending (rad).
+    A : float
+        Chamber cross-section.
+    r : float
+        Chamber centroid distance.
+    V0 : float
+        Dead volume.
+
+    Returns
+    -------
+    float
+        ``h(theta)``.
+    """
     return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
 
 
@@ -49,6 +66,15 @@ def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, f
     increases with ``eta = P2 / (P1 + P2)``, as Assumption 6 needs (reading note 11).
     A small gauge pressure ``reg`` added to the denominator keeps ``phi`` and its
     gradient finite at zero bending, where (1) leaves the orientation undefined.
+
+    Parameters
+    ----------
+    P1, P2 : float
+        Absolute pressures of chambers 1 and 2.
+    Patm : float
+        Atmospheric pressure (chamber 3).
+    reg : float
+        Regularising gauge pressure added to the denominator.
 
     Returns
     -------
@@ -301,6 +327,20 @@ def gas_storage(theta: float, P: float, par) -> float:
     that torque's work is ``W = -P V (L + L^2 / 2) + Patm V L`` with ``L = log(V / V0)``.
     To first order in ``L`` this is the paper's ``Phi`` of (2); the second-order term
     makes the model's energy balance exact (``docs/model.md``).
+
+    Parameters
+    ----------
+    theta : float
+        Bending (rad), which sets the chamber volume ``V = V0 + A r theta``.
+    P : float
+        Absolute chamber pressure.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        ``W`` (model energy units).
     """
     A = par[L.AREA]
     r = par[L.RAD]
@@ -314,7 +354,20 @@ def gas_storage(theta: float, P: float, par) -> float:
 
 
 def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """``M(q)`` of the link chain (planar or spatial per ``par``), for tests and analysis."""
+    """``M(q)`` of the link chain (planar or spatial per ``par``), for tests and analysis.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    q : ndarray
+        Joint angles (``n`` planar, ``2n`` spatial).
+
+    Returns
+    -------
+    ndarray (K, K)
+        ``M(q)``, symmetric positive definite.
+    """
     q = np.asarray(q, dtype=float)
     K = q.shape[0]
     M = np.zeros((K, K))

@@ -24,6 +24,22 @@ def disturbance_target(theta: float, thetad: float, gauge: float, par) -> float:
     Only its mean over the n bending joints enters the control laws (``G^dagger delta0_hat``,
     reading note 2), and that mean needs ``theta, theta'`` and ``P`` only, with the joint
     rates taken equal, ``q_i' = theta'/n``, in the quadratic damping term.
+
+    Parameters
+    ----------
+    theta : float
+        Measured bending (rad).
+    thetad : float
+        Its rate theta' (rad/s).
+    gauge : float
+        Chamber gauge pressure ``P - Patm``.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The target of the mean estimate.
     """
     n = par[L.N]
     A = par[L.AREA]
@@ -35,13 +51,47 @@ def disturbance_target(theta: float, thetad: float, gauge: float, par) -> float:
 
 @njit(cache=True, error_model="numpy")
 def disturbance_update(mean_hat: float, target: float, alpha: float, dt: float) -> float:
-    """One control period of (17) in mean form: the exact step of the first-order filter."""
+    """One control period of (17) in mean form: the exact step of the first-order filter.
+
+    Parameters
+    ----------
+    mean_hat : float
+        The mean estimate ``G^dagger delta0_hat`` now.
+    target : float
+        Its target (:func:`disturbance_target`).
+    alpha : float
+        The observer's rate alpha (1/s).
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    float
+        The estimate one period later.
+    """
     return mean_hat + (1.0 - math.exp(-alpha * dt)) * (target - mean_hat)
 
 
 @njit(cache=True, error_model="numpy")
 def outflow_beta(P: float, theta: float, alpha_p: float, par) -> float:
-    """``beta'(P, theta) = -alpha'/(R_s T) (A r theta + V0) P`` of (22)."""
+    """``beta'(P, theta) = -alpha'/(R_s T) (A r theta + V0) P`` of (22).
+
+    Parameters
+    ----------
+    P : float
+        Absolute chamber pressure.
+    theta : float
+        Bending (rad).
+    alpha_p : float
+        The outflow observer's rate alpha' (1/s).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        ``beta'``.
+    """
     V = par[L.V0] + par[L.AREA] * par[L.RAD] * theta
     return -alpha_p / par[L.RST] * V * P
 
@@ -54,5 +104,23 @@ def outflow_update(d_hat: float, u_applied: float, d_tilde: float, alpha_p: floa
     command held over the period and a constant outflow, the error
     ``z' = delta_tilde - delta'`` then shrinks by exactly ``(1 - alpha' dt)`` per period,
     the discrete form of Lemma 2's ``exp(-alpha' t)``.
+
+    Parameters
+    ----------
+    d_hat : float
+        The estimate ``delta_hat`` now.
+    u_applied : float
+        The flow the valve delivered over the period.
+    d_tilde : float
+        The outflow estimate ``delta_tilde = delta_hat + beta'``.
+    alpha_p : float
+        The observer's rate alpha' (1/s).
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    float
+        ``delta_hat`` one period later.
     """
     return d_hat + dt * alpha_p * (u_applied - d_tilde)

@@ -249,7 +249,18 @@ PRESETS: dict[str, Params] = {
 
 
 def preset(name: str) -> Params:
-    """The named parameter preset (``paper-sim``, ``paper-sim-clipped``, ``prototype``)."""
+    """The named parameter preset (``paper-sim``, ``paper-sim-clipped``, ``prototype``).
+
+    Parameters
+    ----------
+    name : str
+        The preset's name.
+
+    Returns
+    -------
+    Params
+        A fresh copy (``ParamError`` for an unknown name).
+    """
     try:
         return PRESETS[name]
     except KeyError:

@@ -27,7 +27,13 @@ __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_ener
 
 @njit(cache=True, error_model="numpy", inline="always")
 def plant_sizes(par) -> tuple[int, int]:
-    """``(K, nch)``: number of dynamic joints and of pressurised chambers."""
+    """``(K, nch)``: number of dynamic joints and of pressurised chambers.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    """
     n = int(par[L.N])
     if par[L.SPATIAL] > 0.5:
         return 2 * n, 2
@@ -36,6 +42,18 @@ def plant_sizes(par) -> tuple[int, int]:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def state_len(par) -> int:
+    """Length of the plant state vector.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    int
+        Length of the plant state: angles and rates of the K joints, the pressures, and ``phi`` (spatial).
+    """
     K, nch = plant_sizes(par)
     return 2 * K + nch + (1 if nch == 2 else 0)
 
@@ -135,6 +153,23 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
     With ``keep_m`` the inertia matrix is left in ``sc[6]`` for the implicit stepper.
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    x : ndarray
+        Plant state: joint angles, their rates, pressures (and ``phi`` spatial).
+    uin : ndarray
+        The held actuator input (flows, or servo positions / regulator pressures per the actuator).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    dx : ndarray
+        Out: the derivative of ``x``.
+    sc : tuple
+        Scratch arrays of :func:`make_scratch`.
+    keep_m : bool
+        Leave the inertia matrix in ``sc[6]``.
     """
     M, c, tau, work, b, _, Mk, _ = sc
     K, nch = plant_sizes(par)
@@ -193,7 +228,25 @@ def rhs(t, x, uin, par, dx, sc, keep_m):
 
 @njit(cache=True, error_model="numpy")
 def rk4_advance(t, x, uin, par, h, nsub, sc):
-    """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
+    """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``.
+
+    Parameters
+    ----------
+    t : float
+        Time at the start (s).
+    x : ndarray
+        Plant state, advanced in place.
+    uin : ndarray
+        The held actuator input.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    h : float
+        Step size (s).
+    nsub : int
+        Number of steps.
+    sc : tuple
+        Scratch arrays of :func:`make_scratch`.
+    """
     N = x.shape[0]
     st = sc[5]
     k1 = st[0]
@@ -358,6 +411,19 @@ def measure(t, x, uin, par, y):
 
     ``theta = sum q_1..q_n``; ``gamma = phi + sum q_{n+1}..q_{2n}`` (Section 2), with
     ``phi`` from the pressures through (1) (spatial model only).
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    x : ndarray
+        Plant state.
+    uin : ndarray
+        The held actuator input.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    y : ndarray
+        Out: the measurement, ``softpneu.layout`` ``Y_*`` slots.
     """
     K, nch = plant_sizes(par)
     n = int(par[L.N])
@@ -416,7 +482,20 @@ def energy(x, par):
 
 
 def stored_energy(par: np.ndarray, x: np.ndarray) -> float:
-    """Python entry to :func:`energy`."""
+    """Python entry to :func:`energy`.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    x : ndarray
+        Plant state.
+
+    Returns
+    -------
+    float
+        The stored energy.
+    """
     return float(energy(np.asarray(x, float), par))
 
 
@@ -425,6 +504,20 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
 
     ``lambda_max`` is the spectral radius of the mechanical part linearised at rest
     (stiffness and linear damping over the inertia); RK4 is stable to about 2.8.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    dt : float
+        Control period (s).
+    courant : float
+        Bound on ``|lambda_max| h``.
+
+    Returns
+    -------
+    int
+        Sub-steps, at least 1.
     """
     K, _ = plant_sizes(par)
     M = np.zeros((K, K))

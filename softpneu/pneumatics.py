@@ -22,6 +22,20 @@ def flow_ratio(down: float, up: float, b: float) -> float:
 
     1 while ``down / up <= b`` (choked, Assumption 1), falling elliptically to 0 as
     the pressure ratio approaches 1, and 0 when the downstream pressure is not lower.
+
+    Parameters
+    ----------
+    down : float
+        Downstream absolute pressure.
+    up : float
+        Upstream absolute pressure.
+    b : float
+        Critical pressure ratio.
+
+    Returns
+    -------
+    float
+        ``psi`` in [0, 1].
     """
     if up <= 0.0:
         return 0.0
@@ -42,6 +56,18 @@ def exhaust_flow(P: float, par) -> float:
     the last ``exhaust_band`` bar above atmospheric, since a vent cannot pull the
     chamber below the atmosphere (reading note 9). ``orifice``: ``C P psi(Patm/P)``,
     an outflow that grows with pressure (model mismatch for the observers).
+
+    Parameters
+    ----------
+    P : float
+        Absolute chamber pressure.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The outflow (model flow units).
     """
     Patm = par[L.PATM]
     if par[L.EXH_MODEL] < 0.5:
@@ -61,13 +87,40 @@ def valve_flow(s: float, P: float, par) -> float:
     ``Q = C P0 rho0 psi(P / P0)`` with conductance ``C = C0 s``: choked while the
     chamber is below the critical ratio of the supply, less above it, none at or
     above the supply pressure.
+
+    Parameters
+    ----------
+    s : float
+        Servo position in [0, 1].
+    P : float
+        Absolute chamber pressure.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The inflow ``Q``.
     """
     return par[L.VALVE_C0] * s * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def clip_flow(u: float, par) -> float:
-    """Clip a flow command to the circuit's limits ``[u_min, u_max]``."""
+    """Clip a flow command to the circuit's limits ``[u_min, u_max]``.
+
+    Parameters
+    ----------
+    u : float
+        Flow command.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The command within the limits.
+    """
     if u < par[L.UMIN]:
         return par[L.UMIN]
     if u > par[L.UMAX]:
@@ -77,7 +130,22 @@ def clip_flow(u: float, par) -> float:
 
 @njit(cache=True, error_model="numpy")
 def servo_target(u: float, P: float, par) -> float:
-    """Servo position that makes the valve deliver flow ``u`` at chamber pressure ``P``."""
+    """Servo position that makes the valve deliver flow ``u`` at chamber pressure ``P``.
+
+    Parameters
+    ----------
+    u : float
+        The flow wanted.
+    P : float
+        Absolute chamber pressure.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        Servo position in [0, 1] (1 when even the open valve cannot deliver ``u``).
+    """
     full = par[L.VALVE_C0] * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
     if full <= 0.0 or u <= 0.0:
         return 0.0
@@ -87,7 +155,24 @@ def servo_target(u: float, P: float, par) -> float:
 
 @njit(cache=True, error_model="numpy")
 def servo_move(s: float, target: float, dt: float, par) -> float:
-    """Advance the RC servo by one period: dead band, then slew-rate limited motion."""
+    """Advance the RC servo by one period: dead band, then slew-rate limited motion.
+
+    Parameters
+    ----------
+    s : float
+        Servo position now, in [0, 1].
+    target : float
+        The position commanded.
+    dt : float
+        Control period (s).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The position one period later.
+    """
     err = target - s
     if abs(err) <= par[L.DEADBAND]:
         return s

@@ -42,6 +42,20 @@ class Case:
 
 
 def run_case(case: Case, rate: float = 1000.0) -> SimResult:
+    """Simulate one case of the paper's scenarios.
+
+    Parameters
+    ----------
+    case : Case
+        One of :func:`scenario`'s cases.
+    rate : float
+        Control rate (Hz).
+
+    Returns
+    -------
+    SimResult
+        The case simulated (:func:`softpneu.simulate.simulate`).
+    """
     return simulate(case.params, case.make_controller(), case.setpoint, case.duration, plant=case.plant, rate=rate)
 
 
@@ -101,7 +115,18 @@ SCENARIOS = {"fig2": _fig2, "fig3": _fig3, "fig4": _fig4, "fig5": _fig5}
 
 
 def scenario(name: str) -> list[Case]:
-    """The cases of figure ``name`` (``fig2`` .. ``fig5``)."""
+    """The cases of figure ``name`` (``fig2`` .. ``fig5``).
+
+    Parameters
+    ----------
+    name : str
+        ``fig2``, ``fig3``, ``fig4`` or ``fig5``.
+
+    Returns
+    -------
+    list of Case
+        The figure's panels' runs.
+    """
     try:
         return SCENARIOS[name]()
     except KeyError:

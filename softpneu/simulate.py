@@ -180,6 +180,14 @@ def simulate(
     integrator : {"ros2", "rk4"}
         ``ros2``: L-stable second-order W-method, one step per tick; ``rk4``: explicit,
         sub-stepped to the fastest mechanical mode (accurate, slower, see docs/model.md).
+    plant : {'planar', 'spatial'}, optional
+        Must agree with the controller's plant when given.
+    schedule : Schedule, optional
+        Setpoint changes during the run (instead of ``setpoint``).
+    substeps : int, optional
+        Integrator steps per tick (default: :func:`softpneu.plant.substeps_for` for ``rk4``, 1 for ``ros2``).
+    check : bool
+        Check the setpoint's reachability first (:func:`softpneu.equilibrium.check_setpoint`).
     """
     plant = plant or controller.spec.plant
     spatial = plant == "spatial"

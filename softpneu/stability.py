@@ -432,6 +432,20 @@ def approx_conditions(params: Params, gains: Mapping[str, float] | None = None, 
     ``D0 > sigma0`` (32a), ``alpha (D0 - sigma0)/km > (1 + alpha sigma0 km)^2/(4 km^2)`` (32b),
     ``ki alpha' > A r/4`` (32c). Since (31) splits into the blocks ``{q', z}``, ``{q'^2}`` and
     ``{zeta, z'}``, they are together exactly ``Theta(31) > 0`` when ``D1 > 0``.
+
+    Parameters
+    ----------
+    params : Params
+        The model.
+    gains : dict, optional
+        Gains of law (16) (default: the paper's).
+    sigma0 : float
+        Bound of the time-varying disturbance, ``|sigma| <= sigma0 |q'|`` (Assumption 4).
+
+    Returns
+    -------
+    list of Condition
+        (32a), (32b), (32c), each with its margin.
     """
     g = _gains("idapbc", "planar", gains)
     s0 = _check_sigma0(sigma0)
@@ -512,7 +526,21 @@ def theta1(params: Params, gains: Mapping[str, float] | None = None, sigma0: flo
     ``Theta11 = D0'/km``, ``Theta22 = D1/km``, ``Theta33 = alpha``,
     ``Theta13 = -(1/(2 km) + Sigma0/2)``, ``Theta23 = -alpha c2 m_T l_T^2/4``.
 
-    Parameters are those of :func:`theta_full`, with the gains of law (40).
+    Parameters
+    ----------
+    params : Params
+        The model.
+    gains : dict, optional
+        Gains of law (40) (default: the paper's).
+    sigma0 : float
+        Bound of the time-varying disturbance, ``|sigma| <= sigma0 |q'|`` (Assumption 4).
+    c1, c2 : float, optional
+        The inertia bounds of (28) (default: :func:`bound_constants` of the model).
+
+    Returns
+    -------
+    StabilityMatrix
+        The matrix and its eigenvalues.
     """
     g = _gains("backstepping", "planar", gains)
     s0 = _check_sigma0(sigma0)
@@ -534,6 +562,24 @@ def theta2(params: Params, gains: Mapping[str, float] | None = None, sigma0: flo
     ``ki alpha' > (R_s T/V)^2/4`` (about 1.8e7): the paper's gains miss it by six orders of
     magnitude. ``docs/stability.md`` explains why this block is an artefact of the unit
     weights of the Lyapunov function.
+
+    Parameters
+    ----------
+    params : Params
+        The model.
+    gains : dict, optional
+        Gains of law (40) (default: the paper's).
+    sigma0 : float
+        Bound of the time-varying disturbance, ``|sigma| <= sigma0 |q'|`` (Assumption 4).
+    c1, c2 : float, optional
+        The inertia bounds of (28) (default: :func:`bound_constants` of the model).
+    theta_star : float
+        The setpoint theta* (rad) at which the state-dependent entries are evaluated.
+
+    Returns
+    -------
+    StabilityMatrix
+        The matrix and its eigenvalues.
     """
     g = _gains("backstepping", "planar", gains)
     s0 = _check_sigma0(sigma0)
@@ -557,6 +603,24 @@ def theta_spatial(params: Params, gains: Mapping[str, float] | None = None, sigm
     ``55 = 66 = alpha'``, ``14 = -(1 + Sigma0 km)/(2 km)``, ``24 = -alpha c2 m_T l_T^2/4``,
     ``35 = 36 = -A r h/2`` (from (65)-(66) with ``ki = ki'``). ``c1``, ``c2`` default to the
     bounds of the spatial model's inertia matrix.
+
+    Parameters
+    ----------
+    params : Params
+        The model.
+    gains : dict, optional
+        Gains of law (63) (default: the paper's).
+    sigma0 : float
+        Bound of the time-varying disturbance, ``|sigma| <= sigma0 |q'|`` (Assumption 4).
+    c1, c2 : float, optional
+        The inertia bounds of (28) (default: :func:`bound_constants` of the model).
+    theta_star : float
+        The setpoint theta* (rad) at which the state-dependent entries are evaluated.
+
+    Returns
+    -------
+    StabilityMatrix
+        The matrix and its eigenvalues.
     """
     g = _gains("idapbc", "spatial", gains)
     s0 = _check_sigma0(sigma0)
@@ -595,6 +659,16 @@ def sigma0_limit(params: Params, gains: Mapping[str, float] | None = None, equat
 
     Parameters
     ----------
+    params : Params
+        The model.
+    gains : dict, optional
+        The law's gains (default: the paper's).
+    c1, c2 : float, optional
+        The inertia bounds of (28) (default: :func:`bound_constants` of the model).
+    theta_star : float
+        The setpoint theta* (rad) at which the state-dependent entries are evaluated.
+    rtol : float
+        Relative width at which the bisection stops.
     equation : {"(31)", "(25)", "(37)", "(41)", "(64)"}
         Which matrix (see :data:`MATRICES`); the gains are those of its law.
 
@@ -641,6 +715,10 @@ def bound_constants(params: Params, spatial: bool = False, samples: int = 24, se
 
     Parameters
     ----------
+    params : Params
+        The model.
+    spatial : bool
+        The spatial plant (two chambers, bending plane free) instead of the planar one.
     samples : int
         Number of values of ``theta`` (each with the uniform split, every one-joint split and
         random splits).
@@ -972,6 +1050,8 @@ def linearise(controller: Controller, params: Params, setpoint: tuple[float, flo
         Newton's tolerance on the scaled residual ``|F(X) - X| / max(|X|, floor)``.
     settle : float
         Seconds of simulation for the fallback start.
+    max_newton : int
+        Most Newton iterations for the fixed point.
 
     Returns
     -------
@@ -1073,6 +1153,10 @@ def vibration_threshold_D0(controller: Controller | str = "backstepping", params
         Bracket of ``D0``.
     tol : float
         Width of the final bracket.
+    setpoint : (theta*, gamma*)
+        The equilibrium whose linearisation is damped.
+    rate : float
+        Control rate (Hz).
 
     Returns
     -------

@@ -22,6 +22,26 @@ def step(y, sp, g, par, cs, dt, u, est):
     ``P* = Patm + (k theta/n + k_p (theta* - theta) + G^dagger delta0_hat)/(A r h)`` is (34)
     with the mean ``G^dagger`` (reading note 2); ``dP*/dt`` uses the time derivative of
     the estimate from (17) (reading note 1), as the third line of (40) does.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
     """
     kp, km, ki, alpha, alpha_p = g[KP], g[KM], g[KI], g[ALPHA], g[ALPHA_P]
     n = par[L.N]

@@ -146,11 +146,25 @@ _register(ControllerSpec(
 
 
 def controller_names() -> list[str]:
+    """The controllers' names, sorted (each runs on the plants its specs name)."""
     return sorted({name for name, _ in CONTROLLERS})
 
 
 def controller_spec(name: str, plant: str = "planar") -> ControllerSpec:
-    """The spec of controller ``name`` on ``plant``; :class:`ControllerError` if none."""
+    """The spec of controller ``name`` on ``plant``; :class:`ControllerError` if none.
+
+    Parameters
+    ----------
+    name : str
+        The controller (:func:`controller_names`).
+    plant : {'planar', 'spatial'}
+        The plant it runs on.
+
+    Returns
+    -------
+    ControllerSpec
+        Its gains (defaults, bounds), estimates and command kind.
+    """
     if plant not in PLANTS:
         raise ControllerError(f"unknown plant {plant!r} (known: {', '.join(PLANTS)})", field="plant")
     if name not in controller_names():

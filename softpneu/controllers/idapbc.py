@@ -15,6 +15,20 @@ KP, KM, KI, ALPHA, ALPHA_P = range(5)
 
 @njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
+    """Set the law's state slots from the first measurement, before its first step.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots, set from the first measurement (zeroed before).
+    """
     cs[0] = 0.0  # G^dagger delta0_hat
     # delta_hat such that delta_tilde = delta_hat + beta' starts at zero
     cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
@@ -27,6 +41,26 @@ def step(y, sp, g, par, cs, dt, u, est):
     ``u = delta_tilde + P A r theta'/(R_s T) - k_i V/(R_s T) zeta
     - V/(R_s T) (1 + k_m lambda)/(k_m A r h) theta'`` with ``zeta`` of (7) and
     ``lambda = (P - Patm) A^2 r^2 / V - k/n + k_p`` (14).
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
     """
     kp, km, ki, alpha, alpha_p = g[KP], g[KM], g[KI], g[ALPHA], g[ALPHA_P]
     n = par[L.N]

@@ -14,6 +14,20 @@ KP, KM, KI, KII, ALPHA, ALPHA_P = range(6)  # KII is k_I of (49)
 
 @njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
+    """Set the law's state slots from the first measurement, before its first step.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots, set from the first measurement (zeroed before).
+    """
     cs[0] = 0.0
     cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
     cs[2] = -outflow_beta(y[L.Y_P2], y[L.Y_THETA], g[ALPHA_P], par)
@@ -34,6 +48,26 @@ def step(y, sp, g, par, cs, dt, u, est):
     The printed (62) and ``u1`` of (63) carry the opposite sign on the ``Gamma theta'``
     term; the printed ``u2`` agrees with this form. Each ``u_j`` then inverts (3):
     ``u_j = delta_tilde_j + (V P_j' + P_j A r theta') / (R_s T)``.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
     """
     kp, km, ki, kI, alpha, alpha_p = g[KP], g[KM], g[KI], g[KII], g[ALPHA], g[ALPHA_P]
     n = par[L.N]

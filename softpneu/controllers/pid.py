@@ -12,6 +12,20 @@ KP, KD, KI = range(3)
 
 @njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
+    """Set the law's state slots from the first measurement, before its first step.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots, set from the first measurement (zeroed before).
+    """
     cs[0] = 0.0
     cs[1] = 0.0
 
@@ -25,7 +39,28 @@ def _axis(e, xd, integ, g, par, dt):
 
 @njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
-    """``u'' = K_p (theta* - theta) - K_d theta' + K_i int (theta* - theta)`` (44), clipped."""
+    """``u'' = K_p (theta* - theta) - K_d theta' + K_i int (theta* - theta)`` (44), clipped.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
+    """
     est[0] = cs[0]
     u[0], cs[0] = _axis(sp[L.SP_THETA] - y[L.Y_THETA], y[L.Y_THETA_DOT], cs[0], g, par, dt)
     if par[L.SPATIAL] > 0.5:

@@ -13,6 +13,20 @@ KP, KM, KV, ALPHA = range(4)
 
 @njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
+    """Set the law's state slots from the first measurement, before its first step.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots, set from the first measurement (zeroed before).
+    """
     cs[0] = 0.0
 
 
@@ -22,6 +36,26 @@ def step(y, sp, g, par, cs, dt, u, est):
 
     ``u`` is the torque per bending joint; the regulator is asked for the absolute
     pressure ``Patm + u / (A r h(theta))`` that produces it, within ``[Patm, P0]``.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
     """
     n = par[L.N]
     A = par[L.AREA]
