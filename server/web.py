@@ -51,5 +51,6 @@ def _include_meta(app: FastAPI) -> None:
     # the page reads its contracts from GET /api/meta: make sure the app has it (once)
     from .routes.meta import router
 
-    if not any(getattr(r, "path", None) == "/api/meta" for r in app.routes):
+    if not any(getattr(r, "original_router", None) is router or getattr(r, "path", None) == "/api/meta"
+               for r in app.routes):
         app.include_router(router)

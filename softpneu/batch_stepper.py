@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from . import _layout as L
+from . import layout as L
 from .batch import parallel_backend
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init

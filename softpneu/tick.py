@@ -13,7 +13,7 @@ import math
 
 from numba import njit
 
-from . import _layout as L
+from . import layout as L
 from .controllers._dispatch import ctrl_step
 from .plant import actuate, advance, measure
 
@@ -29,6 +29,47 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
     ``hold``: a pause; the law is not stepped (its state ``cs`` frozen) and the command is
     zero flow (valves closed; on the regulator, atmospheric pressure: the chambers vent).
     ``uoff`` (2) is added to the law's command before the actuator (a residual policy).
+
+    Parameters
+    ----------
+    k : int
+        The tick's index (its time is ``k dt``).
+    dt : float
+        Control period (s).
+    x : ndarray
+        Plant state, advanced in place.
+    uin : ndarray (2,)
+        The actuator input held over the period (in/out).
+    servo : ndarray (2,)
+        The servos' positions (state of the servo needle valve actuator, in/out).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    y : ndarray
+        Out: this tick's measurement (``softpneu.layout`` ``Y_*`` slots).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    u : ndarray (2,)
+        Out: this tick's command.
+    est : ndarray
+        Out: the law's estimates.
+    uoff : ndarray (2,)
+        Added to the law's command before the actuator (a residual policy).
+    hold : bool
+        A pause: the law is not stepped and the valves are closed.
+    cid : int
+        The law's id (``softpneu.controllers._dispatch``).
+    native : bool
+        The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    nsub : int
+        Integrator steps per period.
+    method : int
+        Integrator: 0 ROS2, 1 RK4 (:func:`softpneu.plant.advance`).
+    sc : tuple
+        Scratch arrays of :func:`softpneu.plant.make_scratch`.
     """
     t = k * dt
     measure(t, x, uin, par, y)
@@ -49,7 +90,29 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
 
 @njit(cache=True, error_model="numpy")
 def record(out, row, y, sp, u, uin, est, nest, eout):
-    """One sample row: ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` in ``out``, estimates in ``eout``."""
+    """One sample row: ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` in ``out``, estimates in ``eout``.
+
+    Parameters
+    ----------
+    out : ndarray
+        Rows of ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` (written).
+    row : int
+        The row to write.
+    y : ndarray
+        The tick's measurement.
+    sp : ndarray (2,)
+        The tick's setpoint.
+    u : ndarray (2,)
+        The tick's command.
+    uin : ndarray (2,)
+        The tick's actuator input.
+    est : ndarray
+        The law's estimates.
+    nest : int
+        How many.
+    eout : ndarray
+        Rows of estimates (written).
+    """
     out[row, 0] = y[L.Y_T]
     out[row, 1] = y[L.Y_THETA]
     out[row, 2] = y[L.Y_GAMMA]
@@ -75,6 +138,61 @@ def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, 
     With ``useref`` the setpoint of tick ``k0 + i`` is ``(thref[i], garef[i])`` (left in ``sp``),
     else ``sp`` is held. Returns ``(ticks done, 0 ok | 1 non-finite state)``; a tick that leaves
     the state non-finite ends the chunk (it is recorded if it falls on the decimation).
+
+    Parameters
+    ----------
+    k0 : int
+        Index of the first tick.
+    n : int
+        Number of ticks.
+    x : ndarray
+        Plant state, advanced in place.
+    uin : ndarray (2,)
+        The actuator input held over the period (in/out).
+    servo : ndarray (2,)
+        The servos' positions (state of the servo needle valve actuator, in/out).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    y : ndarray
+        Out: this tick's measurement (``softpneu.layout`` ``Y_*`` slots).
+    sp : ndarray (2,)
+        The setpoint (held, or left at the last reference).
+    u : ndarray (2,)
+        Out: this tick's command.
+    est : ndarray
+        Out: the law's estimates.
+    uoff : ndarray (2,)
+        Added to the law's command before the actuator (a residual policy).
+    hold : bool
+        A pause: the law is not stepped and the valves are closed.
+    cid : int
+        The law's id (``softpneu.controllers._dispatch``).
+    native : bool
+        The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    dt : float
+        Control period (s).
+    nsub : int
+        Integrator steps per period.
+    method : int
+        Integrator: 0 ROS2, 1 RK4 (:func:`softpneu.plant.advance`).
+    sc : tuple
+        Scratch arrays of :func:`softpneu.plant.make_scratch`.
+    thref, garef : ndarray (n,)
+        The setpoint of each tick, with ``useref``.
+    useref : bool
+        Take the setpoint from ``thref``, ``garef``.
+    out : ndarray
+        Out: recorded rows (BASE_CHANNELS then EXTRA_CHANNELS).
+    eout : ndarray
+        Out: recorded estimates.
+    nest : int
+        Number of estimates.
+    dec : int
+        Record every ``dec``-th tick.
     """
     nx = x.shape[0]
     for i in range(n):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import sqlite_utils
+from conftest import app_config
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
@@ -24,7 +25,7 @@ WEB = Path(__file__).resolve().parents[1] / "web"
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    with TestClient(create_app(str(tmp_path_factory.mktemp("meta") / "experiments.db"))) as c:
+    with TestClient(create_app(app_config(tmp_path_factory.mktemp("meta") / "experiments.db"))) as c:
         yield c
 
 

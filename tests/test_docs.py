@@ -52,29 +52,42 @@ _ROUTE_IN_DOCS = re.compile(r"\b(GET|POST|PUT|PATCH|DELETE|WS) (/[^\s`?,)]*)")
 
 def _app(tmp_path):
     from server.app import create_app
+    from server.config import ServerConfig
 
-    return create_app(str(tmp_path / "experiments.db"))
+    return create_app(ServerConfig(db=str(tmp_path / "experiments.db")))
+
+
+def _every_route(routes, prefix: str = ""):
+    """``(path, route)`` of every route, through included routers (FastAPI may keep them nested)."""
+    for r in routes:
+        inner = getattr(r, "original_router", None)
+        if inner is not None:
+            yield from _every_route(inner.routes, prefix + (getattr(r.include_context, "prefix", "") or ""))
+        elif getattr(r, "path", None) is not None:
+            yield prefix + r.path, r
 
 
 def test_docs_api_documents_every_route_of_the_app(tmp_path):
-    from fastapi.routing import APIRoute, APIWebSocketRoute
+    from fastapi.routing import APIRoute
+    from starlette.routing import WebSocketRoute
 
     app = _app(tmp_path)
     documented = set(_ROUTE_IN_DOCS.findall((ROOT / "docs" / "api.md").read_text()))
     routes = {(method.upper(), path) for path, ops in app.openapi()["paths"].items() for method in ops}
-    routes |= {("WS", r.path) for r in app.routes if isinstance(r, APIWebSocketRoute)}
+    every = list(_every_route(app.routes))
+    routes |= {("WS", path) for path, r in every if isinstance(r, WebSocketRoute)}
     assert ("POST", "/api/sessions") in routes and ("WS", "/api/sessions/{id}/stream") in routes  # the walk works
     missing = sorted(f"{m} {p}" for m, p in routes - documented)
     assert not missing, f"routes missing from docs/api.md: {missing}"
 
     # and nothing documented that the app does not answer (routes outside the schema count: /viser/)
     def answered(method: str, path: str) -> bool:
-        for r in app.routes:
-            ws = isinstance(r, APIWebSocketRoute)
+        for _, r in every:
+            ws = isinstance(r, WebSocketRoute)
             if (method == "WS") == ws and (ws or isinstance(r, APIRoute) and method in r.methods):
-                if (method, path) in routes or r.path_regex.match(path):
+                if r.path_regex.match(path):
                     return True
         return False
 
-    stale = sorted(f"{m} {p}" for m, p in documented if not answered(m, p))
+    stale = sorted(f"{m} {p}" for m, p in documented if (m, p) not in routes and not answered(m, p))
     assert not stale, f"docs/api.md documents routes the app does not have: {stale}"

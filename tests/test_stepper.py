@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.controllers import CONTROLLERS, Controller
 from softpneu.equilibrium import SetpointError
 from softpneu.params import preset

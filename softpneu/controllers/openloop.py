@@ -13,18 +13,53 @@ from __future__ import annotations
 
 from numba import njit
 
-from .. import _layout as L
+from .. import layout as L
 
 U1, U2 = range(2)
 
 
 @njit(cache=True, error_model="numpy")
 def init(y, g, par, cs):
+    """Set the law's state slots from the first measurement, before its first step (none here).
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots, set from the first measurement (zeroed before).
+    """
     pass
 
 
 @njit(cache=True, error_model="numpy")
 def step(y, sp, g, par, cs, dt, u, est):
-    """``u_i = const`` per chamber; the setpoint ``sp`` is not read."""
+    """``u_i = const`` per chamber; the setpoint ``sp`` is not read.
+
+    Parameters
+    ----------
+    y : ndarray
+        The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
+        P2, P3``, pressures absolute).
+    sp : ndarray (2,)
+        The setpoint ``theta*, gamma*`` (rad).
+    g : ndarray
+        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        The law's state slots (observer estimates, integrators), kept between ticks.
+    dt : float
+        Control period (s).
+    u : ndarray (2,)
+        Out: the command (flows, or the regulator's pressure; ``u[1]`` unused on the planar plant).
+    est : ndarray
+        Out: the law's estimate channels (its spec's ``estimates``), logged each tick.
+    """
     u[0] = g[U1]
     u[1] = g[U2] if par[L.SPATIAL] > 0.5 else 0.0
