@@ -392,6 +392,7 @@ class Emulator:
         self._rng_tracker = np.random.default_rng(None if seed is None else seed + 2)
         self._lock = threading.RLock()
         self._plant = Plant(self.params, self.spatial)
+        self._exhaust: tuple[float, float] | None = None  # the restrictor's values while blocked
         self._nch = self._plant.nch
         self._servo = np.zeros(2)  # servo positions 0..1 (the valve inputs)
         self._uin = np.zeros(2)
@@ -571,6 +572,22 @@ class Emulator:
         if self._mode == "tcp" and self._listener is not None:
             return f"socket://127.0.0.1:{self._tcp_port}"
         return None
+
+    @property
+    def exhaust_blocked(self) -> bool:
+        """A blocked exhaust restrictor (a fault to inject): no outflow, the chambers hold their pressure."""
+        return self._exhaust is not None
+
+    @exhaust_blocked.setter
+    def exhaust_blocked(self, blocked: bool) -> None:
+        with self._lock:
+            par = self._plant.par
+            if blocked and self._exhaust is None:
+                self._exhaust = (par[L.EXH_FLOW], par[L.EXH_C])
+                par[L.EXH_FLOW] = par[L.EXH_C] = 0.0
+            elif not blocked and self._exhaust is not None:
+                par[L.EXH_FLOW], par[L.EXH_C] = self._exhaust
+                self._exhaust = None
 
     def counts_to_pressure(self, counts: int) -> float:
         """The inverse transfer: absolute pressure (bar) of a reading."""

@@ -38,6 +38,9 @@ def running_server(db_path: str, token: str | None = None, **settings: object) -
     settings.setdefault("max_realtime", 8)
     port = free_port()
     server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning", **settings)
+    # a test's client may sit idle past uvicorn's 5 s keep-alive on a busy machine; the server closing the
+    # connection just as the next request goes out is a "disconnected without a response", not a bug
+    server.config.timeout_keep_alive = 600
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()
     assert wait_for(lambda: server.started or not thread.is_alive(), 60.0) and server.started, "server did not start"

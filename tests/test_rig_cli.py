@@ -48,6 +48,7 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_p
     from hardware.serialrig import DeviceLink
 
     link = DeviceLink(emu.device_path, 921600)
+    emu.exhaust_blocked = True  # the trip's pressure then stays above the limit however long the CLI takes
     link.request(proto.Arm, timeout=2.0)
     deadline = time.monotonic() + 20
     while not emu.flags & proto.Flag.OVERPRESSURE and time.monotonic() < deadline:
@@ -59,6 +60,7 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_p
     assert "STILL_HIGH" in capsys.readouterr().out
     assert main(["rig", "check", "--config", cfg]) == 1
     assert "FAIL  faults" in capsys.readouterr().out
+    emu.exhaust_blocked = False
     while emu.pressures_bar[0] > 2.3 and time.monotonic() < deadline + 20:  # the exhaust vents it
         link.request(proto.Disarm, timeout=2.0)
         time.sleep(0.02)

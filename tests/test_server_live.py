@@ -17,7 +17,7 @@ from websockets.sync.client import connect
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     with running_server(str(tmp_path_factory.mktemp("live") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
             yield http, f"ws://127.0.0.1:{port}"
 
 
@@ -147,8 +147,8 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
     code = f"from server.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "SOFTPNEU_LOOP": loop})
     try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
-            deadline = time.monotonic() + 30
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
+            deadline = time.monotonic() + 120  # a fresh interpreter imports numpy, numba, fastapi: slow when busy
             while True:
                 try:
                     http.get("/api")
@@ -179,7 +179,7 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
             except FileNotFoundError:
                 return True
 
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30
         while not gone():
             assert time.monotonic() < deadline, "the loop process outlived the server"
             time.sleep(0.02)

@@ -90,7 +90,9 @@ def test_the_polling_process_never_blocks_the_reader_when_the_tracker_stalls():
         per_read = (time.perf_counter() - t0) / 1000
         # the silent device never blocks a tick: a blocked read would wait out the stream's timeout (0.5 s)
         assert s.seq == 8 and per_read < 0.05
-        assert time.monotonic() - s.t > 0.2  # ...and the reader can see how old the frame is
+        # ...and the reader can see how old the frame is: it ages while nothing new comes
+        assert wait_for(lambda: time.monotonic() - tr.newest().t > 0.2, 60.0)
+        assert tr.newest().seq == 8
     finally:
         server.done.set()
         tr.close()

@@ -74,7 +74,7 @@ def test_rig_tip_mass_gamma_and_estimate_plots(page, live):
     page.fill("#tip_mass", "0.05")
     page.fill("#duration", "20")
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 3", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 3", timeout=60_000)
     sid = page.evaluate("window.softpneu.session")
     run = http.get(f"/api/runs/{sid}").json()
     assert run["rig"] == rigs[0] and run["parameters"]["tip_mass"] == pytest.approx(0.05)
@@ -85,7 +85,7 @@ def test_rig_tip_mass_gamma_and_estimate_plots(page, live):
     page.wait_for_function("window.softpneu.buffers.gamma_ref.length > 3", timeout=5_000)
     assert page.evaluate("window.softpneu.latest.gamma_ref") == pytest.approx(0.3)
     page.click("#stop")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     # planar: no gamma plot; a negative tip mass is refused next to its field and nothing starts
     page.select_option("#plant", "planar")
     before = len(http.get("/api/sessions").json()["sessions"])
@@ -218,7 +218,7 @@ def test_compare_shares_the_cursor_and_exports_exactly_what_is_compared(page, li
     page.check('.cmp-ch[value="u1"]')
     page.click("#compare-runs")
     page.wait_for_function("window.softpneu.compare && window.softpneu.compare.channels.length === 3",
-                           timeout=10_000)
+                           timeout=60_000)
     assert page.evaluate("window.softpneu.compare.channels") == ["theta", "P1", "u1"]
     assert page.locator("#plot-compare canvas").count() == 3
     # one cursor for all: hover the first plot, every plot shows the same sample
@@ -267,10 +267,10 @@ def test_compare_since_the_setpoint_change(page, live):
                for sid in sids]
     _select(page, sids)
     page.click("#compare-runs")
-    page.wait_for_function("window.softpneu.compare !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.compare !== null", timeout=60_000)
     assert page.evaluate("window.softpneu.compare.data.align") == "start"
     page.select_option("#cmp-align", "setpoint")
-    page.wait_for_function("window.softpneu.compare.data.align === 'setpoint'", timeout=10_000)
+    page.wait_for_function("window.softpneu.compare.data.align === 'setpoint'", timeout=60_000)
     t0 = page.evaluate("window.softpneu.compare.data.runs.map(r => r.t0)")
     assert t0 == pytest.approx(changed, abs=0.002)  # each run's own setpoint change is t = 0
     assert "align setpoint" in page.inner_text("#compare-title")
@@ -283,5 +283,5 @@ def test_compare_since_the_setpoint_change(page, live):
     _select(page, plain)
     page.click("#compare-runs")
     page.wait_for_function("document.getElementById('compare-msg').textContent.startsWith('cannot compare')",
-                           timeout=10_000)
+                           timeout=60_000)
     assert "no setpoint change" in page.inner_text("#compare-msg")

@@ -12,7 +12,7 @@ from websupport import chromium
 def live(tmp_path_factory):
     with running_server(str(tmp_path_factory.mktemp("web") / "experiments.db")) as port:
         base = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=base, timeout=10) as http:
+        with httpx.Client(base_url=base, timeout=60) as http:
             yield base, http
 
 
@@ -78,18 +78,18 @@ def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page
     page.fill("#theta", "0.5")
     page.fill("#duration", "30")
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 5", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 5", timeout=60_000)
     sid = _js(page, "window.softpneu.session")
     assert http.get(f"/api/sessions/{sid}").json()["status"] == "running"
     # theta rises towards theta* = 0.5 (about 0.25 after 1.5 s with the paper's gains)
-    page.wait_for_function("window.softpneu.latest.theta > 0.2", timeout=15_000)
+    page.wait_for_function("window.softpneu.latest.theta > 0.2", timeout=60_000)
     latest = _js(page, "window.softpneu.latest")
     assert latest["theta_ref"] == pytest.approx(0.5)
     assert abs(latest["theta"] - 0.5) < 0.3
     n, nt = _js(page, "[window.softpneu.buffers.theta.length, window.softpneu.buffers.t.length]")  # one moment
     assert n > 10 and nt == n
     page.click("#stop")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert _js(page, "window.softpneu.end.status") == "stopped"
     assert http.get(f"/api/sessions/{sid}").json()["status"] == "stopped"
     row = page.locator(f'#runs tbody tr[data-run="{sid}"]')
@@ -125,12 +125,12 @@ def test_emergency_stop_ends_a_running_session(page, live):
     _, http = live
     page.fill("#duration", "30")
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 2", timeout=60_000)
     sid = _js(page, "window.softpneu.session")
     page.click("#stop-all")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert _js(page, "window.softpneu.end.status") == "stopped"
-    page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=10_000)
+    page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=60_000)
     assert _js(page, "window.softpneu.stoppedAll") == [sid]
     assert http.get("/api/sessions?active=true").json()["sessions"] == []
 
@@ -142,7 +142,7 @@ def test_setpoint_changes_while_the_run_goes(page, live):
     page.fill("#duration", "30")
     assert page.is_disabled("#set-theta")  # nothing running yet
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 2", timeout=60_000)
     assert _js(page, "window.softpneu.latest.theta_ref") == pytest.approx(0.5)
     sid = _js(page, "window.softpneu.session")
     page.fill("#theta", "0.3")
@@ -151,7 +151,7 @@ def test_setpoint_changes_while_the_run_goes(page, live):
     assert _js(page, "window.softpneu.session") == sid  # the same run, not a new one
     assert http.get(f"/api/sessions/{sid}").json()["setpoint"]["theta"] == pytest.approx(0.3)
     page.click("#stop")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert page.is_disabled("#set-theta")
     kinds = [e["kind"] for e in http.get(f"/api/runs/{sid}").json()["events"]]
     assert "setpoint" in kinds
@@ -162,7 +162,7 @@ def test_stability_badge_follows_the_gains(page):
     page.fill("#theta", "0.5")
     # the paper's gains: condition (25) fails (lambda_min(Theta(25)) < 0)
     page.wait_for_function("""() => { const s = window.softpneu.stability;
-        return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=10_000)
+        return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=60_000)
     badge = page.locator("#stability")
     assert "(25)" in badge.inner_text() and "fails" in badge.inner_text()
     assert "badge-fail" in badge.get_attribute("class")
@@ -170,7 +170,7 @@ def test_stability_badge_follows_the_gains(page):
     page.select_option("#controller", "regulator")
     page.fill("#theta", "0.2")
     page.wait_for_function("""() => { const s = window.softpneu.stability;
-        return s && s.controller === 'regulator' && s.setpoint[0] === 0.2; }""", timeout=10_000)
+        return s && s.controller === 'regulator' && s.setpoint[0] === 0.2; }""", timeout=60_000)
     assert "badge-ok" in badge.get_attribute("class")
     assert badge.inner_text().startswith("stable")
     # an invalid gain sends nothing and says which field to fix
@@ -193,7 +193,7 @@ def test_compare_two_runs(page, live):
         cb.wait_for(timeout=5_000)
         cb.check()
     page.click("#compare-runs")
-    page.wait_for_function("window.softpneu.compare !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.compare !== null", timeout=60_000)
     assert _js(page, "window.softpneu.compare.runs") == ids
     assert _js(page, "window.softpneu.compare.series.length") == 2
     assert page.locator("#plot-compare canvas").count() == 1

@@ -48,7 +48,7 @@ def test_an_emulator_session_from_the_panel_and_stop_all_disarms_it(live):
         snap = http.get(f"/api/sessions/{sid}").json()
         assert snap["rig"] == "emulator" and snap["loop"] == "process" and snap["rate"] == 200.0
         page.click("#stop-all")
-        page.wait_for_function("window.softpneu.end !== null", timeout=15_000)
+        page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
         assert http.get(f"/api/sessions/{sid}").json()["status"] == "stopped"
 
     # the device the session drove is disarmed, its valves at the closed pulse

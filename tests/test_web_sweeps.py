@@ -45,7 +45,7 @@ def test_sweeps_are_listed_and_their_plots_shown(live):
 
         # the same axis twice: the server refuses, the page says why and hides the picture
         page.select_option("#sweep-y", "D0")
-        page.wait_for_function("() => (window.softpneuSweeps.images['sweep-heatmap'] || {}).error", timeout=10_000)
+        page.wait_for_function("() => (window.softpneuSweeps.images['sweep-heatmap'] || {}).error", timeout=60_000)
         msg = page.inner_text("#sweep-heatmap-error")
         assert msg and msg == page.evaluate("window.softpneuSweeps.images['sweep-heatmap'].error")
         assert page.locator("#sweep-heatmap").is_hidden()

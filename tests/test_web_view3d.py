@@ -35,7 +35,7 @@ def secured(tmp_path_factory):
 
 def test_viser_is_reached_through_the_app_with_the_token_only(secured):
     base = f"http://127.0.0.1:{secured}"
-    with httpx.Client(base_url=base, timeout=10) as http:
+    with httpx.Client(base_url=base, timeout=60) as http:
         r = http.get("/viser/")
         assert r.status_code == 401 and r.json()["detail"][0]["loc"] == ["query", "token"]
         assert http.put("/api/view3d", json={}).status_code == 401
@@ -65,7 +65,7 @@ def test_viser_is_reached_through_the_app_with_the_token_only(secured):
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     with running_server(str(tmp_path_factory.mktemp("v3") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
             yield f"http://127.0.0.1:{port}", http
 
 
@@ -98,14 +98,14 @@ def test_live_session_is_drawn_in_the_3d_view(live, browser):
     base, http = live
     with panel(browser, base + "/") as page:
         frame = page.locator("#view3d-frame")
-        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
         page.wait_for_timeout(300)
         blank = _central(frame.screenshot())  # before any session: the grid and the base frame only
         page.fill("#theta", "0.8")
         page.fill("#f0", "2")
         page.fill("#duration", "30")
         page.click("#start")
-        page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+        page.wait_for_function("window.softpneu.frames > 2", timeout=60_000)
         sid = page.evaluate("window.softpneu.session")
         s = _wait_view(http, lambda s: s["source"] == {"kind": "live", "session": sid} and s["clients"] >= 1
                        and s["pose"] and s["pose"]["theta"] > 0.3)
@@ -121,7 +121,7 @@ def test_live_session_is_drawn_in_the_3d_view(live, browser):
         # the manipulator (tube, chambers, ghost, tip frame, arrow) appeared over the empty grid
         assert np.mean(np.abs(drawn - blank).max(axis=2) > 40) > 0.02
         page.click("#stop")
-        page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+        page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
         page.wait_for_timeout(200)
         done = http.get("/api/view3d").json()["updates"]
         page.wait_for_timeout(500)  # the run has ended: the picture no longer changes, nothing is sent
@@ -137,7 +137,7 @@ def test_replay_slider_moves_the_pose(live, browser):
     samples = http.get(f"/api/runs/{rid}/samples", params={"channels": "theta,P1"}).json()["samples"]
     t, theta = np.array(samples["t"]), np.array(samples["theta"])
     with panel(browser, base + "/") as page:
-        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
         page.click("#refresh-runs")
         page.locator(f'#runs tbody tr[data-run="{rid}"] button.replay').click()
         page.locator("#replay").wait_for(state="visible", timeout=5_000)
@@ -175,9 +175,9 @@ def test_view_source_errors_name_the_field(live):
 def test_panel_with_a_token_opens_the_view_through_the_proxy(secured, browser):
     base = f"http://127.0.0.1:{secured}"
     with panel(browser, base + "/?token=s3cret") as page:
-        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=15_000)
+        page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
         src = page.get_attribute("#view3d-frame", "src")
         assert src.startswith("/viser/?token=s3cret&websocket=")
-        with httpx.Client(base_url=base, timeout=10) as http:
+        with httpx.Client(base_url=base, timeout=60) as http:
             s = _wait_view(http, lambda s: s["clients"] >= 1)  # its websocket got through with the token
             assert s["source"]["kind"] == "live"
