@@ -154,7 +154,8 @@ def test_a_killed_loop_process_fails_its_session_only(client):
     s = start(client, duration=60.0)
     pid = running(client, s["id"])["loop_pid"]
     running(client, other["id"])
-    time.sleep(0.5)
+    # half a second of the run sent (at 1 kHz), however long the busy machine takes for it
+    assert wait_for(lambda: (client.get(f"/api/sessions/{s['id']}").json()["t"] or 0) >= 0.5, 60.0)
     os.kill(pid, signal.SIGKILL)
     assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed")
     snap = client.get(f"/api/sessions/{s['id']}").json()
