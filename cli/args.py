@@ -7,29 +7,24 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from softpneu.errors import InputError
+from softpneu.pairs import parse_pairs
+
 from .errors import CliError
 
 __all__ = ["pairs", "gains", "finite", "params_from", "controller_from", "json_default", "clean", "add_common"]
 
 
-def pairs(flag: str, items: Sequence[str] | None) -> dict[str, str]:
-    out: dict[str, str] = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip() or not value.strip():
-            raise CliError(flag, f"expected NAME=VALUE, got {item!r}")
-        out[name.strip()] = value.strip()
-    return out
+def pairs(flag: str, items: Sequence[str] | None, numeric: bool = False) -> dict[str, Any]:
+    """The ``NAME=VALUE`` items of ``flag`` (:func:`softpneu.pairs.parse_pairs`); a bad one is its CliError."""
+    try:
+        return parse_pairs(items, flag, numeric)
+    except InputError as e:
+        raise CliError(flag, e.message) from None
 
 
 def gains(flag: str, items: Sequence[str] | None) -> dict[str, float]:
-    out = {}
-    for name, value in pairs(flag, items).items():
-        try:
-            out[name] = float(value)
-        except ValueError:
-            raise CliError(flag, f"{name}={value}: not a number") from None
-    return out
+    return pairs(flag, items, numeric=True)
 
 
 def finite(flag: str, v: float | None, positive: bool = False) -> None:

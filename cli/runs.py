@@ -34,6 +34,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from server.compare import differing, metrics_side_by_side, samples_csv
+from server.contracts import RUN_STATUSES
 from server.store import jsonsafe
 
 from .errors import CliError
@@ -47,8 +48,6 @@ __all__ = ["add_runs_parser", "open_store",
 
 MAX_TAGS = 50
 TAG_MAX_LEN = 64
-#: ``server.store.RUN_STATUSES`` (spelled out here so that building the parser imports nothing heavy).
-RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
 
 
 # -- argument checks --------------------------------------------------------------------------------

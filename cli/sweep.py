@@ -15,6 +15,7 @@ from typing import Any
 
 from server.errors import FieldError
 
+from .args import pairs
 from .errors import CliError
 
 __all__ = ["add_sweep_parser", "add_identify_parser", "parse_axis", "cmd_sweep", "cmd_identify"]
@@ -66,19 +67,7 @@ def parse_axis(text: str) -> dict[str, Any]:
 
 
 def _pairs(flag: str, items: Sequence[str] | None, numeric: bool) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip() or not value.strip():
-            raise _bad(flag, f"expected NAME=VALUE, got {item!r}")
-        if numeric:
-            try:
-                out[name.strip()] = float(value)
-            except ValueError:
-                raise _bad(flag, f"{name.strip()}={value.strip()}: not a number") from None
-        else:
-            out[name.strip()] = value.strip()
-    return out
+    return pairs(flag, items, numeric)
 
 
 def build_spec(args: argparse.Namespace) -> dict[str, Any]:

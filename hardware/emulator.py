@@ -90,7 +90,10 @@ import numpy as np
 from cobs import cobs
 
 from hardware import protocol as P
-from softpneu import _layout as L
+from hardware.tracker import mount_rotation
+from softpneu import layout as L
+from softpneu.errors import InputError
+from softpneu.pairs import parse_pairs
 from softpneu.params import Params, preset
 from softpneu.plant import Plant, advance, measure
 from softpneu.pneumatics import servo_move
@@ -320,14 +323,6 @@ def _listen(port: int, backlog: int) -> socket.socket:
     return ls
 
 
-def _rotation(mount_deg: tuple[float, float, float]) -> np.ndarray:
-    a, b, c = (math.radians(float(v)) for v in mount_deg)
-    rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rx = np.array([[1, 0, 0], [0, math.cos(c), -math.sin(c)], [0, math.sin(c), math.cos(c)]])
-    return rz @ ry @ rx
-
-
 class Emulator:
     """The rig's microcontroller and tracker, emulated over a pty or TCP (module docstring).
 
@@ -389,7 +384,7 @@ class Emulator:
         self.board_id = int(board_id)
         #: False takes the tracker's tool out of the field (status MISSING).
         self.tracker_visible = True
-        self._mount = _rotation(tracker_mount)
+        self._mount = mount_rotation(tracker_mount)
         self._origin_mm = np.array(tracker_origin_mm, float)
 
         self._rng = np.random.default_rng(seed)
@@ -397,6 +392,7 @@ class Emulator:
         self._rng_tracker = np.random.default_rng(None if seed is None else seed + 2)
         self._lock = threading.RLock()
         self._plant = Plant(self.params, self.spatial)
+        self._exhaust: tuple[float, float] | None = None  # the restrictor's values while blocked
         self._nch = self._plant.nch
         self._servo = np.zeros(2)  # servo positions 0..1 (the valve inputs)
         self._uin = np.zeros(2)
@@ -577,9 +573,21 @@ class Emulator:
             return f"socket://127.0.0.1:{self._tcp_port}"
         return None
 
-    def pressure_to_counts(self, p_abs_bar: float) -> int:
-        """The noiseless sensor reading for an absolute pressure (the transfer of the module docstring)."""
-        return min(max(round(self.counts_offset + self.counts_per_bar * (p_abs_bar - self.params.Patm)), 0), 0xFFFF)
+    @property
+    def exhaust_blocked(self) -> bool:
+        """A blocked exhaust restrictor (a fault to inject): no outflow, the chambers hold their pressure."""
+        return self._exhaust is not None
+
+    @exhaust_blocked.setter
+    def exhaust_blocked(self, blocked: bool) -> None:
+        with self._lock:
+            par = self._plant.par
+            if blocked and self._exhaust is None:
+                self._exhaust = (par[L.EXH_FLOW], par[L.EXH_C])
+                par[L.EXH_FLOW] = par[L.EXH_C] = 0.0
+            elif not blocked and self._exhaust is not None:
+                par[L.EXH_FLOW], par[L.EXH_C] = self._exhaust
+                self._exhaust = None
 
     def counts_to_pressure(self, counts: int) -> float:
         """The inverse transfer: absolute pressure (bar) of a reading."""
@@ -992,12 +1000,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, v in (("--tcp", a.tcp), ("--tracker-port", a.tracker_port)):
         if v is not None and not 0 <= v <= 65535:
             ap.error(f"argument {name}: must be a port in [0, 65535], got {v}")
-    overrides = {}
-    for item in a.set:
-        if "=" not in item:
-            ap.error(f"argument --set: expected PARAM=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        overrides[k.strip()] = v
+    try:
+        overrides = parse_pairs(a.set, "--set")
+    except InputError as e:
+        ap.error(f"argument --set: {e.message}")
     try:
         emu = Emulator(a.preset, a.spatial, watchdog_ms=a.watchdog_ms, hard_limit_bar=a.hard_limit,
                        corrupt=a.corrupt, tracker_rate=a.tracker_rate, seed=a.seed,

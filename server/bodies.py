@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from hardware.rig import Rig
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.plan import compile_plan
 from softpneu.plan_runner import PlanRunner

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
+from . import layout as L
 from .errors import InputError
 
 __all__ = ["Params", "ParamError", "PRESETS", "preset", "ACTUATORS", "EXHAUST_MODELS"]
@@ -136,14 +136,6 @@ class Params:
         """``R_s * T``: the gas constant times temperature in (3)."""
         return self.Rs * self.T
 
-    @property
-    def link_length(self) -> float:
-        return self.l_T / self.n
-
-    @property
-    def link_mass(self) -> float:
-        return self.m_T / self.n
-
     def replace(self, **changes: Any) -> Params:
         """A copy with ``changes`` applied (and validated)."""
         unknown = set(changes) - {f.name for f in fields(self)}
@@ -178,7 +170,7 @@ class Params:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def to_array(self, spatial: bool) -> np.ndarray:
-        """Pack into the float64 layout of :mod:`softpneu._layout` for the kernels."""
+        """Pack into the float64 layout of :mod:`softpneu.layout` for the kernels."""
         a = np.zeros(L.NPAR)
         a[L.N] = self.n
         a[L.MT] = self.m_T
@@ -257,7 +249,18 @@ PRESETS: dict[str, Params] = {
 
 
 def preset(name: str) -> Params:
-    """The named parameter preset (``paper-sim``, ``paper-sim-clipped``, ``prototype``)."""
+    """The named parameter preset (``paper-sim``, ``paper-sim-clipped``, ``prototype``).
+
+    Parameters
+    ----------
+    name : str
+        The preset's name.
+
+    Returns
+    -------
+    Params
+        A fresh copy (``ParamError`` for an unknown name).
+    """
     try:
         return PRESETS[name]
     except KeyError:

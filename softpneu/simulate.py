@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from . import _layout as L
+from . import layout as L
+from .channels import BASE_CHANNELS, EXTRA_CHANNELS
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
@@ -31,10 +32,6 @@ if TYPE_CHECKING:
 __all__ = ["BASE_CHANNELS", "EXTRA_CHANNELS", "SimResult", "simulate", "Stepper", "ClosedLoop", "SimulationError",
            "Schedule"]
 
-#: Sample channels of every run (pressures absolute), followed by the controller's estimates.
-BASE_CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
-#: Further channels kept in memory: rates and the actuator input (servo position or flow applied).
-EXTRA_CHANNELS = ("theta_dot", "gamma_dot", "act1", "act2")
 _NB = len(BASE_CHANNELS)
 _NCOL = _NB + len(EXTRA_CHANNELS)
 
@@ -136,6 +133,14 @@ def simulate(
     integrator : {"ros2", "rk4"}
         ``ros2``: L-stable second-order W-method, one step per tick; ``rk4``: explicit,
         sub-stepped to the fastest mechanical mode (accurate, slower, see docs/model.md).
+    plant : {'planar', 'spatial'}, optional
+        Must agree with the controller's plant when given.
+    schedule : Schedule, optional
+        Setpoint changes during the run (instead of ``setpoint``).
+    substeps : int, optional
+        Integrator steps per tick (default: :func:`softpneu.plant.substeps_for` for ``rk4``, 1 for ``ros2``).
+    check : bool
+        Check the setpoint's reachability first (:func:`softpneu.equilibrium.check_setpoint`).
     plan : Plan, optional
         An experiment plan (:mod:`softpneu.plan`) in place of ``setpoint``, ``schedule`` and
         ``duration``: checked, compiled to per-tick setpoints, and run chunk by chunk between

@@ -10,14 +10,14 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from livesupport import free_port, running_server
+from livesupport import free_port, running_server, wait_for
 from websockets.sync.client import connect
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     with running_server(str(tmp_path_factory.mktemp("live") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
             yield http, f"ws://127.0.0.1:{port}"
 
 
@@ -92,11 +92,12 @@ def test_concurrent_sessions_viewers_setpoint_stop_and_stop_all(live):
     for v in viewers:
         v.start()
     for v in viewers:
-        assert v.connected.wait(10) and v.error is None
-    time.sleep(0.6)
+        assert v.connected.wait(30) and v.error is None
+    # conditions, not windows: every viewer has its first frames, then a's viewers see the new setpoint
+    assert wait_for(lambda: all(len(v.frames) >= 10 for v in viewers), 60.0), [len(v.frames) for v in viewers]
     r = http.patch(f"/api/sessions/{a}", json={"setpoint": {"theta": 0.3}})
     assert r.status_code == 200
-    time.sleep(0.6)
+    assert wait_for(lambda: all(v.col("theta_ref")[-1] == pytest.approx(0.3) for v in viewers[:2]), 60.0)
     r = http.post(f"/api/sessions/{c}/stop")
     assert r.status_code == 200 and r.json()["status"] == "stopped"
     assert {s["id"] for s in http.get("/api/sessions", params={"active": True}).json()["sessions"]} == {a, b}
@@ -146,8 +147,8 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
     code = f"from server.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "SOFTPNEU_LOOP": loop})
     try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
-            deadline = time.monotonic() + 30
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
+            deadline = time.monotonic() + 120  # a fresh interpreter imports numpy, numba, fastapi: slow when busy
             while True:
                 try:
                     http.get("/api")
@@ -178,7 +179,7 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
             except FileNotFoundError:
                 return True
 
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30
         while not gone():
             assert time.monotonic() < deadline, "the loop process outlived the server"
             time.sleep(0.02)

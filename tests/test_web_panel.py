@@ -1,35 +1,25 @@
-"""The browser panel (web/) on a real uvicorn server, driven by Playwright with Debian's Chromium."""
+"""The browser panel (web/) on a real uvicorn server, driven by Playwright with Chromium (tests/websupport.py)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import httpx
 import pytest
 from livesupport import running_server
-from playwright import sync_api  # the test extra; .ci/run installs Debian's Chromium
-
-CHROMIUM = Path("/usr/bin/chromium")
-assert CHROMIUM.exists(), "Debian's Chromium is missing: apt-get install -y chromium (.ci/run does)"
-
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+from websupport import chromium
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     with running_server(str(tmp_path_factory.mktemp("web") / "experiments.db")) as port:
         base = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=base, timeout=10) as http:
+        with httpx.Client(base_url=base, timeout=60) as http:
             yield base, http
 
 
 @pytest.fixture(scope="module")
 def browser():
-    with sync_api.sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+    with chromium() as b:  # /usr/bin/chromium or $CHROMIUM; fails saying how to get it when missing
         yield b
-        b.close()
 
 
 @pytest.fixture
@@ -40,7 +30,7 @@ def page(live, browser):
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     pg.goto(base + "/")
-    pg.wait_for_function("window.softpneu && window.softpneu.ready === true", timeout=10_000)
+    pg.wait_for_function("window.softpneu && window.softpneu.ready === true", timeout=60_000)
     yield pg
     http.post("/api/stop")
     ctx.close()
@@ -55,8 +45,8 @@ def test_page_and_static_files_are_served(live):
     base, http = live
     r = http.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
-    for path in ("/web/app.js", "/web/style.css", "/web/vendor/uPlot-1.6.32.iife.min.js",
-                 "/web/vendor/uPlot-1.6.32.min.css"):
+    for path in ("/web/api.js", "/web/app.js", "/web/sweeps.js", "/web/style.css",
+                 "/web/vendor/uPlot-1.6.32.iife.min.js", "/web/vendor/uPlot-1.6.32.min.css"):
         assert http.get(path).status_code == 200, path
     assert "/" not in http.get("/openapi.json").json()["paths"]
     assert http.get("/api/nothing").json()["detail"][0]["loc"] == ["path"]
@@ -74,24 +64,32 @@ def test_page_lists_the_controllers(page, live):
     assert not page.is_visible("#gamma")
 
 
+def test_page_reads_the_statuses_and_channels_from_api_meta(page, live):
+    _, http = live
+    meta = http.get("/api/meta").json()
+    assert _js(page, "window.softpneu.meta") == meta
+    options = page.eval_on_selector_all("#f-status option", "os => os.map(o => o.value)")
+    assert options == [""] + meta["statuses"]  # "any", then the server's statuses in order
+
+
 def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page, live):
     _, http = live
     page.select_option("#controller", "idapbc")
     page.fill("#theta", "0.5")
     page.fill("#duration", "30")
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 5", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 5", timeout=60_000)
     sid = _js(page, "window.softpneu.session")
     assert http.get(f"/api/sessions/{sid}").json()["status"] == "running"
     # theta rises towards theta* = 0.5 (about 0.25 after 1.5 s with the paper's gains)
-    page.wait_for_function("window.softpneu.latest.theta > 0.2", timeout=15_000)
+    page.wait_for_function("window.softpneu.latest.theta > 0.2", timeout=60_000)
     latest = _js(page, "window.softpneu.latest")
     assert latest["theta_ref"] == pytest.approx(0.5)
     assert abs(latest["theta"] - 0.5) < 0.3
     n, nt = _js(page, "[window.softpneu.buffers.theta.length, window.softpneu.buffers.t.length]")  # one moment
     assert n > 10 and nt == n
     page.click("#stop")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert _js(page, "window.softpneu.end.status") == "stopped"
     assert http.get(f"/api/sessions/{sid}").json()["status"] == "stopped"
     row = page.locator(f'#runs tbody tr[data-run="{sid}"]')
@@ -127,12 +125,12 @@ def test_emergency_stop_ends_a_running_session(page, live):
     _, http = live
     page.fill("#duration", "30")
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 2", timeout=60_000)
     sid = _js(page, "window.softpneu.session")
     page.click("#stop-all")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert _js(page, "window.softpneu.end.status") == "stopped"
-    page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=10_000)
+    page.wait_for_function("window.softpneu.stoppedAll !== undefined", timeout=60_000)
     assert _js(page, "window.softpneu.stoppedAll") == [sid]
     assert http.get("/api/sessions?active=true").json()["sessions"] == []
 
@@ -144,7 +142,7 @@ def test_setpoint_changes_while_the_run_goes(page, live):
     page.fill("#duration", "30")
     assert page.is_disabled("#set-theta")  # nothing running yet
     page.click("#start")
-    page.wait_for_function("window.softpneu.frames > 2", timeout=10_000)
+    page.wait_for_function("window.softpneu.frames > 2", timeout=60_000)
     assert _js(page, "window.softpneu.latest.theta_ref") == pytest.approx(0.5)
     sid = _js(page, "window.softpneu.session")
     page.fill("#theta", "0.3")
@@ -153,7 +151,7 @@ def test_setpoint_changes_while_the_run_goes(page, live):
     assert _js(page, "window.softpneu.session") == sid  # the same run, not a new one
     assert http.get(f"/api/sessions/{sid}").json()["setpoint"]["theta"] == pytest.approx(0.3)
     page.click("#stop")
-    page.wait_for_function("window.softpneu.end !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
     assert page.is_disabled("#set-theta")
     kinds = [e["kind"] for e in http.get(f"/api/runs/{sid}").json()["events"]]
     assert "setpoint" in kinds
@@ -164,7 +162,7 @@ def test_stability_badge_follows_the_gains(page):
     page.fill("#theta", "0.5")
     # the paper's gains: condition (25) fails (lambda_min(Theta(25)) < 0)
     page.wait_for_function("""() => { const s = window.softpneu.stability;
-        return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=10_000)
+        return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=60_000)
     badge = page.locator("#stability")
     assert "(25)" in badge.inner_text() and "fails" in badge.inner_text()
     assert "badge-fail" in badge.get_attribute("class")
@@ -172,7 +170,7 @@ def test_stability_badge_follows_the_gains(page):
     page.select_option("#controller", "regulator")
     page.fill("#theta", "0.2")
     page.wait_for_function("""() => { const s = window.softpneu.stability;
-        return s && s.controller === 'regulator' && s.setpoint[0] === 0.2; }""", timeout=10_000)
+        return s && s.controller === 'regulator' && s.setpoint[0] === 0.2; }""", timeout=60_000)
     assert "badge-ok" in badge.get_attribute("class")
     assert badge.inner_text().startswith("stable")
     # an invalid gain sends nothing and says which field to fix
@@ -195,7 +193,7 @@ def test_compare_two_runs(page, live):
         cb.wait_for(timeout=5_000)
         cb.check()
     page.click("#compare-runs")
-    page.wait_for_function("window.softpneu.compare !== null", timeout=10_000)
+    page.wait_for_function("window.softpneu.compare !== null", timeout=60_000)
     assert _js(page, "window.softpneu.compare.runs") == ids
     assert _js(page, "window.softpneu.compare.series.length") == 2
     assert page.locator("#plot-compare canvas").count() == 1
