@@ -58,11 +58,26 @@ def samples_csv(data: np.ndarray, channels: Sequence[str]) -> str:
 
 
 
-def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None) -> dict[str, Any]:
+def step_times(store: Store, run: dict[str, Any]) -> list[float]:
+    """The run times of a run's steps: its plan's (``step`` events), or for a run without a plan its
+    start (step 0) and each setpoint change (steps 1, 2, ...)."""
+    events = store.events(run["id"])
+    planned = [e for e in events if e["kind"] == "step" and e["t"] is not None]
+    if planned:
+        out: dict[int, float] = {}
+        for e in planned:
+            out.setdefault(int(e["data"]["step"]), float(e["t"]))
+        return [out[k] for k in sorted(out)]
+    return [0.0] + [float(e["t"]) for e in events if e["kind"] == "setpoint" and e["t"] is not None]
+
+
+def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None,
+                     step: int = 1) -> dict[str, Any]:
     """Runs on a common time base, metrics side by side and the settings that differ (GET /api/compare).
 
     Each run's series are read decimated in SQL: every ``floor(dt * rate)``-th sample, phased so
-    that the sample at the run's offset (its setpoint change for ``align=setpoint``) is one of
+    that the sample at the run's offset (its first setpoint change for ``align=setpoint``, its step
+    ``step`` for ``align=step``: :func:`step_times`) is one of
     them, then linearly interpolated onto the common base. The answer is JSON-ready (series are
     lists with ``None`` for NaN) and built without any per-value Python work but the lists.
     """
@@ -103,18 +118,24 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
             if not evs:
                 raise FieldError(("query", "align"), f"run {r['id']} has no setpoint change")
             t0 = float(evs[0]["t"])
+        elif align == "step":
+            times = step_times(store, r)
+            if step >= len(times):
+                raise FieldError(("query", "step"), f"run {r['id']} has {len(times)} steps (0..{len(times) - 1}), "
+                                                    f"not step {step}")
+            t0 = times[step]
         offsets.append(t0)
     rates = [float(r.get("rate") or 1000.0) for r in recs]
     spans = [max(0.0, float(r.get("duration") or 0.0) - o) for r, o in zip(recs, offsets, strict=True)]
     span = max(spans) if spans else 0.0
-    step = dt if dt is not None else max(max(1.0 / x for x in rates), span / 2000.0 if span > 0 else 0.01)
-    npts = int(math.floor(span / step + 1e-9)) + 1
+    base = dt if dt is not None else max(max(1.0 / x for x in rates), span / 2000.0 if span > 0 else 0.01)
+    npts = int(math.floor(span / base + 1e-9)) + 1
     if npts > 200_000:
         raise FieldError(("query", "dt"), f"{npts} points on the common base; use a larger dt")
-    tb = np.arange(npts) * step
+    tb = np.arange(npts) * base
     series: dict[str, dict[str, list]] = {}
     for r, off, rate in zip(recs, offsets, rates, strict=True):
-        every = max(1, int(step * rate + 1e-9))
+        every = max(1, int(base * rate + 1e-9))
         phase = int(round(off * rate)) % every
         data = store.samples(r["id"], ["t", *want], every, start=phase)
         s: dict[str, list] = {}
@@ -135,7 +156,7 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
                     setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),
                     tags=r.get("tags"), rate=r.get("rate"), duration=r.get("duration"),
                     metrics=r.get("metrics"), t0=o) for r, o in zip(recs, offsets, strict=True)]
-    out = jsonsafe(dict(runs=summary, align=align, dt=step, channels=want, metrics=metrics_side_by_side(recs),
+    out = jsonsafe(dict(runs=summary, align=align, dt=base, channels=want, metrics=metrics_side_by_side(recs),
                         differ=differing(recs)))
     out["t"] = float_list(tb)
     out["series"] = series

@@ -115,3 +115,17 @@ def test_a_plan_session_refuses_a_setpoint_patch(client):
         assert r.status_code == 409 and r.json()["detail"][0]["loc"] == ["body", "setpoint"]
     finally:
         client.post(f"/api/sessions/{sid}/stop")
+
+
+def test_the_comparison_aligns_runs_on_a_chosen_step(client):
+    a = {"duration": 6, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 2, "setpoint": {"theta": 0.4}}]}
+    b = {"duration": 6, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 3, "setpoint": {"theta": 0.4}}]}
+    ids = [client.post("/api/sessions", json={"plan": p, "realtime": False, "wait": True}).json()["id"] for p in (a, b)]
+    c = client.get("/api/compare", params={"runs": ",".join(map(str, ids)), "align": "step", "step": 1, "dt": 0.01,
+                                           "channels": "theta_ref"}).json()
+    assert [r["t0"] for r in c["runs"]] == [2.0, 3.0]
+    for rid in ids:  # both step to 0.4 at the aligned time 0
+        ref = np.array(c["series"][str(rid)]["theta_ref"], dtype=float)
+        assert ref[0] == 0.4
+    r = client.get("/api/compare", params={"runs": str(ids[0]), "align": "step", "step": 5})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "step"]

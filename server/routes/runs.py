@@ -125,10 +125,12 @@ def compare(
     store: StoreDep,
     runs: Annotated[str, Query(description="comma-separated run ids, e.g. 1,2,3")],
     channels: Annotated[str | None, Query(description="default: theta, theta_ref (+ gamma, gamma_ref)")] = None,
-    align: Literal["start", "setpoint"] = "start",
+    align: Literal["start", "setpoint", "step"] = "start",
     dt: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
                                       description="time step of the common base (s)")] = None,
+    step: Annotated[int, Query(ge=0, le=10_000, description="the step to align on (align=step): a plan's step, "
+                                                           "or for a run without a plan its n-th setpoint change")] = 1,
 ) -> dict[str, Any]:
-    """Several runs on a common time base (since start or since the first setpoint change),
+    """Several runs on a common time base (since start, the first setpoint change or a chosen plan step),
     their metrics side by side and the settings that differ between them."""
-    return JSONResponse(build_comparison(store, runs, channels, align, dt))
+    return JSONResponse(build_comparison(store, runs, channels, align, dt, step))
