@@ -322,3 +322,194 @@ def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
     tau = np.zeros(K)
     chain_terms(q, np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau, make_work(K))
     return M
+
+
+# --- flat forms for the hot path ---------------------------------------------------------------
+# The same arithmetic as planar_terms / chain_terms, in the fixed layout of one flat scratch
+# array: no array views, no 2-D arrays, no scratch tuples, so that numba's reference counting
+# stays out of the tick (three quarters of the loop's time before, bench/README.md). The forms
+# above stay the reference (equilibrium, energy, the 3D view) and the tests hold the two equal.
+# Layout (offsets into ``ws``): M at oM (K*K, row-major), c at oc, tau at oc + K, and a work
+# area at ow (planar: 4 per link; spatial: joint axes, origins and Jacobian columns, 9 per joint).
+
+
+@njit(cache=True, error_model="numpy")
+def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
+    """:func:`planar_terms` with ``q = src[osrc:osrc+n]``, ``q' = src[osrc+n:osrc+2n]``, gravity ``(gx, 0, 0)``.
+
+    ``M``, ``c`` and ``tau`` (``= ws[oc + n + i]``) of the planar chain into the flat scratch.
+    """
+    lk = par[L.LT] / n
+    mk = par[L.MT] / n
+    m_tip = par[L.TIP_MASS]
+    sw = mk if par[L.SELF_WEIGHT] > 0.5 else 0.0
+    ot = oc + n
+    phi = 0.0
+    for i in range(n):
+        phi += src[osrc + i]
+        ws[ow + 4 * i] = math.cos(phi)
+        ws[ow + 4 * i + 1] = math.sin(phi)
+        ws[oc + i] = 0.0
+        ws[ot + i] = 0.0
+        for j in range(n):
+            ws[oM + i * n + j] = 0.0
+    acc_x = 0.0
+    acc_z = 0.0
+    phid = 0.0
+    for i in range(n):
+        phid += src[osrc + n + i]
+        w2 = phid * phid
+        for last in range(2):
+            s = 0.5 * lk if last == 0 else lk
+            ax = acc_x - s * w2 * ws[ow + 4 * i + 1]
+            az = acc_z - s * w2 * ws[ow + 4 * i]
+            if last == 1 and i < n - 1:
+                acc_x = ax
+                acc_z = az
+                continue
+            if last == 1:
+                mass = m_tip
+                fxx = fx + m_tip * gx
+                fzz = fz
+            else:
+                mass = mk
+                fxx = sw * gx
+                fzz = 0.0
+            ws[ow + 4 * i + 2] = s * ws[ow + 4 * i]
+            ws[ow + 4 * i + 3] = -s * ws[ow + 4 * i + 1]
+            for j in range(i - 1, -1, -1):
+                ws[ow + 4 * j + 2] = ws[ow + 4 * (j + 1) + 2] + lk * ws[ow + 4 * j]
+                ws[ow + 4 * j + 3] = ws[ow + 4 * (j + 1) + 3] - lk * ws[ow + 4 * j + 1]
+            for j in range(i + 1):
+                jx = ws[ow + 4 * j + 2]
+                jz = ws[ow + 4 * j + 3]
+                ws[oc + j] += mass * (jx * ax + jz * az)
+                ws[ot + j] += jx * fxx + jz * fzz
+                for k in range(j + 1):
+                    ws[oM + j * n + k] += mass * (jx * ws[ow + 4 * k + 2] + jz * ws[ow + 4 * k + 3])
+    for j in range(n):
+        for k in range(j + 1, n):
+            ws[oM + j * n + k] = ws[oM + k * n + j]
+
+
+@njit(cache=True, error_model="numpy")
+def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
+    """:func:`chain_terms` of the spatial chain (``K = 2n``) in the flat layout, rotations in scalars.
+
+    ``q = src[osrc:osrc+K]``, ``q' = src[osrc+K:osrc+2K]``; gravity ``(gx, gy, gz)`` and the tip
+    force ``(fx, fy, fz)`` in the bending frame. Work per joint ``j``: axis at ``ow + 3j``,
+    origin at ``ow + 3K + 3j``, Jacobian column at ``ow + 6K + 3j``.
+    """
+    K = 2 * n
+    lk = par[L.LT] / n
+    mk = par[L.MT] / n
+    m_tip = par[L.TIP_MASS]
+    self_w = par[L.SELF_WEIGHT] > 0.5
+    oax = ow
+    oor = ow + 3 * K
+    oj = ow + 6 * K
+    ot = oc + K
+    r00, r01, r02 = 1.0, 0.0, 0.0
+    r10, r11, r12 = 0.0, 1.0, 0.0
+    r20, r21, r22 = 0.0, 0.0, 1.0
+    o0 = o1 = o2 = 0.0
+    w0 = w1 = w2 = 0.0
+    al0 = al1 = al2 = 0.0
+    ao0 = ao1 = ao2 = 0.0
+    for i in range(K):
+        ws[oc + i] = 0.0
+        ws[ot + i] = 0.0
+        for j in range(K):
+            ws[oM + i * K + j] = 0.0
+    for i in range(n):
+        for kind in range(2):
+            j = i if kind == 0 else n + i
+            if kind == 0:
+                a0, a1, a2 = r01, r11, r21
+            else:
+                a0, a1, a2 = -r00, -r10, -r20
+            ws[oax + 3 * j] = a0
+            ws[oax + 3 * j + 1] = a1
+            ws[oax + 3 * j + 2] = a2
+            ws[oor + 3 * j] = o0
+            ws[oor + 3 * j + 1] = o1
+            ws[oor + 3 * j + 2] = o2
+            qdj = src[osrc + K + j]
+            # al += (w x a) q'_j ; w += a q'_j
+            al0 += (w1 * a2 - w2 * a1) * qdj
+            al1 += (w2 * a0 - w0 * a2) * qdj
+            al2 += (w0 * a1 - w1 * a0) * qdj
+            w0 += a0 * qdj
+            w1 += a1 * qdj
+            w2 += a2 * qdj
+            c = math.cos(src[osrc + j])
+            s = math.sin(src[osrc + j])
+            if kind == 0:  # R @ Rot_y(q): columns x' = c x - s z, z' = s x + c z
+                r00, r02 = c * r00 - s * r02, s * r00 + c * r02
+                r10, r12 = c * r10 - s * r12, s * r10 + c * r12
+                r20, r22 = c * r20 - s * r22, s * r20 + c * r22
+            else:  # R @ Rot_x(-q): y' = c y - s z, z' = s y + c z
+                r01, r02 = c * r01 - s * r02, s * r01 + c * r02
+                r11, r12 = c * r11 - s * r12, s * r11 + c * r12
+                r21, r22 = c * r21 - s * r22, s * r21 + c * r22
+        for last in range(2):
+            frac = 0.5 if last == 0 else 1.0
+            rr0 = r02 * lk * frac
+            rr1 = r12 * lk * frac
+            rr2 = r22 * lk * frac
+            x0 = o0 + rr0
+            x1 = o1 + rr1
+            x2 = o2 + rr2
+            # acc = ao + al x r + w x (w x r)
+            t0 = w1 * rr2 - w2 * rr1
+            t1 = w2 * rr0 - w0 * rr2
+            t2 = w0 * rr1 - w1 * rr0
+            acc0 = ao0 + (al1 * rr2 - al2 * rr1) + (w1 * t2 - w2 * t1)
+            acc1 = ao1 + (al2 * rr0 - al0 * rr2) + (w2 * t0 - w0 * t2)
+            acc2 = ao2 + (al0 * rr1 - al1 * rr0) + (w0 * t1 - w1 * t0)
+            if last == 1 and i < n - 1:
+                ao0, ao1, ao2 = acc0, acc1, acc2
+                o0, o1, o2 = x0, x1, x2
+                continue
+            if last == 1:
+                mass = m_tip
+                f0_ = fx + m_tip * gx
+                f1_ = fy + m_tip * gy
+                f2_ = fz + m_tip * gz
+                ws[ow + 9 * K] = x0  # the tip position
+                ws[ow + 9 * K + 1] = x1
+                ws[ow + 9 * K + 2] = x2
+            else:
+                mass = mk
+                sw = mk if self_w else 0.0
+                f0_ = sw * gx
+                f1_ = sw * gy
+                f2_ = sw * gz
+            for j in range(K):
+                moves = (j < n and j <= i) or (j >= n and (j - n) <= i)
+                if moves:
+                    d0 = x0 - ws[oor + 3 * j]
+                    d1 = x1 - ws[oor + 3 * j + 1]
+                    d2 = x2 - ws[oor + 3 * j + 2]
+                    b0 = ws[oax + 3 * j]
+                    b1 = ws[oax + 3 * j + 1]
+                    b2 = ws[oax + 3 * j + 2]
+                    ws[oj + 3 * j] = b1 * d2 - b2 * d1
+                    ws[oj + 3 * j + 1] = b2 * d0 - b0 * d2
+                    ws[oj + 3 * j + 2] = b0 * d1 - b1 * d0
+                else:
+                    ws[oj + 3 * j] = 0.0
+                    ws[oj + 3 * j + 1] = 0.0
+                    ws[oj + 3 * j + 2] = 0.0
+            for a_ in range(K):
+                ja0 = ws[oj + 3 * a_]
+                ja1 = ws[oj + 3 * a_ + 1]
+                ja2 = ws[oj + 3 * a_ + 2]
+                ws[oc + a_] += mass * (ja0 * acc0 + ja1 * acc1 + ja2 * acc2)
+                ws[ot + a_] += ja0 * f0_ + ja1 * f1_ + ja2 * f2_
+                for b_ in range(a_, K):
+                    ws[oM + a_ * K + b_] += mass * (ja0 * ws[oj + 3 * b_] + ja1 * ws[oj + 3 * b_ + 1]
+                                                    + ja2 * ws[oj + 3 * b_ + 2])
+    for a_ in range(K):
+        for b_ in range(a_):
+            ws[oM + a_ * K + b_] = ws[oM + b_ * K + a_]

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from . import _layout as L
-from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_terms
+from .model import chain_flat, chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_flat
 from .params import Params
 from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow
 
@@ -41,180 +41,174 @@ def state_len(par) -> int:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _phi_of(x, K, nch):
-    """The bending-plane orientation state (0 on the planar plant)."""
-    if nch < 2:
-        return 0.0
-    return x[2 * K + 2]
+def phi_rate(src, osrc, par, K):
+    """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1); state at ``src[osrc:]``."""
+    phis, _, _ = orientation(src[osrc + 2 * K], src[osrc + 2 * K + 1], par[L.PATM], par[L.PHI_REG])
+    return (phis - src[osrc + 2 * K + 2]) / par[L.PHI_TAU]
+
+
+# --- the flat scratch ---------------------------------------------------------------------------
+# One float array per run holds every work area of the right-hand side and the steppers, at
+# fixed offsets (no views, no tuples, no 2-D arrays in the hot path; bench/README.md says why).
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def phi_rate(x, par, K):
-    """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1)."""
-    phis, _, _ = orientation(x[2 * K], x[2 * K + 1], par[L.PATM], par[L.PHI_REG])
-    return (phis - x[2 * K + 2]) / par[L.PHI_TAU]
+def _offsets(K, N):
+    """Offsets into the scratch: M, kept M, W factor, c (and tau), b, tmp, chain work, stages, wv, size."""
+    oM = 0
+    oMk = K * K
+    oW = 2 * K * K
+    oc = 3 * K * K  # c, then tau at oc + K
+    ob = oc + 2 * K
+    otmp = ob + K
+    ow = otmp + K  # chain work: 9 per joint and the tip position
+    ok1 = ow + 9 * K + 3
+    ok2 = ok1 + N
+    of = ok2 + N
+    oxt = of + N
+    ok3 = oxt + N
+    ok4 = ok3 + N
+    owv = ok4 + N
+    return oM, oMk, oW, oc, ob, otmp, ow, ok1, ok2, of, oxt, ok3, ok4, owv, owv + 8
+
+
+@njit(cache=True, error_model="numpy")
+def make_scratch(K: int, N: int):
+    """The flat work array of :func:`rhs` and the steppers for ``K`` joints and state length ``N``."""
+    return np.zeros(_offsets(K, N)[-1])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def pressure_rates(x, uin, par, out):
+def _chol(ws, o, K):
+    """Cholesky factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place (lower)."""
+    for j in range(K):
+        s = ws[o + j * K + j]
+        for k in range(j):
+            s -= ws[o + j * K + k] * ws[o + j * K + k]
+        if s <= 0.0:
+            s = 1e-300
+        d = math.sqrt(s)
+        ws[o + j * K + j] = d
+        for i in range(j + 1, K):
+            s = ws[o + i * K + j]
+            for k in range(j):
+                s -= ws[o + i * K + k] * ws[o + j * K + k]
+            ws[o + i * K + j] = s / d
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _chol_solve(ws, o, K, b, ob, out, oout):
+    """Solve ``L L^T out = b`` with the factor at ``ws[o:]``; ``b[ob:]`` and ``out[oout:]`` of length K."""
+    for i in range(K):
+        s = b[ob + i]
+        for k in range(i):
+            s -= ws[o + i * K + k] * out[oout + k]
+        out[oout + i] = s / ws[o + i * K + i]
+    for i in range(K - 1, -1, -1):
+        s = out[oout + i]
+        for k in range(i + 1, K):
+            s -= ws[o + k * K + i] * out[oout + k]
+        out[oout + i] = s / ws[o + i * K + i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
-    K, nch = plant_sizes(par)
     n = int(par[L.N])
     A = par[L.AREA]
     r = par[L.RAD]
     theta = 0.0
     thetad = 0.0
     for i in range(n):
-        theta += x[i]
-        thetad += x[K + i]
+        theta += src[osrc + i]
+        thetad += src[osrc + K + i]
     V = par[L.V0] + A * r * theta
     act = par[L.ACT]
     for ch in range(nch):
-        P = x[2 * K + ch]
+        P = src[osrc + 2 * K + ch]
         if act > 1.5:  # pressure regulator: first-order response to the commanded pressure
-            out[ch] = (uin[ch] - P) / par[L.REG_TAU]
+            dst[odst + 2 * K + ch] = (uin[ch] - P) / par[L.REG_TAU]
             continue
         if act > 0.5:
             inflow = valve_flow(uin[ch], P, par)
         else:
             inflow = uin[ch]
-        out[ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _chol(M):
-    """Cholesky factor of a small SPD matrix, in place (lower triangle)."""
-    K = M.shape[0]
-    for j in range(K):
-        s = M[j, j]
-        for k in range(j):
-            s -= M[j, k] * M[j, k]
-        if s <= 0.0:
-            s = 1e-300
-        d = math.sqrt(s)
-        M[j, j] = d
-        for i in range(j + 1, K):
-            s = M[i, j]
-            for k in range(j):
-                s -= M[i, k] * M[j, k]
-            M[i, j] = s / d
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _chol_solve(Lf, b, out):
-    """Solve ``L L^T out = b`` with the factor from :func:`_chol`."""
-    K = b.shape[0]
-    for i in range(K):
-        s = b[i]
-        for k in range(i):
-            s -= Lf[i, k] * out[k]
-        out[i] = s / Lf[i, i]
-    for i in range(K - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, K):
-            s -= Lf[k, i] * out[k]
-        out[i] = s / Lf[i, i]
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _solve_spd(M, b, out):
-    """Solve ``M out = b`` for small symmetric positive definite ``M`` (destroys ``M``)."""
-    _chol(M)
-    _chol_solve(M, b, out)
+        dst[odst + 2 * K + ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
 
 
 @njit(cache=True, error_model="numpy")
-def make_scratch(K: int, N: int):
-    """Work arrays for :func:`rhs` and the steppers, allocated once per run."""
-    return (np.empty((K, K)), np.empty(K), np.empty(K), make_work(K), np.empty(K),
-            np.empty((8, max(N, 8))), np.empty((K, K)), np.empty((K, K)))
-
-
-@njit(cache=True, error_model="numpy")
-def rhs(t, x, uin, par, dx, sc, keep_m):
+def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
-    With ``keep_m`` the inertia matrix is left in ``sc[6]`` for the implicit stepper.
+    The state is ``src[osrc:osrc+N]``, its derivative goes to ``dst[odst:odst+N]`` (either may
+    be the scratch ``ws`` itself). With ``keep_m`` the inertia matrix is also left at the kept-M
+    offset for the implicit stepper.
     """
-    M, c, tau, work, b, _, Mk, _ = sc
     K, nch = plant_sizes(par)
+    N = state_len(par)
+    oM, oMk, _, oc, ob, _, ow, _, _, _, _, _, _, _, _ = _offsets(K, N)
     n = int(par[L.N])
-    q = x[0:K]
-    qd = x[K:2 * K]
     A = par[L.AREA]
     r = par[L.RAD]
     kst = par[L.K]
     theta = 0.0
     for i in range(n):
-        theta += q[i]
+        theta += src[osrc + i]
     h = h_of_theta(theta, A, r, par[L.V0])
     gauge = 0.0
     for ch in range(nch):
-        gauge += x[2 * K + ch] - par[L.PATM]
+        gauge += src[osrc + 2 * K + ch] - par[L.PATM]
     torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
     # gravity along -x of the base frame, seen from the bending plane turned by phi
     g = par[L.GRAV]
-    grav = work[K + 18]
-    ftip = work[K + 19]
     if nch == 2:
-        phi = _phi_of(x, K, nch)
-        grav[0] = -g * math.cos(phi)
-        grav[1] = g * math.sin(phi)
+        phi = src[osrc + 2 * K + 2]
+        chain_flat(src, osrc, n, par, -g * math.cos(phi), g * math.sin(phi), 0.0, 0.0, 0.0, par[L.F0],
+                   ws, oM, oc, ow)
     else:
-        grav[0] = -g
-        grav[1] = 0.0
-    grav[2] = 0.0
-    ftip[0] = 0.0
-    ftip[1] = 0.0
-    ftip[2] = par[L.F0]  # along the rest axis: a moment against positive theta
-    if nch == 1:
-        planar_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
-    else:
-        chain_terms(q, qd, par, grav[0:3], ftip[0:3], M, c, tau, work)
+        planar_flat(src, osrc, n, par, -g, 0.0, par[L.F0], ws, oM, oc, ow)
     amp = par[L.SIG_AMP]
     w = 2.0 * math.pi * par[L.SIG_FREQ]
     for i in range(K):
-        d = par[L.D0] + par[L.D1] * qd[i] * qd[i]
-        b[i] = -c[i] - kst * q[i] - d * qd[i] + tau[i]
+        qdi = src[osrc + K + i]
+        d = par[L.D0] + par[L.D1] * qdi * qdi
+        bi = -ws[oc + i] - kst * src[osrc + i] - d * qdi + ws[oc + K + i]
         if i < n:
-            b[i] += torque_p
+            bi += torque_p
         if amp != 0.0:
-            b[i] += amp * math.sin(w * t + i)
-        dx[i] = qd[i]
+            bi += amp * math.sin(w * t + i)
+        ws[ob + i] = bi
+        dst[odst + i] = qdi
     if keep_m:
-        for i in range(K):
-            for j in range(K):
-                Mk[i, j] = M[i, j]
-    _solve_spd(M, b, dx[K:2 * K])
-    pressure_rates(x, uin, par, dx[2 * K:2 * K + nch])
+        for i in range(K * K):
+            ws[oMk + i] = ws[oM + i]
+    _chol(ws, oM, K)
+    _chol_solve(ws, oM, K, ws, ob, dst, odst + K)
+    _pressure_rates(src, osrc, uin, par, K, nch, dst, odst)
     if nch == 2:
-        dx[2 * K + 2] = phi_rate(x, par, K)
+        dst[odst + 2 * K + 2] = phi_rate(src, osrc, par, K)
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_advance(t, x, uin, par, h, nsub, sc):
+def rk4_advance(t, x, uin, par, h, nsub, ws):
     """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
     N = x.shape[0]
-    st = sc[5]
-    k1 = st[0]
-    k2 = st[1]
-    k3 = st[2]
-    k4 = st[3]
-    xt = st[4]
+    K, _ = plant_sizes(par)
+    _, _, _, _, _, _, _, ok1, ok2, _, oxt, ok3, ok4, _, _ = _offsets(K, N)
     for s in range(nsub):
         ts = t + s * h
-        rhs(ts, x, uin, par, k1, sc, False)
+        rhs(ts, x, 0, uin, par, ws, ok1, ws, False)
         for i in range(N):
-            xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(ts + 0.5 * h, xt, uin, par, k2, sc, False)
+            ws[oxt + i] = x[i] + 0.5 * h * ws[ok1 + i]
+        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok2, ws, False)
         for i in range(N):
-            xt[i] = x[i] + 0.5 * h * k2[i]
-        rhs(ts + 0.5 * h, xt, uin, par, k3, sc, False)
+            ws[oxt + i] = x[i] + 0.5 * h * ws[ok2 + i]
+        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok3, ws, False)
         for i in range(N):
-            xt[i] = x[i] + h * k3[i]
-        rhs(ts + h, xt, uin, par, k4, sc, False)
+            ws[oxt + i] = x[i] + h * ws[ok3 + i]
+        rhs(ts + h, ws, oxt, uin, par, ws, ok4, ws, False)
         for i in range(N):
-            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            x[i] += h / 6.0 * (ws[ok1 + i] + 2.0 * ws[ok2 + i] + 2.0 * ws[ok3 + i] + ws[ok4 + i])
 
 
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
@@ -238,9 +232,8 @@ def _pressure_partials(x, uin, par, K, ch, theta, thetad, V):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _w_factor(x, uin, par, h, Wm, Mk, wv):
-    """Factor the W-matrix of :func:`_w_solve` into ``Wm``; per-chamber terms into ``wv``."""
-    K, nch = plant_sizes(par)
+def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
+    """Factor the W-matrix of :func:`_w_solve` at ``oW``; per-chamber terms at ``owv``."""
     n = int(par[L.N])
     g = ROS2_GAMMA * h
     A = par[L.AREA]
@@ -255,24 +248,25 @@ def _w_factor(x, uin, par, h, Wm, Mk, wv):
     s_e = 0.0
     for ch in range(nch):
         d, e = _pressure_partials(x, uin, par, K, ch, theta, thetad, V)
-        wv[ch] = 1.0 / (1.0 - g * d)
-        wv[2 + ch] = e
-        s_e += e * wv[ch]
-    wv[4] = arh
+        ws[owv + ch] = 1.0 / (1.0 - g * d)
+        ws[owv + 2 + ch] = e
+        s_e += e * ws[owv + ch]
+    ws[owv + 4] = arh
     beta = -g * g * arh * s_e  # >= 0: the pressure feedback adds a rank-one block on the bending joints
     for i in range(K):
         for j in range(K):
-            Wm[i, j] = Mk[i, j]
+            wij = ws[oMk + i * K + j]
             if i < n and j < n:
-                Wm[i, j] += beta
+                wij += beta
+            ws[oW + i * K + j] = wij
         qd = x[K + i]
-        Wm[i, i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * par[L.K]
-    _chol(Wm)
+        ws[oW + i * K + i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * par[L.K]
+    _chol(ws, oW, K)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _w_solve(x, par, h, Wm, Mk, wv, rvec, out, tmp):
-    """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages.
+def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
+    """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages (``rvec``, ``out`` in the scratch).
 
     ``J`` keeps the parts of the Jacobian that matter at 1 kHz: the mechanical
     stiffness and damping over the inertia (``-M^-1 k``, ``-M^-1 D_lin`` with
@@ -282,35 +276,35 @@ def _w_solve(x, par, h, Wm, Mk, wv, rvec, out, tmp):
     system ``(M + gamma h D_lin + gamma^2 h^2 (k + beta G G^T)) b = ...`` for the
     velocity stage, factored once per step by :func:`_w_factor`.
     """
-    K, nch = plant_sizes(par)
     n = int(par[L.N])
     g = ROS2_GAMMA * h
     kst = par[L.K]
-    arh = wv[4]
+    arh = ws[owv + 4]
     s_r = 0.0
     for ch in range(nch):
-        s_r += rvec[2 * K + ch] * wv[ch]
+        s_r += ws[orv + 2 * K + ch] * ws[owv + ch]
     for i in range(K):
         s = 0.0
         for j in range(K):
-            s += Mk[i, j] * rvec[K + j]
-        tmp[i] = s - g * kst * rvec[i]
+            s += ws[oMk + i * K + j] * ws[orv + K + j]
+        ti = s - g * kst * ws[orv + i]
         if i < n:
-            tmp[i] += g * arh * s_r
-    _chol_solve(Wm, tmp[0:K], out[K:2 * K])
+            ti += g * arh * s_r
+        ws[otmp + i] = ti
+    _chol_solve(ws, oW, K, ws, otmp, ws, oout + K)
     gb = 0.0
     for i in range(n):
-        gb += out[K + i]
+        gb += ws[oout + K + i]
     for i in range(K):
-        out[i] = rvec[i] + g * out[K + i]
+        ws[oout + i] = ws[orv + i] + g * ws[oout + K + i]
     for ch in range(nch):
-        out[2 * K + ch] = (rvec[2 * K + ch] + g * wv[2 + ch] * gb) * wv[ch]
-    for i in range(2 * K + nch, x.shape[0]):
-        out[i] = rvec[i]
+        ws[oout + 2 * K + ch] = (ws[orv + 2 * K + ch] + g * ws[owv + 2 + ch] * gb) * ws[owv + ch]
+    for i in range(2 * K + nch, N):
+        ws[oout + i] = ws[orv + i]
 
 
 @njit(cache=True, error_model="numpy")
-def ros2_advance(t, x, uin, par, h, nsub, sc):
+def ros2_advance(t, x, uin, par, h, nsub, ws):
     """Advance ``x`` in place by ``nsub`` steps of the L-stable ROS2 W-method.
 
     Verwer et al. (1999): second order for any approximation of the Jacobian; the one of
@@ -319,28 +313,21 @@ def ros2_advance(t, x, uin, par, h, nsub, sc):
     at 1 kHz and keeps the pressure coupling accurate.
     """
     N = x.shape[0]
-    st = sc[5]
-    Mk = sc[6]
-    k1 = st[0]
-    k2 = st[1]
-    f = st[2]
-    xt = st[3]
-    tmp = st[4]
-    Wm = sc[7]
-    wv = st[5]
+    K, nch = plant_sizes(par)
+    _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
     for s in range(nsub):
         ts = t + s * h
-        rhs(ts, x, uin, par, f, sc, True)
-        _w_factor(x, uin, par, h, Wm, Mk, wv)
-        _w_solve(x, par, h, Wm, Mk, wv, f, k1, tmp)
+        rhs(ts, x, 0, uin, par, ws, of, ws, True)
+        _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv)
+        _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, of, ok1)
         for i in range(N):
-            xt[i] = x[i] + h * k1[i]
-        rhs(ts + h, xt, uin, par, f, sc, False)
+            ws[oxt + i] = x[i] + h * ws[ok1 + i]
+        rhs(ts + h, ws, oxt, uin, par, ws, of, ws, False)
         for i in range(N):
-            f[i] -= 2.0 * k1[i]
-        _w_solve(x, par, h, Wm, Mk, wv, f, k2, tmp)
+            ws[of + i] -= 2.0 * ws[ok1 + i]
+        _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, of, ok2)
         for i in range(N):
-            x[i] += h * (1.5 * k1[i] + 0.5 * k2[i])
+            x[i] += h * (1.5 * ws[ok1 + i] + 0.5 * ws[ok2 + i])
 
 
 @njit(cache=True, error_model="numpy")
@@ -381,7 +368,7 @@ def measure(t, x, uin, par, y):
     y[L.Y_P3] = Patm
     if nch == 2:
         y[L.Y_GAMMA] = x[2 * K + 2] + om
-        y[L.Y_GAMMA_DOT] = phi_rate(x, par, K) + omd
+        y[L.Y_GAMMA_DOT] = phi_rate(x, 0, par, K) + omd
     else:
         y[L.Y_GAMMA] = 0.0
         y[L.Y_GAMMA_DOT] = 0.0
