@@ -15,8 +15,13 @@ Measures, on this machine and in one process (the machine is noisy: read the rat
 JIT compilation is excluded: every kernel is called once before it is timed (the
 compile/cache-load time of that first call is printed separately).
 
-    python bench/bench_sim.py            # about 3-4 minutes
-    python bench/bench_sim.py --quick    # shorter runs, about a minute
+First, the new tick kernel against the old one (commit 873eb56), side by side in this process
+(``bench/bench_kernel.py``: interleaved repeats, ratios with their spread, cost per tick against
+the operation count, batch scaling, Stepper overhead, memory per run).
+
+    python bench/bench_sim.py                 # the kernel comparison (~10 min), then the rest (3-4 min)
+    python bench/bench_sim.py --kernel-only   # only the kernel comparison
+    python bench/bench_sim.py --quick         # shorter runs
 """
 
 from __future__ import annotations
@@ -104,7 +109,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-duration", type=float, default=20.0)
     ap.add_argument("--quick", action="store_true", help="2 s runs, 0.5 s baselines, batches of 64")
     ap.add_argument("--json", help="write the raw numbers here")
+    ap.add_argument("--kernel-only", action="store_true", help="only the new-vs-old kernel comparison")
+    ap.add_argument("--skip-kernel", action="store_true", help="skip the new-vs-old kernel comparison")
+    ap.add_argument("--plot", help="PNG of the cost per tick against n (kernel comparison)")
     a = ap.parse_args(argv)
+    if not a.skip_kernel:
+        import bench_kernel
+
+        kargs = ["--quick"] if a.quick else ["--duration", str(a.duration), "--repeats", str(a.repeats)]
+        bench_kernel.main(kargs + (["--plot", a.plot] if a.plot else []))
+        if a.kernel_only:
+            return 0
     if a.quick:
         a.duration, a.baseline_duration, a.batch, a.batch_duration, a.repeats = 2.0, 0.5, "64", 2.0, 3
     raw: dict[str, object] = dict(machine=machine(), args=vars(a))

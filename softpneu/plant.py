@@ -145,9 +145,24 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     offset for the implicit stepper.
     """
     K, nch = plant_sizes(par)
-    N = state_len(par)
-    oM, oMk, _, oc, ob, _, ow, _, _, _, _, _, _, _, _ = _offsets(K, N)
     n = int(par[L.N])
+    # the paper's n = 3 with the sizes as compile-time constants: the small loops unroll
+    if nch == 1:
+        if n == 3:
+            _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 3, 1, 3)
+        else:
+            _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, n, 1, n)
+    elif n == 3:
+        _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 6, 2, 3)
+    else:
+        _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 2 * n, 2, n)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
+    """:func:`rhs` for ``K`` joints, ``nch`` chambers and ``n`` links."""
+    N = 2 * K + nch + (1 if nch == 2 else 0)
+    oM, oMk, _, oc, ob, _, ow, _, _, _, _, _, _, _, _ = _offsets(K, N)
     A = par[L.AREA]
     r = par[L.RAD]
     kst = par[L.K]
@@ -312,8 +327,18 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
     pressure feedback of (3)) makes the stiff, over-damped modes of short links harmless
     at 1 kHz and keeps the pressure coupling accurate.
     """
-    N = x.shape[0]
     K, nch = plant_sizes(par)
+    if K == 3 and nch == 1:  # n = 3 with compile-time sizes, as in rhs
+        _ros2(t, x, uin, par, h, nsub, ws, 3, 1)
+    elif K == 6 and nch == 2:
+        _ros2(t, x, uin, par, h, nsub, ws, 6, 2)
+    else:
+        _ros2(t, x, uin, par, h, nsub, ws, K, nch)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
+    N = 2 * K + nch + (1 if nch == 2 else 0)
     _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
     for s in range(nsub):
         ts = t + s * h
