@@ -313,3 +313,18 @@ def test_any_mangled_plan_is_a_plan_error_or_a_plan_never_a_crash():
             assert exc.loc[0] == "plan" and exc.message
             outcomes["error"] += 1
     assert outcomes["ok"] >= 3 and outcomes["error"] > 200  # both kinds of outcome are exercised
+
+
+def test_the_json_in_docs_plans_md_parses():
+    from pathlib import Path
+
+    from softpneu.suspenders import parse_suspender
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "plans.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```json\n")[1:]]
+    plans = [b for b in blocks if '"steps"' in b]
+    assert parse_plan(json.loads(plans[0])) == parse_plan(EXAMPLE)
+    suspenders = [line for b in blocks if '"steps"' not in b for line in b.splitlines() if line.strip()]
+    assert len(suspenders) >= 4
+    for line in suspenders:
+        parse_suspender(json.loads(line))
