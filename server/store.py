@@ -663,8 +663,12 @@ class Store:
 
     def list_runs(self, *, controller: str | None = None, status: str | None = None, tag: str | None = None,
                   plant: str | None = None, since: str | None = None, until: str | None = None,
-                  limit: int = 50, offset: int = 0) -> tuple[int, list[dict[str, Any]]]:
+                  limit: int = 50, offset: int = 0,
+                  experiment_id: int | None = None) -> tuple[int, list[dict[str, Any]]]:
         where, args = [], []
+        if experiment_id is not None:
+            where.append("experiment_id = ?")
+            args.append(int(experiment_id))
         if controller:
             where.append("controller = ?")
             args.append(controller)

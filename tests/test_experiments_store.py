@@ -68,6 +68,9 @@ def test_an_experiment_groups_its_trials_with_per_controller_statistics(store):
     assert run["plan"] == PLAN and run["provenance"] == {"git": None, "host": "h"}
     total, listed = store.list_experiments()
     assert total == 1 and listed[0]["id"] == eid and listed[0]["runs"] == 6
+    lone = store.create_run(controller="pid", plant="planar")
+    total, runs = store.list_runs(experiment_id=eid)
+    assert total == 6 and {r["id"] for r in runs} == set(ids) and lone not in {r["id"] for r in runs}
 
 
 def test_aborted_trials_are_counted_but_left_out_of_the_statistics(store):
