@@ -54,7 +54,7 @@ class SimResult:
     channels: tuple[str, ...]
     data: np.ndarray  # (ticks, channels)
     extra: np.ndarray  # (ticks, EXTRA_CHANNELS)
-    status: str  # "completed" or "failed"
+    status: str  # "completed", "failed" or (a plan's suspender) "aborted"
     message: str
     controller: str
     plant: str
