@@ -42,6 +42,7 @@ e.g. ``("plan", "steps", 2, "setpoint", "theta")``.
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -63,7 +64,8 @@ __all__ = ["Plan", "Step", "Sine", "CompiledPlan", "PlanError", "DISTURBANCES", 
 #: Parameters a ``disturbances`` step may set (the same names as a session's ``disturbances``).
 DISTURBANCES = ("f0", "tip_mass", "self_weight", "g", "sigma_amp", "sigma_freq")
 AXES = ("theta", "gamma")
-MAX_STEPS = 10_000
+#: The most steps a plan may have (each is checked against the model before the run: about 1-2 ms apiece).
+MAX_STEPS = 1000
 #: Longest compiled plan, in control ticks (the server's limit: about 5.5 h at 1 kHz).
 MAX_TICKS = 20_000_000
 _PLAN_FIELDS = ("duration", "steps", "suspenders")
@@ -413,12 +415,16 @@ def check_plan(plan: Plan, params: Params, spatial: bool) -> None:
         ``loc`` names the field, e.g. ``("plan", "steps", 2, "setpoint", "theta")``.
     """
     regimes = _regimes(plan, params)
+    starts = [r.start for r in regimes]  # increasing
     seen: dict[tuple[Params, float, float], SetpointError | None] = {}
     for hold in _holds(plan, spatial):
-        for r, regime in enumerate(regimes):
-            stop = regimes[r + 1].start if r + 1 < len(regimes) else math.inf
-            if not (regime.start < hold.stop and hold.start < stop):
-                continue
+        if hold.stop <= hold.start:
+            continue
+        # the regimes overlapping [hold.start, hold.stop): from the one in force at its start on
+        first = max(0, bisect.bisect_right(starts, hold.start) - 1)
+        last = bisect.bisect_left(starts, hold.stop)
+        for r in range(first, last):
+            regime = regimes[r]
             for theta, gamma, loc in hold.values:
                 key = (regime.params, theta, gamma)
                 if key not in seen:

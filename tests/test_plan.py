@@ -328,3 +328,14 @@ def test_the_json_in_docs_plans_md_parses():
     assert len(suspenders) >= 4
     for line in suspenders:
         parse_suspender(json.loads(line))
+
+
+def test_a_plan_has_at_most_max_steps():
+    from softpneu.plan import MAX_STEPS
+
+    steps = [{"at": 0, "setpoint": {"theta": 0.3}}] + [{"at": 0.01 * i, "disturbances": {"f0": 0.0}}
+                                                       for i in range(1, MAX_STEPS + 1)]
+    with pytest.raises(PlanError) as exc:
+        parse_plan({"duration": 100, "steps": steps})
+    assert exc.value.loc == ("plan", "steps") and str(MAX_STEPS) in exc.value.message
+    assert len(parse_plan({"duration": 100, "steps": steps[:MAX_STEPS]}).steps) == MAX_STEPS
