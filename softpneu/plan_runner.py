@@ -2,9 +2,11 @@
 
 :class:`PlanRunner` drives one :class:`~softpneu.simulate.Stepper` through a compiled plan
 (:func:`softpneu.plan.compile_plan`): per-tick setpoints, the disturbance switches at their ticks,
-and the plan's suspenders (:class:`~softpneu.suspenders.Watch`). ``simulate(..., plan=...)`` is
-``PlanRunner.build(...).run()``; a server's virtual-time sim session can call :meth:`advance` in
-its own chunks (any chunking gives the same rows) and :meth:`pause` / :meth:`resume` between them.
+and the plan's suspenders (:class:`~softpneu.suspenders.Watch`). Build one with
+:func:`softpneu.simulate.plan_runner` (this module imports nothing of the simulator: the Stepper
+is handed in); ``simulate(..., plan=...)`` is ``plan_runner(...).run()``. A server's virtual-time
+sim session can call :meth:`advance` in its own chunks (any chunking gives the same rows) and
+:meth:`pause` / :meth:`resume` between them.
 
 - **Pause** (by the user, or by a ``pause`` suspender): the Stepper runs with ``hold``: commands
   zero (valves closed, chambers venting through the exhaust), the law's integrators and observers
@@ -25,15 +27,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .controllers import Controller
-from .params import Params
-from .plan import CompiledPlan, Plan, compile_plan
-from .simulate import EXTRA_CHANNELS, Stepper, prepare
+from .channels import EXTRA_CHANNELS
+from .plan import CompiledPlan, Plan
 from .suspenders import INPUT_CHANNELS, Trip, Watch
+
+if TYPE_CHECKING:
+    from .simulate import Stepper
 
 __all__ = ["PlanRunner", "Block", "CHUNK"]
 
@@ -64,13 +67,14 @@ def _restore(obj: Any, snap: dict[str, Any]) -> None:
 
 
 class PlanRunner:
-    """One plan run on one Stepper (build it with :meth:`build`).
+    """One plan run on one Stepper (build it with :func:`softpneu.simulate.plan_runner`).
 
     Parameters
     ----------
     stepper : Stepper
         At tick 0, with the plan's first parameters (``compiled.switches[0]``).
     compiled : CompiledPlan
+        The plan compiled for the stepper's model, plant and rate.
     """
 
     def __init__(self, stepper: Stepper, compiled: CompiledPlan) -> None:
@@ -92,18 +96,6 @@ class PlanRunner:
         self.step_run_ticks: list[int | None] = [None] * len(self.plan.steps)
         self._switch = dict(compiled.switches)
         self._next_switch = sorted(self._switch)
-
-    @classmethod
-    def build(cls, params: Params, controller: Controller, plan: Plan, *, plant: str | None = None,
-              rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
-              check: bool = True) -> PlanRunner:
-        """Check and compile ``plan`` for this loop and set up its Stepper (the arguments of ``simulate``)."""
-        plant = plant or controller.spec.plant
-        cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
-                          check=check and controller.spec.uses_setpoint)
-        st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
-                     rate=rate, integrator=integrator, substeps=substeps, check=False)
-        return cls(st, cp)
 
     # -- state -------------------------------------------------------------------------------------
     @property

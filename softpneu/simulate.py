@@ -27,9 +27,10 @@ from .tick import run_chunk
 
 if TYPE_CHECKING:
     from .plan import Plan
+    from .plan_runner import PlanRunner
 
 __all__ = ["BASE_CHANNELS", "EXTRA_CHANNELS", "SimResult", "simulate", "Stepper", "ClosedLoop", "SimulationError",
-           "Schedule"]
+           "Schedule", "plan_runner"]
 
 #: Sample channels of every run (pressures absolute), followed by the controller's estimates.
 BASE_CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2")
@@ -169,16 +170,43 @@ def simulate(
         integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state))
 
 
+def plan_runner(params: Params, controller: Controller, plan: Plan, *, plant: str | None = None,
+                rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
+                check: bool = True) -> PlanRunner:
+    """A :class:`~softpneu.plan_runner.PlanRunner` of ``plan`` on a new :class:`Stepper`.
+
+    Parameters
+    ----------
+    params, controller, plant, rate, integrator, substeps
+        As for :func:`simulate`.
+    plan : Plan
+        Checked (``check``: reachability, unless the law ignores its setpoint) and compiled
+        (:func:`softpneu.plan.compile_plan`) for this loop's model, plant and rate.
+
+    Returns
+    -------
+    PlanRunner
+        At tick 0; ``run()`` it to the end or ``advance(n)`` it in chunks.
+    """
+    from .plan import compile_plan
+    from .plan_runner import PlanRunner
+
+    plant = plant or controller.spec.plant
+    _check_settings(rate, integrator)
+    cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
+                      check=check and controller.spec.uses_setpoint)
+    st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
+                 rate=rate, integrator=integrator, substeps=substeps, check=False)
+    return PlanRunner(st, cp)
+
+
 def _simulate_plan(params: Params, controller: Controller, plan: Plan, *, plant: str | None, rate: float,
                    integrator: str, substeps: int | None, check: bool, setpoint: Any, schedule: Any) -> SimResult:
     """``simulate(plan=...)``: the plan's runner to its end (setpoints per tick, switches, suspenders)."""
-    from .plan_runner import PlanRunner
-
     if setpoint is not None or schedule is not None:
         raise SimulationError("plan", "the plan gives the setpoints: leave setpoint and schedule out")
-    _check_settings(rate, integrator)
-    runner = PlanRunner.build(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
-                              substeps=substeps, check=check)
+    runner = plan_runner(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
+                         substeps=substeps, check=check)
     out = runner.run()
     st = runner.stepper
     return SimResult(

@@ -44,8 +44,8 @@ _EPS = 1e-9
 
 def known_channels() -> tuple[str, ...]:
     """Every channel a suspender may name: samples, in-memory extras, every controller's estimates, inputs."""
+    from .channels import BASE_CHANNELS, EXTRA_CHANNELS
     from .controllers import CONTROLLERS
-    from .simulate import BASE_CHANNELS, EXTRA_CHANNELS
 
     names = list(BASE_CHANNELS[1:]) + list(EXTRA_CHANNELS)
     for spec in CONTROLLERS.values():

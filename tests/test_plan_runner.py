@@ -8,8 +8,7 @@ import pytest
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.plan import PlanError, parse_plan
-from softpneu.plan_runner import PlanRunner
-from softpneu.simulate import simulate
+from softpneu.simulate import plan_runner, simulate
 
 SIM = preset("paper-sim")
 IDA = Controller("idapbc", "planar")
@@ -46,7 +45,7 @@ def test_for_delays_the_trip_by_its_time():
 def test_a_user_pause_zeroes_the_command_freezes_the_law_and_stops_the_plan_clock():
     plan = parse_plan({"duration": 6, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
                                                 {"at": 3, "setpoint": {"theta": 0.4}, "ramp": 1.0}]})
-    r = PlanRunner.build(SIM, IDA, plan)
+    r = plan_runner(SIM, IDA, plan)
     first = r.advance(2000)
     pause = r.pause()
     assert pause == {"kind": "pause", "t": pytest.approx(2.0), "data": {"by": "user"}}
@@ -105,9 +104,9 @@ def test_any_chunking_of_advance_gives_the_same_run():
                                                 {"at": 2, "disturbances": {"f0": 2.0}}],
                        "suspenders": [{"channel": "P1", "above": 9.0, "action": "pause", "resume_after": 0.2},
                                       {"channel": "theta", "above": 0.6, "action": "abort"}]})
-    whole = PlanRunner.build(SIM, IDA, plan)
+    whole = plan_runner(SIM, IDA, plan)
     a = whole.run()
-    bit = PlanRunner.build(SIM, IDA, plan)
+    bit = plan_runner(SIM, IDA, plan)
     rows, events = [], []
     sizes = iter([1, 7, 137, 999, 1000, 3] * 1000)
     while not bit.done:
