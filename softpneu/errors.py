@@ -19,7 +19,18 @@ class InputError(ValueError):
 
 
 def loc_text(loc: tuple) -> str:
-    """A path into a document as a reader writes it: ``("steps", 2, "setpoint")`` -> ``steps[2].setpoint``."""
+    """A path into a document as a reader writes it.
+
+    Parameters
+    ----------
+    loc : tuple
+        Keys and indices, e.g. ``("steps", 2, "setpoint")``.
+
+    Returns
+    -------
+    str
+        ``steps[2].setpoint``.
+    """
     out = ""
     for part in loc:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))

@@ -221,6 +221,18 @@ def setpoint_changes(t: np.ndarray, theta_ref: np.ndarray, gamma_ref: np.ndarray
 
     For runs without a plan (a constant setpoint, a schedule). A ramp or sine changes the
     setpoint every tick: align plan runs on the plan's step times instead.
+
+    Parameters
+    ----------
+    t, theta_ref : ndarray
+        The run's times and theta setpoints.
+    gamma_ref : ndarray, optional
+        Its gamma setpoints (spatial runs).
+
+    Returns
+    -------
+    list of float
+        ``t[0]``, then the time of each change.
     """
     t = np.asarray(t, dtype=float)
     if t.size == 0:

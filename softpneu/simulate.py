@@ -180,8 +180,9 @@ def plan_runner(params: Params, controller: Controller, plan: Plan, *, plant: st
     params, controller, plant, rate, integrator, substeps
         As for :func:`simulate`.
     plan : Plan
-        Checked (``check``: reachability, unless the law ignores its setpoint) and compiled
-        (:func:`softpneu.plan.compile_plan`) for this loop's model, plant and rate.
+        Compiled (:func:`softpneu.plan.compile_plan`) for this loop's model, plant and rate.
+    check : bool
+        Check that every setpoint of the plan is reachable (never for a law that ignores its setpoint).
 
     Returns
     -------
