@@ -28,9 +28,10 @@ from .tick import run_chunk
 
 if TYPE_CHECKING:
     from .plan import Plan
+    from .plan_runner import PlanRunner
 
 __all__ = ["BASE_CHANNELS", "EXTRA_CHANNELS", "SimResult", "simulate", "Stepper", "ClosedLoop", "SimulationError",
-           "Schedule"]
+           "Schedule", "plan_runner"]
 
 _NB = len(BASE_CHANNELS)
 _NCOL = _NB + len(EXTRA_CHANNELS)
@@ -51,7 +52,7 @@ class SimResult:
     channels: tuple[str, ...]
     data: np.ndarray  # (ticks, channels)
     extra: np.ndarray  # (ticks, EXTRA_CHANNELS)
-    status: str  # "completed" or "failed"
+    status: str  # "completed", "failed" or (a plan's suspender) "aborted"
     message: str
     controller: str
     plant: str
@@ -174,16 +175,44 @@ def simulate(
         integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state))
 
 
+def plan_runner(params: Params, controller: Controller, plan: Plan, *, plant: str | None = None,
+                rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
+                check: bool = True) -> PlanRunner:
+    """A :class:`~softpneu.plan_runner.PlanRunner` of ``plan`` on a new :class:`Stepper`.
+
+    Parameters
+    ----------
+    params, controller, plant, rate, integrator, substeps
+        As for :func:`simulate`.
+    plan : Plan
+        Compiled (:func:`softpneu.plan.compile_plan`) for this loop's model, plant and rate.
+    check : bool
+        Check that every setpoint of the plan is reachable (never for a law that ignores its setpoint).
+
+    Returns
+    -------
+    PlanRunner
+        At tick 0; ``run()`` it to the end or ``advance(n)`` it in chunks.
+    """
+    from .plan import compile_plan
+    from .plan_runner import PlanRunner
+
+    plant = plant or controller.spec.plant
+    _check_settings(rate, integrator)
+    cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,
+                      check=check and controller.spec.uses_setpoint)
+    st = Stepper(cp.switches[0][1], controller, (float(cp.theta_ref[0]), float(cp.gamma_ref[0])), plant=plant,
+                 rate=rate, integrator=integrator, substeps=substeps, check=False)
+    return PlanRunner(st, cp)
+
+
 def _simulate_plan(params: Params, controller: Controller, plan: Plan, *, plant: str | None, rate: float,
                    integrator: str, substeps: int | None, check: bool, setpoint: Any, schedule: Any) -> SimResult:
     """``simulate(plan=...)``: the plan's runner to its end (setpoints per tick, switches, suspenders)."""
-    from .plan_runner import PlanRunner
-
     if setpoint is not None or schedule is not None:
         raise SimulationError("plan", "the plan gives the setpoints: leave setpoint and schedule out")
-    _check_settings(rate, integrator)
-    runner = PlanRunner.build(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
-                              substeps=substeps, check=check)
+    runner = plan_runner(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
+                         substeps=substeps, check=check)
     out = runner.run()
     st = runner.stepper
     return SimResult(
