@@ -6,8 +6,8 @@ setpoint and duration. Both bodies offer the same interface to :func:`server.loo
 and ``done``, ``status``, ``message``, ``paused``, ``inputs`` (the suspenders' input channels the
 loop sets: ``lateness_ms``, ``tracker_age_ms``).
 
-- :class:`SimPlanBody`: the sim rig with ideal sensors: :class:`softpneu.plan_runner.PlanRunner` on
-  the simulator's own :class:`~softpneu.simulate.Stepper` (the samples of ``softpneu simulate``).
+- :class:`SimPlanBody`: the sim rig with ideal sensors: :class:`softpneu.plan_runner.PlanRunner`
+  (built by :func:`softpneu.simulate.plan_runner`) on the simulator's own :class:`~softpneu.simulate.Stepper` (the samples of ``softpneu simulate``).
 - :class:`RigPlanBody`: any rig, :class:`~softpneu.simulate.ClosedLoop` one tick at a time; the
   plan's per-tick setpoints, pause (``hold``: zero command, law frozen, the plan's clock stopped)
   and the suspenders (:class:`softpneu.suspenders.Watch`) evaluated at every tick. A disturbance
@@ -25,8 +25,7 @@ from hardware.rig import Rig
 from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.plan import compile_plan
-from softpneu.plan_runner import PlanRunner
-from softpneu.simulate import EXTRA_CHANNELS, ClosedLoop
+from softpneu.simulate import EXTRA_CHANNELS, ClosedLoop, plan_runner
 from softpneu.suspenders import INPUT_CHANNELS, Watch
 
 from .documents import Event
@@ -56,8 +55,8 @@ class SimPlanBody:
         assert spec.plan is not None
         # a scratch run first: the kernel is compiled or loaded from numba's cache before the clock starts
         scratch = Controller(spec.controller.name, spec.plant, spec.controller.gains)
-        PlanRunner.build(spec.params, scratch, spec.plan, plant=spec.plant, rate=spec.rate, check=False).advance(1)
-        self.runner = PlanRunner.build(spec.params, spec.controller, spec.plan, plant=spec.plant, rate=spec.rate,
+        plan_runner(spec.params, scratch, spec.plan, plant=spec.plant, rate=spec.rate, check=False).advance(1)
+        self.runner = plan_runner(spec.params, spec.controller, spec.plan, plant=spec.plant, rate=spec.rate,
                                        check=False)
         self.plan = spec.plan
         self.log_steps = spec.plan_given  # a session's own one-step plan logs no steps

@@ -22,7 +22,7 @@ from softpneu.equilibrium import check_setpoint
 from softpneu.errors import InputError
 from softpneu.params import Params
 from softpneu.params import preset as get_preset
-from softpneu.plan import Plan, check_plan, parse_plan
+from softpneu.plan import DISTURBANCES, Plan, check_plan, parse_plan
 from softpneu.simulate import BASE_CHANNELS, prepare
 
 from .errors import FieldError, field_error
@@ -31,8 +31,6 @@ from .rigkinds import RigKind, RigKinds
 __all__ = ["SessionSpec", "SessionIn", "SetpointIn", "SensorsIn", "build_spec", "build_params", "fits_float",
            "DISTURBANCES", "MAX_TICKS", "MAX_RATE"]
 
-#: Parameters that the ``disturbances`` part of a request may set (Sections 5.1, 5.2).
-DISTURBANCES = ("f0", "tip_mass", "self_weight", "g", "sigma_amp", "sigma_freq")
 #: Longest run, in control ticks (about 5.5 h at 1 kHz).
 MAX_TICKS = 20_000_000
 MAX_RATE = 10_000.0
