@@ -7,7 +7,8 @@ and ``done``, ``status``, ``message``, ``paused``, ``inputs`` (the suspenders' i
 loop sets: ``lateness_ms``, ``tracker_age_ms``).
 
 - :class:`SimPlanBody`: the sim rig with ideal sensors: :class:`softpneu.plan_runner.PlanRunner`
-  (built by :func:`softpneu.simulate.plan_runner`) on the simulator's own :class:`~softpneu.simulate.Stepper` (the samples of ``softpneu simulate``).
+  (built by :func:`softpneu.simulate.plan_runner`) on the simulator's own
+  :class:`~softpneu.simulate.Stepper` (the samples of ``softpneu simulate``).
 - :class:`RigPlanBody`: any rig, :class:`~softpneu.simulate.ClosedLoop` one tick at a time; the
   plan's per-tick setpoints, pause (``hold``: zero command, law frozen, the plan's clock stopped)
   and the suspenders (:class:`softpneu.suspenders.Watch`) evaluated at every tick. A disturbance

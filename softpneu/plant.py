@@ -27,7 +27,13 @@ __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_ener
 
 @njit(cache=True, error_model="numpy", inline="always")
 def plant_sizes(par) -> tuple[int, int]:
-    """``(K, nch)``: number of dynamic joints and of pressurised chambers."""
+    """``(K, nch)``: number of dynamic joints and of pressurised chambers.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    """
     n = int(par[L.N])
     if par[L.SPATIAL] > 0.5:
         return 2 * n, 2
@@ -36,6 +42,18 @@ def plant_sizes(par) -> tuple[int, int]:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def state_len(par) -> int:
+    """Length of the plant state vector.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    int
+        Length of the plant state: angles and rates of the K joints, the pressures, and ``phi`` (spatial).
+    """
     K, nch = plant_sizes(par)
     return 2 * K + nch + (1 if nch == 2 else 0)
 
@@ -143,6 +161,27 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     The state is ``src[osrc:osrc+N]``, its derivative goes to ``dst[odst:odst+N]`` (either may
     be the scratch ``ws`` itself). With ``keep_m`` the inertia matrix is also left at the kept-M
     offset for the implicit stepper.
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    src : ndarray
+        Holds the plant state (joint angles, their rates, pressures, and ``phi`` spatial) at ``osrc``.
+    osrc : int
+        Offset of the state in ``src``.
+    uin : ndarray
+        The held actuator input (flows, or servo positions / regulator pressures per the actuator).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    dst : ndarray
+        Out: receives the derivative at ``odst``.
+    odst : int
+        Offset of the derivative in ``dst``.
+    ws : ndarray
+        The run's flat scratch array (:func:`make_scratch`).
+    keep_m : bool
+        Also leave the inertia matrix in ``ws`` for the implicit stepper.
     """
     K, nch = plant_sizes(par)
     n = int(par[L.N])
@@ -206,7 +245,25 @@ def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
 
 @njit(cache=True, error_model="numpy")
 def rk4_advance(t, x, uin, par, h, nsub, ws):
-    """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``."""
+    """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``.
+
+    Parameters
+    ----------
+    t : float
+        Time at the start (s).
+    x : ndarray
+        Plant state, advanced in place.
+    uin : ndarray
+        The held actuator input.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    h : float
+        Step size (s).
+    nsub : int
+        Number of steps.
+    ws : ndarray
+        The run's flat scratch array (:func:`make_scratch`).
+    """
     N = x.shape[0]
     K, _ = plant_sizes(par)
     _, _, _, _, _, _, _, ok1, ok2, _, oxt, ok3, ok4, _, _ = _offsets(K, N)
@@ -370,6 +427,19 @@ def measure(t, x, uin, par, y):
 
     ``theta = sum q_1..q_n``; ``gamma = phi + sum q_{n+1}..q_{2n}`` (Section 2), with
     ``phi`` from the pressures through (1) (spatial model only).
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    x : ndarray
+        Plant state.
+    uin : ndarray
+        The held actuator input.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    y : ndarray
+        Out: the measurement, ``softpneu.layout`` ``Y_*`` slots.
     """
     K, nch = plant_sizes(par)
     n = int(par[L.N])
@@ -428,7 +498,20 @@ def energy(x, par):
 
 
 def stored_energy(par: np.ndarray, x: np.ndarray) -> float:
-    """Python entry to :func:`energy`."""
+    """Python entry to :func:`energy`.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    x : ndarray
+        Plant state.
+
+    Returns
+    -------
+    float
+        The stored energy.
+    """
     return float(energy(np.asarray(x, float), par))
 
 
@@ -437,6 +520,20 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
 
     ``lambda_max`` is the spectral radius of the mechanical part linearised at rest
     (stiffness and linear damping over the inertia); RK4 is stable to about 2.8.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    dt : float
+        Control period (s).
+    courant : float
+        Bound on ``|lambda_max| h``.
+
+    Returns
+    -------
+    int
+        Sub-steps, at least 1.
     """
     K, _ = plant_sizes(par)
     M = np.zeros((K, K))
