@@ -22,7 +22,8 @@ __all__ = ["add_sweep_parser", "add_identify_parser", "parse_axis", "cmd_sweep",
 
 _FLAGS = {"axes": "--axis", "controller": "--controller", "controllers": "--controller", "plant": "--plant",
           "preset": "--preset", "params": "--set", "gains": "--gain", "setpoint": "--setpoint",
-          "duration": "--duration", "rate": "--rate", "method": "--design", "n": "--samples", "seed": "--seed",
+          "duration": "--duration", "plan": "--plan",
+          "rate": "--rate", "method": "--design", "n": "--samples", "seed": "--seed",
           "uncertainty": "--uncertainty", "metrics": "--metric"}
 
 
@@ -85,6 +86,18 @@ def build_spec(args: argparse.Namespace) -> dict[str, Any]:
         spec["uncertainty"] = _pairs("--uncertainty", args.uncertainty, numeric=True)
     if args.tip_force is not None:
         spec["params"]["f0"] = str(args.tip_force)
+    if args.plan is not None:  # one plan for every point, in place of the setpoint and the duration
+        from softpneu.plan import PlanError, load_plan
+
+        try:
+            spec["plan"] = load_plan(args.plan).as_dict()
+        except PlanError as exc:
+            raise _bad("--plan", str(exc)) from None
+        for key, flag, default in (("setpoint", "--setpoint", 0.5), ("duration", "--duration", 10.0)):
+            given = args.setpoint if key == "setpoint" else args.duration
+            if given != default or (key == "setpoint" and args.setpoint_gamma != 0.0):
+                raise _bad(flag, "the plan gives the setpoints and the duration: leave it out with --plan")
+            del spec[key]
     return spec
 
 
@@ -232,6 +245,8 @@ def add_sweep_parser(sub: Any) -> None:
     s.add_argument("--setpoint-gamma", type=float, default=0.0, metavar="GAMMA")
     s.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds per point")
     s.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    s.add_argument("--plan", default=None, metavar="FILE",
+                   help="one plan (.json or .toml) for every point, in place of --setpoint and --duration")
     s.add_argument("--design", choices=("grid", "random", "lhs", "montecarlo"), default="grid")
     s.add_argument("--axis", action="append", metavar="NAME=LO:HI[:NUM][:log]|NAME=V1,V2",
                    help="a varied parameter, gain, setpoint (theta, gamma) or controller (repeatable)")

@@ -101,7 +101,8 @@ def design_summary(design: Design) -> dict[str, Any]:
                          n=design.n, seed=design.seed, duration=design.duration, rate=design.rate,
                          setpoint=dict(theta=design.setpoint[0], gamma=design.setpoint[1]), gains=dict(design.gains),
                          axes=[a.as_dict() for a in design.axes], uncertainty=dict(design.uncertainty),
-                         metrics=list(design.metrics), params=design.params.as_dict()))
+                         metrics=list(design.metrics), params=design.params.as_dict(),
+                         plan=design.plan.as_dict() if design.plan is not None else None))
 
 
 class SweepDB:

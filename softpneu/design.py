@@ -42,6 +42,7 @@ import numpy as np
 from .controllers import Controller, controller_spec
 from .errors import InputError
 from .params import ParamError, Params, preset
+from .plan import Plan, check_plan, parse_plan
 
 __all__ = ["Axis", "Design", "DesignError", "METHODS", "MAX_POINTS", "design_from_spec", "evaluate",
            "canonical_name", "apply_point"]
@@ -157,6 +158,8 @@ class Design:
     seed: int = 0
     uncertainty: Mapping[str, float] = field(default_factory=dict)
     metrics: tuple[str, ...] = ()
+    #: One plan for every point (:mod:`softpneu.plan`), in place of the setpoint and duration.
+    plan: Plan | None = None
 
     def points(self) -> list[dict[str, Any]]:
         """Every point of the design, in a fixed order (the same for the same design and seed)."""
@@ -326,7 +329,7 @@ def _axis(i: int, spec: Any, base: Params, ctrls: Sequence[str], plant: str) -> 
 
 
 _SPEC_KEYS = {"controller", "controllers", "plant", "preset", "params", "gains", "setpoint", "duration", "rate",
-              "method", "axes", "n", "seed", "uncertainty", "metrics"}
+              "method", "axes", "n", "seed", "uncertainty", "metrics", "plan"}
 
 
 def design_from_spec(spec: Mapping[str, Any]) -> Design:
@@ -414,7 +417,17 @@ def design_from_spec(spec: Mapping[str, Any]) -> Design:
         gamma = _number(("setpoint", "gamma"), sp.get("gamma", 0.0))
     else:
         raise DesignError(("setpoint",), "must be an object {theta, gamma}")
-    duration = _number(("duration",), spec.get("duration", 10.0))
+    plan = None
+    if spec.get("plan") is not None:
+        for key in ("setpoint", "duration"):
+            if key in spec:
+                raise DesignError((key,), "the plan gives the setpoints and the duration: leave it out")
+        try:
+            plan = parse_plan(spec["plan"])
+        except InputError as exc:
+            raise DesignError(tuple(getattr(exc, "loc", ("plan",))), exc.message) from None
+        theta, gamma = plan.first_setpoint
+    duration = plan.duration if plan is not None else _number(("duration",), spec.get("duration", 10.0))
     if not 0 < duration <= 3600:
         raise DesignError(("duration",), f"must be in (0, 3600] s, got {duration:g}")
     rate = _number(("rate",), spec.get("rate", 1000.0))
@@ -431,6 +444,10 @@ def design_from_spec(spec: Mapping[str, Any]) -> Design:
         raise DesignError(("axes",), "must be a list of axes")
     axes = [_axis(i, a, base, ctrls, plant) for i, a in enumerate(raw_axes)]
     names = [a.name for a in axes]
+    if plan is not None:
+        for i, a in enumerate(axes):
+            if a.kind == "setpoint":
+                raise DesignError(("axes", i, "name"), "the plan gives the setpoints: a setpoint axis does not fit it")
     dup = next((n for n in names if names.count(n) > 1), None)
     if dup:
         raise DesignError(("axes", names.index(dup, names.index(dup) + 1), "name"), f"{dup} appears twice")
@@ -493,7 +510,7 @@ def design_from_spec(spec: Mapping[str, Any]) -> Design:
             raise DesignError(("metrics", j), f"unknown metric {m!r} (known: {', '.join(known_m)})")
     design = Design(controllers=tuple(ctrls), plant=plant, params=base, gains=dict(gains), setpoint=(theta, gamma),
                     duration=duration, rate=rate, method=method, axes=tuple(axes), n=n, seed=seed,
-                    uncertainty=uncertainty, metrics=tuple(dict.fromkeys(metrics)))
+                    uncertainty=uncertainty, metrics=tuple(dict.fromkeys(metrics)), plan=plan)
     size = design.size()
     if size == 0:
         raise DesignError(("axes",), "the design has no point")
@@ -581,7 +598,11 @@ def evaluate(design: Design, points: Sequence[tuple[int, Mapping[str, Any]]], *,
             key = (p, sp)
             if key not in checked:
                 try:
-                    check_setpoint(p, design.plant == "spatial", sp[0], sp[1])
+                    if design.plan is not None:
+                        if c.spec.uses_setpoint:
+                            check_plan(design.plan, p, design.plant == "spatial")
+                    else:
+                        check_setpoint(p, design.plant == "spatial", sp[0], sp[1])
                     checked[key] = None
                 except InputError as exc:
                     checked[key] = str(exc)
@@ -592,6 +613,11 @@ def evaluate(design: Design, points: Sequence[tuple[int, Mapping[str, Any]]], *,
             results[idx] = _failed(idx, str(exc))
             continue
         groups.setdefault(ctrl, []).append((idx, p, gains, sp))
+    if design.plan is not None:  # one plan for every point: each on the plan's runner (no batch kernel)
+        for ctrl, items in groups.items():
+            for idx, p, gains, _sp in items:
+                results[idx] = _plan_point(design, ctrl, idx, p, gains, samples_every)
+        return [results[idx] for idx, _ in points]
     ticks = int(round(design.duration * design.rate))
     per_run = ticks * (13 + 5) * 8 * 2  # the batch's float64 arrays, and the metric's copies
     chunk = max(1, int(BATCH_BYTES // per_run))
@@ -618,6 +644,31 @@ def _run_part(design: Design, ctrl: str, part: list, parallel: bool | None, samp
         return
     for i, (idx, *_rest) in enumerate(part):
         results[idx] = _result(design, batch, i, idx, samples_every)
+
+
+def _plan_point(design: Design, ctrl: str, idx: int, p: Params, gains: dict[str, float],
+                samples_every: int | None) -> dict[str, Any]:
+    """One point of a design with a plan: ``simulate(..., plan=design.plan)``."""
+    from .simulate import simulate
+
+    try:
+        res = simulate(p, Controller(ctrl, design.plant, gains), plan=design.plan, plant=design.plant,
+                       rate=design.rate, check=False)
+    except (InputError, ArithmeticError) as exc:
+        return _failed(idx, str(exc))
+    if res.status not in ("completed", "aborted"):
+        out = _failed(idx, res.message)
+        out["sim_seconds"] = res.data.shape[0] / design.rate
+        return out
+    m = res.metrics()
+    keep = design.metrics or tuple(m)
+    samples = None
+    if samples_every:
+        samples = dict(channels=list(res.channels), every=int(samples_every),
+                       data=np.asarray(res.data[::samples_every], dtype=np.float32))
+    return dict(index=idx, status="completed" if res.status == "completed" else "failed",
+                error=res.message or None, metrics={k: float(m.get(k, math.nan)) for k in keep},
+                sim_seconds=res.data.shape[0] / design.rate, samples=samples)
 
 
 def _failed(idx: int, message: str) -> dict[str, Any]:

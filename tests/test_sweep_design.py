@@ -138,3 +138,30 @@ def test_samples_are_returned_when_asked():
     assert r["index"] == 5
     assert r["samples"]["channels"][:2] == ["t", "theta"] and r["samples"]["data"].shape == (10, 12)
     assert r["samples"]["data"].dtype == np.float32
+
+
+def test_a_design_with_one_plan_for_every_point():
+    from softpneu.controllers import Controller
+    from softpneu.design import design_from_spec, evaluate
+    from softpneu.params import preset
+    from softpneu.plan import parse_plan
+    from softpneu.simulate import simulate
+
+    plan = {"duration": 3, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 1.5, "disturbances": {"f0": 1.0}}]}
+    d = design_from_spec({"plan": plan, "axes": [{"name": "kp", "values": [0.5, 0.8]}]})
+    assert d.duration == 3 and d.setpoint == (0.3, 0.0)
+    out = evaluate(d, list(enumerate(d.points())))
+    ref = simulate(preset("paper-sim"), Controller("idapbc", "planar", {"kp": 0.8}), plan=parse_plan(plan))
+    assert [r["status"] for r in out] == ["completed", "completed"]
+    assert out[1]["metrics"]["theta_iae"] == ref.metrics()["theta_iae"]
+    assert out[0]["metrics"]["theta_iae"] != out[1]["metrics"]["theta_iae"]
+    with pytest.raises(DesignError) as err:
+        design_from_spec({"plan": plan, "duration": 5, "axes": [{"name": "kp", "values": [0.5]}]})
+    assert err.value.loc == ("duration",)
+    with pytest.raises(DesignError) as err:
+        design_from_spec({"plan": {"duration": 3, "steps": [{"at": 4, "setpoint": {"theta": 0.3}}]},
+                          "axes": [{"name": "kp", "values": [0.5]}]})
+    assert err.value.loc[:3] == ("plan", "steps", 0)
+    with pytest.raises(DesignError) as err:
+        design_from_spec({"plan": plan, "axes": [{"name": "theta", "values": [0.2, 0.3]}]})
+    assert err.value.loc == ("axes", 0, "name")

@@ -71,6 +71,8 @@ class SweepIn(BaseModel):
     seed: Any = 0
     uncertainty: dict[str, Any] = Field(default_factory=dict, description='montecarlo: {"k": 0.2, ...}')
     metrics: list[Any] = Field(default_factory=list, description="metrics to keep (default: all)")
+    plan: dict[str, Any] | None = Field(None, description="one plan for every point, in place of setpoint and "
+                                                         "duration (docs/plans.md)")
     samples_every: Annotated[int, Field(ge=1, le=10**6)] | None = Field(None, description="store every N-th sample")
     scheduler: Annotated[str, StringConstraints(max_length=300)] | None = Field(
         None, description="a Dask scheduler address (tcp://host:port); default: this machine")
@@ -84,6 +86,11 @@ class SweepIn(BaseModel):
         d = {k: getattr(self, k) for k in keys}
         if d["n"] is None:
             del d["n"]
+        if self.plan is not None:  # the plan gives the setpoints and the duration
+            d["plan"] = self.plan
+            for k in ("setpoint", "duration"):
+                if k not in self.model_fields_set:
+                    del d[k]
         return d
 
 
