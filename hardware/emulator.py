@@ -489,7 +489,7 @@ class Emulator:
         targets = [self._servo_target(ch) for ch in range(self._nch)]
         for _ in range(n):
             for ch in range(self._nch):
-                self._servo[ch] = servo_move(self._servo[ch], targets[ch], h, p.par)
+                self._servo[ch] = servo_move(self._servo[ch], targets[ch], h, p.par, ch)
                 self._uin[ch] = self._servo[ch]
             advance(p.t, p.x, self._uin, p.par, h, 1, p.sc, p.method)
             p.t += h

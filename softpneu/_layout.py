@@ -41,7 +41,9 @@ PHI_REG = 30  # regularising gauge pressure in the orientation map (1)
 CRIT = 31  # critical pressure ratio b (0.528 for air)
 EXH_BAND = 32  # pressure band above Patm over which a vent fades out
 PHI_TAU = 33  # time constant of the bending-plane orientation
-NPAR = 34
+VALVE2_SCALE = 34  # conductance of valve 2 relative to valve 1 (two needle valves that differ)
+DEADBAND2 = 35  # dead band of servo 2 (its valve's friction), fraction of full range
+NPAR = 36
 
 # --- measurement vector y (what a rig measures) -------------------------------
 Y_T = 0

@@ -66,8 +66,11 @@ def axis_metrics(t: np.ndarray, x: np.ndarray, ref: float, x0: float | None = No
     return out
 
 
-def step_metrics(result: Any) -> dict[str, float]:
+def step_metrics(result: Any, band: float = 0.02) -> dict[str, float]:
     """Metrics of a :class:`~softpneu.simulate.SimResult` (or anything indexable the same way).
+
+    ``band`` is the settling band as a fraction of the step (0.05 for the experiments of
+    Section 5.2, whose tracker cannot resolve 2 %; :mod:`softpneu.scenarios`).
 
     Computed over the last setpoint segment (from the last setpoint change to the end).
     Keys: ``theta_<metric>`` (and ``gamma_<metric>`` on the spatial plant), ``u_peak``,
@@ -82,7 +85,7 @@ def step_metrics(result: Any) -> dict[str, float]:
     s = int(changes[-1] + 1) if changes.size else 0
     axes = ["theta"] + (["gamma"] if getattr(result, "plant", "planar") == "spatial" else [])
     for ax in axes:
-        m = axis_metrics(t[s:], result[ax][s:], float(result[f"{ax}_ref"][-1]))
+        m = axis_metrics(t[s:], result[ax][s:], float(result[f"{ax}_ref"][-1]), band=band)
         out.update({f"{ax}_{k}": v for k, v in m.items()})
     u = np.stack([result["u1"], result["u2"]], axis=1)[s:]
     out["u_peak"] = float(np.max(np.abs(u)))

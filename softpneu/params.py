@@ -75,6 +75,9 @@ class Params:
     rho0: float = _p(1.2, "gas density at supply conditions", positive=True)
     servo_slew: float = _p(1 / 0.7, "servo slew rate, full range (180 deg) per second", positive=True)
     servo_deadband: float = _p(0.005, "servo dead band, fraction of full range", nonneg=True, hi=0.5)
+    valve2_scale: float = _p(1.0, "conductance of valve 2 (chamber 2) relative to valve_C0", positive=True)
+    servo2_deadband: float = _p(0.005, "dead band of servo 2 (its valve's friction), fraction of full range",
+                                nonneg=True, hi=0.5)
     regulator_tau: float = _p(0.01, "pressure regulator time constant (s)", positive=True)
     # disturbances (Sections 5.1 and 5.2)
     f0: float = _p(0.0, "tip force along the rest axis; bends against positive theta")
@@ -214,6 +217,8 @@ class Params:
         a[L.CRIT] = self.crit_ratio
         a[L.EXH_BAND] = self.exhaust_band
         a[L.PHI_TAU] = self.phi_tau
+        a[L.VALVE2_SCALE] = self.valve2_scale
+        a[L.DEADBAND2] = self.servo2_deadband
         return a
 
 
@@ -242,17 +247,27 @@ def parse_value(name: str, kind: Any, text: str) -> Any:
 
 
 _SIM = Params()
+#: The twin's needle-valve conductance at full opening (model units, C = C0*u of Section 5.2).
+TWIN_C0 = 1.2e-5
 PRESETS: dict[str, Params] = {
     # Section 5.1: k = 2, A = 10, r = 0.003, D0 = 0.03, D1 = 0.01, m_T = 1.5, l_T = 0.1,
     # V0 = 10*A*l_T, R_s = 287, T = 293, P0 = 6 bar. Ideal flow, no upper flow limit.
     "paper-sim": _SIM,
     # The same with the flow command clipped to what a real valve gives (reading note 10).
     "paper-sim-clipped": _SIM.replace(u_max=0.01),
-    # Section 5.2: m_T = 1.5, l_T = 0.03, k = 1, D0 = 0.03, D1 = 0.015, P0 = 4 bar, the rest
-    # as in 5.1 (so V0 = 10*A*l_T = 3); servo needle valves and orifice exhausts set so that
-    # a fully open valve holds the chamber below 3 bar absolute.
+    # Section 5.2, the twin of the paper's rig (docs/experiments.md gives each choice and its
+    # evidence): m_T = 1.5, l_T = 0.03, k = 1, D0 = 0.03, D1 = 0.015, P0 = 4 bar, the rest as in
+    # 5.1 (so V0 = 10*A*l_T = 3, dead volume and pipes). Servo needle valves (180 deg in 0.7 s),
+    # orifice exhausts 1.5 times the valve's conductance: a fully open valve holds 2.9 bar
+    # absolute (below 3). The conductance scale sets the exhaust's time constant
+    # V0/(R_s T C_exh) = 2.0 s, which decides the settling of law (16) (6.5 s in Fig. 9).
+    # Valve 2 passes 20 % less and its servo sticks more (Fig. 8's gamma overshoot).
+    # regulator_tau: the chamber pressure's lag behind the digital regulator of [12] with its
+    # pipe, fitted to Fig. 9's 5 s (the regulator alone, 10 ms, gives 0.6 s).
     "prototype": _SIM.replace(l_T=0.03, k=1.0, D1=0.015, V0=3.0, P0=4.0, actuator="servo",
-                              exhaust="orifice", exhaust_C=1.41e-3, u_max=4.8e-3),
+                              exhaust="orifice", valve_C0=TWIN_C0, exhaust_C=1.5 * TWIN_C0,
+                              u_max=TWIN_C0 * 4.0 * 1.2, servo_deadband=0.005,
+                              valve2_scale=0.8, servo2_deadband=0.015, regulator_tau=1.3),
 }
 
 

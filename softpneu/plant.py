@@ -20,7 +20,7 @@ from numba import njit
 from . import _layout as L
 from .model import chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_terms
 from .params import Params
-from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow
+from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow, valve_scale
 
 __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
@@ -75,7 +75,7 @@ def pressure_rates(x, uin, par, out):
             out[ch] = (uin[ch] - P) / par[L.REG_TAU]
             continue
         if act > 0.5:
-            inflow = valve_flow(uin[ch], P, par)
+            inflow = valve_flow(uin[ch], P, par) * valve_scale(ch, par)
         else:
             inflow = uin[ch]
         out[ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
@@ -234,6 +234,7 @@ def _pressure_partials(x, uin, par, K, ch, theta, thetad, V):
     din = 0.0
     if act > 0.5:
         din = (valve_flow(uin[ch], P + eps, par) - valve_flow(uin[ch], P - eps, par)) / (2.0 * eps)
+        din *= valve_scale(ch, par)
     return (-A * r * thetad + (din - dout) * par[L.RST]) / V, -P * A * r / V
 
 
@@ -466,7 +467,7 @@ def actuate(u, x, servo, par, dt, uin, native=False):
                 target = min(max(u[ch], 0.0), 1.0)
             else:
                 target = servo_target(u[ch], x[2 * K + ch], par)
-            servo[ch] = servo_move(servo[ch], target, dt, par)
+            servo[ch] = servo_move(servo[ch], target, dt, par, ch)
             uin[ch] = servo[ch]
         else:
             uin[ch] = clip_flow(u[ch], par)

@@ -13,7 +13,7 @@ from numba import njit
 
 from . import _layout as L
 
-__all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "clip_flow", "servo_target", "servo_move"]
+__all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "valve_scale", "clip_flow", "servo_target", "servo_move"]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -66,6 +66,18 @@ def valve_flow(s: float, P: float, par) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def valve_scale(ch: int, par) -> float:
+    """Conductance of chamber ``ch``'s needle valve relative to the nominal ``C0``.
+
+    Valve 1 is the nominal one; valve 2 has ``valve2_scale`` times its conductance. The
+    flow-to-position map (:func:`servo_target`) knows only the nominal valve: Section 5.2
+    ascribes the small overshoot on gamma of Fig. 8 to the two valves differing, which the
+    laws do not model (docs/experiments.md).
+    """
+    return par[L.VALVE2_SCALE] if ch == 1 else 1.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def clip_flow(u: float, par) -> float:
     """Clip a flow command to the circuit's limits ``[u_min, u_max]``."""
     if u < par[L.UMIN]:
@@ -86,10 +98,16 @@ def servo_target(u: float, P: float, par) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def servo_move(s: float, target: float, dt: float, par) -> float:
-    """Advance the RC servo by one period: dead band, then slew-rate limited motion."""
+def servo_move(s: float, target: float, dt: float, par, ch: int = 0) -> float:
+    """Advance RC servo ``ch`` by one period: dead band, then slew-rate limited motion.
+
+    The dead band stands for the servo's own and its needle valve's friction (the servo stops
+    short of a target closer than it); servo 2 has its own (``servo2_deadband``), so that the
+    two valves of the 3D experiments can differ in friction as Section 5.2 says.
+    """
     err = target - s
-    if abs(err) <= par[L.DEADBAND]:
+    band = par[L.DEADBAND2] if ch == 1 else par[L.DEADBAND]
+    if abs(err) <= band:
         return s
     step = par[L.SLEW] * dt
     if err > step:
