@@ -347,7 +347,7 @@ class Emulator:
     """
 
     def __init__(self, preset: str = "prototype", spatial: bool = False, *, watchdog_ms: int = 100,
-                 hard_limit_bar: float = 2.5,
+                 hard_limit_bar: float = 3.1,
                  servo_min_us: int = 750, servo_max_us: int = 2250, servo_closed_us: int | None = None,
                  counts_offset: int = 2000, counts_per_bar: float = 30000.0, pressure_noise_bar: float = 0.002,
                  tracker_rate: float = 40.0, tracker_noise_deg: float = 0.2,
@@ -977,7 +977,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--preset", default="prototype", help="softpneu parameter preset (default prototype)")
     ap.add_argument("--spatial", action="store_true", help="spatial plant, two chambers")
     ap.add_argument("--watchdog-ms", type=int, default=100, metavar="N")
-    ap.add_argument("--hard-limit", type=float, default=2.5, metavar="BAR", help="absolute pressure that trips")
+    ap.add_argument("--hard-limit", type=float, default=3.1, metavar="BAR", help="absolute pressure that trips")
     ap.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="probability per byte of a bit flip")
     ap.add_argument("--tracker-rate", type=float, default=40.0, metavar="HZ")
     ap.add_argument("--seed", type=int, default=None, metavar="N")

@@ -50,14 +50,17 @@ class RigConfig:
     counts_per_bar: tuple[float, ...] = (30000.0, 30000.0, 30000.0)
     tare_samples: int = 20  # STATE readings averaged at open to re-measure the offset (0: keep the file's)
     tare_tolerance_bar: float = 0.05  # a tare further than this from the file's offset fails the check
-    soft_limit: float = 2.2  # the host disarms above this
-    hard_limit: float = 2.5  # the firmware trips above this (the device's value is checked against it)
+    # the twin's ceiling: a fully open valve holds 2.9 bar, the MPX2200GP reads up to 3 bar absolute
+    soft_limit: float = 3.0  # the host disarms above this
+    hard_limit: float = 3.1  # the firmware trips above this (the device's value is checked against it)
     # [tracker]
     tracker: str = "none"
     tracker_address: str = ""  # stream: tcp://host:port; aurora: serial port ("" = auto)
     tracker_rate: float = 40.0
     tracker_timeout_s: float = 0.5  # no tracker frame for this long: a rig fault
-    rate_cutoff_hz: float = 6.0  # the rate estimator's corner (theta', gamma' from angles)
+    # the rate estimator's corner (theta', gamma' from angles): at 6 Hz the 0.2 deg tracker noise in
+    # theta' swings law (16)'s command across the valve's whole range (docs/experiments.md)
+    rate_cutoff_hz: float = 1.0
     tracker_mount: tuple[float, ...] = (0.0, 0.0, 0.0)  # base -> tracker: R = Rz(a) Ry(b) Rx(c), degrees
     source: str = field(default="", compare=False)  # the file it came from
 

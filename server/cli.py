@@ -145,8 +145,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     for f in figs:
         if f not in FIGURES:
             raise CliError("figures", f"unknown figure {f!r} (known: {', '.join(FIGURES)}, all)")
+    from .reproduce_rig import check_rig_args
+
+    figs, store = check_rig_args(args.rig, None if figs == list(FIGURES) else figs, args.db, args.out)
     bar = tqdm(desc="reproduce", unit="run", file=sys.stderr, disable=args.quiet)
-    written = reproduce(figs, args.out, progress=bar.update, total=lambda n: setattr(bar, "total", n))
+    written = reproduce(figs, args.out, progress=bar.update, total=lambda n: setattr(bar, "total", n),
+                        rig=args.rig, store_path=store)
     bar.close()
     for name, path in written.items():
         print(f"{name}: {path}")
@@ -237,9 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reproduce", help="the paper's simulation figures as PNG and a metrics table")
-    r.add_argument("figures", nargs="*", metavar="FIG", help="fig2 fig3 fig4 fig5 or all (default)")
+    r.add_argument("figures", nargs="*", metavar="FIG", help="fig2 .. fig9 or all (default)")
     r.add_argument("--out", default="figures", metavar="DIR")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--rig", default="sim", help="sim (default) or emulator: the experiments fig6-fig9 "
+                   "through the hardware path in real time, each stored as a run")
+    r.add_argument("--db", default=None, metavar="FILE", help="run store of --rig emulator (default DIR/runs.sqlite)")
     r.set_defaults(func=cmd_reproduce)
 
     c = sub.add_parser("check", help="stability conditions for a controller and gains (exit 1 if violated)")

@@ -92,7 +92,7 @@ def plot_experiment(fig_name: str, runs: list[tuple[Case, SimResult]], path: str
     if fig_name == "fig9":
         fig, (ax_th, ax_u) = plt.subplots(1, 2, figsize=(9.5, 3.4), constrained_layout=True)
         ax_p = ax_u.twinx()
-        for (case, res), color in zip(shown, ("tab:blue", "tab:orange", "tab:green")):
+        for (case, res), color in zip(shown, ("tab:blue", "tab:orange", "tab:green"), strict=False):
             ax_th.plot(res.t, res["theta"], color=color, label=case.label)
             u, unit = _input(res, 1)
             (ax_p if res.params.actuator == "regulator" else ax_u).plot(res.t, u, color=color, label=case.label)
@@ -123,7 +123,7 @@ def plot_experiment(fig_name: str, runs: list[tuple[Case, SimResult]], path: str
     letters = "abcdefghi"
     for j, name in enumerate(names):
         ax_th, ax_u, ax_p = axes[:, j]
-        for (case, res), color in zip(panels[name], ("tab:blue", "tab:red", "tab:green")):
+        for (case, res), color in zip(panels[name], ("tab:blue", "tab:red", "tab:green"), strict=False):
             ax_th.plot(res.t, res["theta"], color=color, label=f"theta {case.label}")
             u1, unit = _input(res, 1)
             ax_u.plot(res.t, u1, color=color, label=f"u1 {case.label}")
@@ -215,7 +215,7 @@ def reproduce(figures: list[str], out_dir: str, progress: Callable[[int], None] 
             for case in cases:
                 res = runner.run(fig_name, case) if runner is not None else run_case(case)
                 runs.append((case, res))
-                rows.append(metrics_row(fig_name, case, res, rig))
+                rows.append(metrics_row(fig_name, case, res, res.meta.get("rig", rig)))
                 if progress:
                     progress(1)
             path = os.path.join(out_dir, f"{fig_name}.png")

@@ -1,0 +1,232 @@
+"""``softpneu reproduce --rig emulator``: the experiments of Section 5.2 through the hardware path.
+
+Each case of Figs. 6-9 runs in real time on the device emulator (its firmware logic on the twin's
+plant, the wire protocol over a pty, the 40 Hz tracker with 0.2 deg RMS noise), driven by
+:class:`hardware.serialrig.SerialRig` and :class:`softpneu.simulate.ClosedLoop` at the emulator
+rig's rate, paced on the wall clock with absolute deadlines. The rig's safety stays in force: the
+host's soft limit, the device's hard limit and watchdog, a disarm in every exit path. Every case is
+stored as a run (``rig = "emulator"``, ``scenario = "<fig>/<panel>/<case>"``) with its samples and
+its events, through :class:`server.store.Store`'s public methods.
+
+The regulator law of Fig. 9 needs the digital pressure regulator of [12], which the emulated rig
+(needle valves) does not have: that case is run on the simulator and marked ``rig = "sim"``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from hardware.emulator import Emulator
+from hardware.rig import RigError
+from hardware.rigconfig import RigConfig
+from hardware.serialrig import SerialRig
+from softpneu.scenarios import EXPERIMENTS, Case, run_case
+from softpneu.simulate import BASE_CHANNELS, SimResult
+
+from .store import Store
+
+__all__ = ["EmulatorRunner", "check_rig_args", "smoothed", "SMOOTH_S"]
+
+#: The emulator rig's control rate (Hz), as :data:`server.rigs.EMULATOR_CONFIG`.
+RATE = RigConfig().rate
+#: Window (s) of the centred moving average the metrics of a noisy tracker trace are read from.
+SMOOTH_S = 0.5
+
+
+def check_rig_args(rig: str, figures: list[str] | None, db: str | None, out_dir: str) -> tuple[list[str], str | None]:
+    """The figures and the run store of ``softpneu reproduce --rig``; :class:`CliError` names the flag.
+
+    Without figures the simulator reproduces every figure and the emulator the experiments.
+    """
+    from .cli import CliError
+    from .figures import FIGURES, RIGS
+
+    if rig not in RIGS:
+        raise CliError("--rig", f"must be one of {', '.join(RIGS)}, got {rig!r}")
+    if rig == "sim":
+        if db is not None:
+            raise CliError("--db", "only --rig emulator stores runs")
+        return list(figures or FIGURES), None
+    figs = list(figures or EXPERIMENTS)
+    off = [f for f in figs if f not in EXPERIMENTS]
+    if off:
+        raise CliError("figures", f"{off[0]} is a simulation of Section 5.1; --rig emulator runs the "
+                                  f"experiments ({', '.join(EXPERIMENTS)})")
+    return figs, db or os.path.join(out_dir, "runs.sqlite")
+
+
+def smoothed(x: np.ndarray, rate: float, window_s: float = SMOOTH_S) -> np.ndarray:
+    """Centred moving average of ``x`` over ``window_s`` (edges: the window shrinks).
+
+    Parameters
+    ----------
+    x : ndarray
+        A sampled signal (the tracker's theta or gamma).
+    rate : float
+        Sample rate (Hz).
+    window_s : float
+        Window length (s); 0.5 s averages the 40 Hz tracker's 20 frames.
+
+    Returns
+    -------
+    ndarray
+        The smoothed signal, same length as ``x``.
+    """
+    w = max(1, int(round(window_s * rate)))
+    if x.size == 0 or w == 1:
+        return x.copy()
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(x.size)
+    lo = np.clip(idx - w // 2, 0, x.size)
+    hi = np.clip(idx + w - w // 2, 0, x.size)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+class EmulatorRunner:
+    """Runs cases of the experiments on a fresh emulator each, storing each as a run."""
+
+    def __init__(self, store_path: str | None, rate: float = RATE, seed: int = 12,
+                 config: RigConfig | None = None) -> None:
+        if not store_path:
+            raise ValueError("store: the emulator's runs need a run store (--db FILE)")
+        self.store = Store(store_path)
+        self.store.start()
+        self.rate = float(rate)
+        self.seed = int(seed)
+        self.run_ids: list[int] = []
+        self.config = config or RigConfig()
+
+    def close(self) -> None:
+        self.store.stop()
+
+    def run(self, fig_name: str, case: Case) -> SimResult:
+        """One case in real time; the returned result holds the smoothed tracker angles."""
+        if case.params.actuator != "servo":
+            res = run_case(case, rate=self.rate)
+            res.meta["rig"] = "sim"
+            return res
+        spatial = case.plant == "spatial"
+        emu = Emulator("prototype", spatial, seed=self.seed + len(self.run_ids), watchdog_ms=400,
+                       params_overrides=_overrides(case))
+        emu.start_pty()
+        tracker_port = emu.start_tracker()
+        try:
+            cfg = replace(self.config, port=emu.device_path, tracker="stream",
+                          tracker_address=f"tcp://127.0.0.1:{tracker_port}", source="emulator")
+            return self._loop(fig_name, case, cfg)
+        finally:
+            emu.stop()
+
+    def _loop(self, fig_name: str, case: Case, cfg: RigConfig) -> SimResult:
+        spatial = case.plant == "spatial"
+        ctrl = case.make_controller()
+        channels = BASE_CHANNELS + tuple(ctrl.estimate_names) + ("servo1", "servo2")
+        rid = self.store.create_run(
+            rig="emulator", plant=case.plant, controller=ctrl.name, gains=dict(ctrl.gains),
+            setpoint=dict(theta=case.setpoint[0], gamma=case.setpoint[1]), parameters=case.params.as_dict(),
+            preset="prototype", scenario=f"{fig_name}/{case.panel}/{case.label}", rate=self.rate,
+            duration=case.duration, realtime=True, status="running", channels=list(channels))
+        self.run_ids.append(rid)
+        rig = SerialRig(cfg, case.params, spatial, self.rate)
+        rows: list[np.ndarray] = []
+        status, error = "completed", None
+        span = cfg.servo_max_us - cfg.servo_min_us
+        n = int(round(case.duration * self.rate))
+        try:
+            try:
+                rig.open()
+            except RigError as exc:  # a tracker process slow to start on a loaded machine: once more
+                self.store.add_event(rid, None, "retry", dict(message=str(exc)))
+                rig.close()
+                rig = SerialRig(cfg, case.params, spatial, self.rate)
+                rig.open()
+            rig.arm()
+            loop = _Loop(ctrl, rig, case, self.rate)
+            self.store.add_event(rid, 0.0, "start", dict(figure=fig_name, setpoint=list(case.setpoint)))
+            t0 = time.monotonic()
+            for k in range(n):
+                # absolute deadlines: a late tick does not shift the ones after it
+                delay = t0 + k / self.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                row, cmd = loop.tick()
+                servo = [(c - cfg.servo_min_us) / span for c in cmd[:2]] + [0.0] * (2 - len(cmd[:2]))
+                rows.append(np.concatenate([row, servo]))
+                if len(rows) % 200 == 0:
+                    self.store.add_samples(rid, channels, np.array(rows[-200:]))
+        except RigError as exc:
+            status, error = "failed", str(exc)
+            self.store.add_event(rid, None, "fault", dict(message=str(exc)))
+        except BaseException as exc:  # an interrupt or a bug: the run is not left 'running'
+            self.store.finish_run(rid, "aborted", f"{type(exc).__name__}: {exc}", ticks=len(rows))
+            raise
+        finally:
+            try:
+                rig.disarm()
+            except RigError:
+                pass  # the device's watchdog closes the valves
+            rig.close()
+        tail = len(rows) % 200
+        if tail:
+            self.store.add_samples(rid, channels, np.array(rows[-tail:]))
+        data = np.array(rows, float).reshape(-1, len(channels))
+        res = _result(case, ctrl, data, channels, self.rate, status, error or "")
+        from softpneu.metrics import step_metrics
+
+        m = step_metrics(res, band=case.band)
+        self.store.add_event(rid, None, "end", dict(status=status))
+        self.store.finish_run(rid, status, error, metrics=_finite(m), ticks=len(rows))
+        res.meta.update(rig="emulator", run_id=rid)
+        return res
+
+
+class _Loop:
+    """ClosedLoop on the rig, keeping the servo pulses the command became (for the plots)."""
+
+    def __init__(self, ctrl: Any, rig: SerialRig, case: Case, rate: float) -> None:
+        from softpneu.simulate import ClosedLoop
+
+        self.rig = rig
+        self.loop = ClosedLoop(ctrl, rig, case.params.to_array(case.plant == "spatial"), case.setpoint, rate)
+
+    def tick(self) -> tuple[np.ndarray, tuple[int, ...]]:
+        row = self.loop.tick()
+        nb = len(BASE_CHANNELS)
+        return row, self.rig.servo_command(row[nb - 2:nb])
+
+
+def _overrides(case: Case) -> dict[str, Any]:
+    """The case's parameters where they differ from the emulator's preset (tip mass, valves)."""
+    from softpneu.params import preset
+
+    base = preset("prototype").as_dict()
+    return {k: v for k, v in case.params.as_dict().items() if v != base[k]}
+
+
+def _finite(m: dict[str, float]) -> dict[str, float | None]:
+    return {k: (v if isinstance(v, float) and math.isfinite(v) else None) for k, v in m.items()}
+
+
+def _result(case: Case, ctrl: Any, data: np.ndarray, channels: tuple[str, ...], rate: float, status: str,
+            message: str) -> SimResult:
+    """A :class:`SimResult` of a rig run: angles smoothed over :data:`SMOOTH_S` for the metrics."""
+    nb = len(BASE_CHANNELS)
+    ne = len(ctrl.estimate_names)
+    base = data[:, :nb + ne].copy()
+    for name in ("theta", "gamma"):
+        i = BASE_CHANNELS.index(name)
+        base[:, i] = smoothed(base[:, i], rate)
+    if base.shape[0]:
+        base[:, 0] -= base[0, 0]
+    extra = np.full((data.shape[0], 4), np.nan)
+    extra[:, 2:] = data[:, nb + ne:nb + ne + 2]
+    return SimResult(channels=BASE_CHANNELS + tuple(ctrl.estimate_names), data=base, extra=extra,
+                     status=status, message=message, controller=ctrl.name, plant=case.plant,
+                     gains=dict(ctrl.gains), params=case.params, rate=rate, integrator="rig",
+                     meta=dict(raw=data, channels=channels))
