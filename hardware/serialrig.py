@@ -180,6 +180,8 @@ class SerialRig(Rig):
         self._armed_at = self._last_answer = 0.0
         self._first_command = True
         self._cmd = (config.servo_min_us,) * config.channels
+        #: The commands written are servo positions 0..1 (the ``openloop`` law), not flows.
+        self.native = False
 
     # -- helpers ---------------------------------------------------------------------------------------
     @property
@@ -348,7 +350,12 @@ class SerialRig(Rig):
         span = cfg.servo_max_us - cfg.servo_min_us
         out = [cfg.servo_min_us] * len(self._cmd)
         for ch in range(self.nch):
-            s = servo_target(float(u[ch]), float(self.pressures[ch]), self.par) if np.isfinite(u[ch]) else 0.0
+            if not np.isfinite(u[ch]):
+                s = 0.0
+            elif self.native:  # openloop: the command is the servo position itself
+                s = min(max(float(u[ch]), 0.0), 1.0)
+            else:
+                s = servo_target(float(u[ch]), float(self.pressures[ch]), self.par)
             out[ch] = int(round(cfg.servo_min_us + s * span))
         return tuple(out)
 

@@ -88,7 +88,11 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
     measured = {c: s[c][:n] for c in want}
     if every is None:
         every = max(1, n // MAX_FIT_SAMPLES)
-    res = fit(params, run["plant"], rate, u, measured, names, every=every, initial=initial)
+    from softpneu.controllers import controller_spec
+
+    # an openloop run recorded servo positions (the actuator's unit), not flows
+    native = controller_spec(run["controller"], run["plant"]).command == "native"
+    res = fit(params, run["plant"], rate, u, measured, names, every=every, initial=initial, native=native)
     report = res.as_dict()
     report.update(run=run_id, controller=run["controller"], plant=run["plant"], every=every, seconds=n / rate,
                   method="open-loop replay of the recorded commands", params_fitted=res.params)

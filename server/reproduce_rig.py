@@ -22,16 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from hardware.emulator import Emulator
 from hardware.rig import RigError
 from hardware.rigconfig import RigConfig
 from hardware.serialrig import SerialRig
 from softpneu.scenarios import EXPERIMENTS, Case, run_case
 from softpneu.simulate import BASE_CHANNELS, SimResult
 
+from .rigs import EmulatorProcess
 from .store import Store
 
-__all__ = ["EmulatorRunner", "check_rig_args", "smoothed", "SMOOTH_S"]
+__all__ = ["EmulatorRunner", "check_rig_args", "step_test", "smoothed", "SMOOTH_S", "STEP_LEVELS"]
 
 #: The emulator rig's control rate (Hz), as :data:`server.rigs.EMULATOR_CONFIG`.
 RATE = RigConfig().rate
@@ -112,20 +112,31 @@ class EmulatorRunner:
             res.meta["rig"] = "sim"
             return res
         spatial = case.plant == "spatial"
-        emu = Emulator("prototype", spatial, seed=self.seed + len(self.run_ids), watchdog_ms=400,
-                       params_overrides=_overrides(case))
-        emu.start_pty()
-        tracker_port = emu.start_tracker()
+        emu = self._emulator(spatial, _overrides(case))
         try:
-            cfg = replace(self.config, port=emu.device_path, tracker="stream",
-                          tracker_address=f"tcp://127.0.0.1:{tracker_port}", source="emulator")
-            return self._loop(fig_name, case, cfg)
+            return self._loop(fig_name, case, self._config(emu))
         finally:
             emu.stop()
 
-    def _loop(self, fig_name: str, case: Case, cfg: RigConfig) -> SimResult:
+    def _emulator(self, spatial: bool, overrides: dict[str, Any]) -> EmulatorProcess:
+        """The device emulator in its own process (as the server's emulator rig runs it): its
+        plant and its threads do not compete with this loop for the interpreter."""
+        extra = ["--seed", str(self.seed + len(self.run_ids))]
+        for k, v in overrides.items():
+            extra += ["--set", f"{k}={v}"]
+        emu = EmulatorProcess(spatial, extra)
+        emu.start()
+        return emu
+
+    def _config(self, emu: EmulatorProcess) -> RigConfig:
+        return replace(self.config, port=emu.device, tracker="stream", tracker_address=emu.tracker,
+                       source="emulator")
+
+    def _loop(self, fig_name: str, case: Case, cfg: RigConfig, ctrl: Any = None,
+              commands: np.ndarray | None = None) -> SimResult:
+        """The case on the rig; ``commands`` (openloop only): the servo position of each tick."""
         spatial = case.plant == "spatial"
-        ctrl = case.make_controller()
+        ctrl = ctrl or case.make_controller()
         channels = BASE_CHANNELS + tuple(ctrl.estimate_names) + ("servo1", "servo2")
         rid = self.store.create_run(
             rig="emulator", plant=case.plant, controller=ctrl.name, gains=dict(ctrl.gains),
@@ -137,7 +148,7 @@ class EmulatorRunner:
         rows: list[np.ndarray] = []
         status, error = "completed", None
         span = cfg.servo_max_us - cfg.servo_min_us
-        n = int(round(case.duration * self.rate))
+        n = int(round(case.duration * self.rate)) if commands is None else commands.size
         try:
             try:
                 rig.open()
@@ -155,6 +166,8 @@ class EmulatorRunner:
                 delay = t0 + k / self.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+                if commands is not None:  # a step test: the openloop level of this tick
+                    ctrl.g[0] = commands[k]
                 row, cmd = loop.tick()
                 servo = [(c - cfg.servo_min_us) / span for c in cmd[:2]] + [0.0] * (2 - len(cmd[:2]))
                 rows.append(np.concatenate([row, servo]))
@@ -168,10 +181,9 @@ class EmulatorRunner:
             raise
         finally:
             try:
-                rig.disarm()
-            except RigError:
-                pass  # the device's watchdog closes the valves
-            rig.close()
+                rig.close()  # disarms first
+            except RigError as exc:  # the device's watchdog closes the valves
+                self.store.add_event(rid, None, "fault", dict(message=f"close: {exc}"))
         tail = len(rows) % 200
         if tail:
             self.store.add_samples(rid, channels, np.array(rows[-tail:]))
@@ -184,6 +196,58 @@ class EmulatorRunner:
         self.store.finish_run(rid, status, error, metrics=_finite(m), ticks=len(rows))
         res.meta.update(rig="emulator", run_id=rid)
         return res
+
+
+#: Servo positions of the identification step test, each held :data:`STEP_HOLD_S`.
+STEP_LEVELS = (0.3, 1.0, 0.6, 0.15)
+STEP_HOLD_S = 6.0
+
+
+def step_test(store_path: str, levels: tuple[float, ...] = STEP_LEVELS, hold_s: float = STEP_HOLD_S,
+              rate: float = 50.0, seed: int = 5) -> int:
+    """An ``openloop`` step test of the twin on the emulator: servo positions ``levels``, each held ``hold_s``.
+
+    Stored as a run (controller ``openloop``, the servo position in ``u1``) for ``softpneu identify``:
+    the pressure's steps and approaches carry the valve's conductance and the exhaust orifice.
+
+    Parameters
+    ----------
+    store_path : str
+        The run store (created if missing).
+    levels : tuple of float
+        Servo positions in [0, 1].
+    hold_s : float
+        Seconds at each level (a few exhaust time constants, 2 s on the twin).
+    rate : float
+        Command rate (Hz).
+    seed : int
+        The emulator's noise seed.
+
+    Returns
+    -------
+    int
+        The run's id.
+    """
+    from softpneu.controllers import Controller
+    from softpneu.params import preset
+
+    if not levels or any(not (0.0 <= v <= 1.0) for v in levels):
+        raise ValueError(f"levels: servo positions in [0, 1], got {levels!r}")
+    params = preset("prototype")
+    runner = EmulatorRunner(store_path, rate=rate, seed=seed)
+    try:
+        case = Case("step test", "identification", "openloop", "planar", params, {"u1": levels[0]},
+                    (0.0, 0.0), hold_s * len(levels))
+        ctrl = Controller("openloop", "planar", {"u1": levels[0]})
+        emu = runner._emulator(False, {})
+        try:
+            schedule = np.repeat(np.asarray(levels, float), int(round(hold_s * rate)))
+            runner._loop("identify", case, runner._config(emu), ctrl=ctrl, commands=schedule)
+        finally:
+            emu.stop()
+        return runner.run_ids[-1]
+    finally:
+        runner.close()
 
 
 class _Loop:

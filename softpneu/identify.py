@@ -57,7 +57,7 @@ class IdentifyError(InputError):
 
 
 @njit(cache=True)
-def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
+def _replay_kernel(x, par, ucmd, dt, nsub, method, out, native):
     """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law."""
     y = np.empty(L.NY)
     uin = np.zeros(2)
@@ -74,7 +74,7 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
         out[k, 3] = y[L.Y_P2]
         u[0] = ucmd[k, 0]
         u[1] = ucmd[k, 1]
-        actuate(u, x, servo, par, dt, uin)
+        actuate(u, x, servo, par, dt, uin, native)
         advance(t, x, uin, par, dt / nsub, nsub, sc, method)
         for i in range(x.shape[0]):
             if not math.isfinite(x[i]):
@@ -82,7 +82,8 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
     return ucmd.shape[0]
 
 
-def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2") -> np.ndarray:
+def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2",
+           native: bool = False) -> np.ndarray:
     """The plant's response to recorded commands, open loop, from rest.
 
     Parameters
@@ -94,6 +95,9 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
         The command of each control tick (``u1, u2``; ``u2`` is ignored on the planar plant).
     rate : float
         Control rate (Hz); the command is held over each period.
+    native : bool
+        The commands are in the actuator's own unit (a run of the ``openloop`` law: servo
+        positions), not flows to be turned into servo positions.
 
     Returns
     -------
@@ -106,7 +110,7 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     x = Plant(params, spatial).initial_state()
     ucmd = np.ascontiguousarray(np.nan_to_num(np.asarray(u, dtype=float)[:, :2]))
     out = np.full((ucmd.shape[0], 4), np.nan)
-    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out)
+    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out, bool(native))
     return out
 
 
@@ -175,7 +179,7 @@ def _check_names(names: Sequence[str]) -> list[str]:
 def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mapping[str, np.ndarray],
         names: Sequence[str], *, every: int = 1, initial: Mapping[str, float] | None = None,
         max_rel_std: float = 0.5, rank_tol: float = 1e-6, integrator: str = "ros2",
-        max_nfev: int = 200) -> FitResult:
+        max_nfev: int = 200, native: bool = False) -> FitResult:
     """Fit ``names`` of ``params`` to ``measured`` channels of a run whose commands were ``u``.
 
     Parameters
@@ -198,6 +202,8 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         Starting values (default: those of ``params``).
     max_rel_std, rank_tol : float
         Identifiability thresholds (see the module's docstring).
+    native : bool
+        ``u`` is in the actuator's own unit (an ``openloop`` step test), see :func:`replay`.
 
     Returns
     -------
@@ -247,7 +253,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         return params.replace(**vals)
 
     def residuals_of(p: Params) -> tuple[np.ndarray, dict[str, float]]:
-        sim = replay(p, plant, u, rate, integrator)[idx]
+        sim = replay(p, plant, u, rate, integrator, native)[idx]
         parts, rms = [], {}
         for c in chans:
             d = sim[:, _COL[c]] - meas[c]

@@ -101,19 +101,17 @@ def servo_target(u: float, P: float, par) -> float:
 def servo_move(s: float, target: float, dt: float, par, ch: int = 0) -> float:
     """Advance RC servo ``ch`` by one period: dead band, then slew-rate limited motion.
 
-    The dead band stands for the servo's own and its needle valve's friction (the servo stops
-    short of a target closer than it); servo 2 has its own (``servo2_deadband``), so that the
-    two valves of the 3D experiments can differ in friction as Section 5.2 says.
+    The dead band stands for the servo's own and its needle valve's friction: a target closer than
+    the band does not move the servo, and a moving servo stops a band short of its target. Servo 2
+    has its own (``servo2_deadband``), so that the two valves of the 3D experiments can differ in
+    friction as Section 5.2 says.
     """
     err = target - s
     band = par[L.DEADBAND2] if ch == 1 else par[L.DEADBAND]
     if abs(err) <= band:
         return s
-    step = par[L.SLEW] * dt
-    if err > step:
-        s += step
-    elif err < -step:
-        s -= step
-    else:
-        s = target
+    # a moving servo stops where its error enters the dead band: the same end point at any step
+    # size (a 1 ms emulator and a 20 ms replay of the same commands agree; docs/experiments.md)
+    step = min(par[L.SLEW] * dt, abs(err) - band)
+    s += step if err > 0.0 else -step
     return min(max(s, 0.0), 1.0)

@@ -369,8 +369,8 @@ class ClosedLoop:
         self.dt = 1.0 / rate
         self.setpoint = np.array(setpoint, dtype=float)
         self.ticks = 0
-        if controller.spec.command == "native" and isinstance(io, Plant):
-            io.native = True  # openloop: the command is already in the actuator's unit
+        if controller.spec.command == "native" and hasattr(io, "native"):
+            io.native = True  # openloop: the command is already in the actuator's unit (Plant, SerialRig)
         self.controller.reset(par, io.read())
 
     def tick(self) -> np.ndarray:

@@ -90,8 +90,8 @@ def test_reproduce_writes_figures_and_a_metrics_table(capsys, tmp_path):
     rows = list(csv.DictReader((tmp_path / "metrics.csv").read_text().splitlines()))
     assert {r["controller"] for r in rows} == {"idapbc", "pid"}
     assert "| fig4 |" in (tmp_path / "metrics.md").read_text()
-    code, _, err = run(capsys, "reproduce", "fig9", "--out", str(tmp_path))
-    assert code == 2 and "unknown figure 'fig9'" in err
+    code, _, err = run(capsys, "reproduce", "fig10", "--out", str(tmp_path))
+    assert code == 2 and "unknown figure 'fig10'" in err
 
 
 def test_console_script_runs_as_a_process():

@@ -81,9 +81,10 @@ def test_handshake_reports_the_configuration(host, emu):
     assert info.protocol == P.PROTOCOL_VERSION
     assert info.firmware == (1, 0, 0) and info.board_id == 0x1768_0001
     assert (info.watchdog_ms, info.channels, info.servo_min_us, info.servo_max_us) == (100, 1, 750, 2250)
-    # hard limit 2.5 bar absolute = 1.5 bar gauge through offset 2000 + 30000 counts/bar
-    assert info.hard_limit_counts == 2000 + 45000 == emu.hard_limit_counts
-    assert emu.counts_to_pressure(info.hard_limit_counts) == pytest.approx(2.5)
+    # hard limit 3.1 bar absolute (the twin's ceiling, docs/experiments.md) = 2.1 bar gauge through
+    # offset 2000 + 30000 counts/bar
+    assert info.hard_limit_counts == 2000 + 63000 == emu.hard_limit_counts
+    assert emu.counts_to_pressure(info.hard_limit_counts) == pytest.approx(3.1)
     nack = host.ask(P.Hello, 2)
     assert isinstance(nack, P.NackMsg) and nack.reason == P.Nack.VERSION
 

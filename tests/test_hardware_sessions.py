@@ -16,7 +16,7 @@ from hardware.emulator import Emulator
 from server.app import create_app
 from server.rigs import CONFIG_ENV, emulators
 
-SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 2.2)
+SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 3.0)
 
 
 def write_config(path, emu: Emulator) -> None:
@@ -151,7 +151,8 @@ def test_the_device_disappearing_aborts_the_run_keeps_its_samples_and_the_server
 
 def test_requests_a_rig_cannot_serve_are_refused_with_the_field(client):
     cases = [
-        (dict(setpoint={"theta": 0.15}), ["body", "setpoint", "theta"], "above the rig's soft pressure limit 2.2"),
+        # 0.2 rad needs 3.22 bar: within the 4 bar supply, above the rig's 3 bar (the twin's ceiling)
+        (dict(setpoint={"theta": 0.2}), ["body", "setpoint", "theta"], "above the rig's soft pressure limit 3 bar"),
         (dict(rate=1000.0), ["body", "rate"], "above the rig's max_rate 500"),
         (dict(realtime=False), ["body", "realtime"], "real time only"),
     ]

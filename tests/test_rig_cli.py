@@ -36,11 +36,22 @@ def test_check_passes_on_a_sane_rig_and_lists_every_item(emu, tmp_path, capsys):
     assert {"firmware", "watchdog", "servo range", "hard limit", "soft limit", "tare chamber 1", "faults",
             "tracker"} <= set(items)
     assert all(i["ok"] for i in items.values())
-    assert "protocol 1" in items["firmware"]["detail"] and "2.500 bar" in items["hard limit"]["detail"]
+    assert "protocol 1" in items["firmware"]["detail"] and "3.100 bar" in items["hard limit"]["detail"]
     assert not emu.armed  # the check never arms
 
 
-def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_path, capsys):
+@pytest.fixture
+def low_limit_emu():
+    # the twin's fully open valve holds 2.9 bar: a device set to trip at 2.5 bar trips on it
+    e = Emulator(seed=21, watchdog_ms=400, hard_limit_bar=2.5)
+    e.start_pty()
+    e.tracker_port = e.start_tracker()
+    yield e
+    e.stop()
+
+
+def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(low_limit_emu, tmp_path, capsys):
+    emu = low_limit_emu
     assert main(["rig", "check", "--config", rig_toml(tmp_path, emu, hard_limit=2.4, soft_limit=2.1)]) == 1
     out = capsys.readouterr().out
     assert "FAIL  hard limit       device trips at 2.500 bar, configuration 2.4 bar" in out
@@ -54,7 +65,7 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(emu, tmp_p
         link.request(proto.Command, (2250,), timeout=0.05)
         time.sleep(0.005)
     assert emu.flags & proto.Flag.OVERPRESSURE
-    cfg = rig_toml(tmp_path, emu)
+    cfg = rig_toml(tmp_path, emu, hard_limit=2.5, soft_limit=2.2)
     assert main(["rig", "clear", "--config", cfg]) == 1  # still above the limit: refused
     assert "STILL_HIGH" in capsys.readouterr().out
     assert main(["rig", "check", "--config", cfg]) == 1

@@ -32,7 +32,7 @@ def test_counts_and_pressure_convert_both_ways():
 
 
 @pytest.mark.parametrize(("section", "key", "value", "field", "message"), [
-    ("pressure", "soft_limit", 3.0, "pressure.soft_limit", "soft_limit < hard_limit"),
+    ("pressure", "soft_limit", 3.1, "pressure.soft_limit", "soft_limit < hard_limit"),
     ("pressure", "hard_limit", 4.0, "pressure.hard_limit", "beyond the sensor's range"),
     ("pressure", "counts_per_bar", [30000, 30000], "pressure.counts_per_bar", "one value per channel"),
     ("pressure", "counts_per_bar", -5, "pressure.counts_per_bar", "positive"),

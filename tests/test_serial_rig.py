@@ -95,8 +95,17 @@ def test_the_host_disarms_at_the_soft_limit(emu):
     rig.close()
 
 
-def test_the_device_trips_at_the_hard_limit_and_latches(emu):
-    rig = SerialRig(config(emu), PARAMS)
+def test_the_device_trips_at_the_hard_limit_and_latches():
+    # the twin's fully open valve holds 2.9 bar: a device set to trip at 2.5 bar trips on it
+    emu = started(Emulator(seed=7, watchdog_ms=400, hard_limit_bar=2.5))
+    try:
+        _trip_and_latch(emu)
+    finally:
+        emu.stop()
+
+
+def _trip_and_latch(emu: Emulator) -> None:
+    rig = SerialRig(config(emu, hard_limit=2.5, soft_limit=2.2), PARAMS)
     rig.open()
     rig.arm()
     rig.config = replace(rig.config, soft_limit=10.0)  # a host whose own limit fails: the device still trips
@@ -174,7 +183,7 @@ def test_corrupted_bytes_are_rejected_and_counted_and_the_loop_goes_on():
 def test_handshake_refuses_a_mismatched_device(emu):
     with pytest.raises(RigError, match="servo range: the device has 750-2250 us, the configuration 800-2200"):
         SerialRig(config(emu, servo_min_us=800, servo_max_us=2200), PARAMS).open()
-    with pytest.raises(RigError, match="the device trips at 2.500 bar, the configuration says 2.4"):
+    with pytest.raises(RigError, match="the device trips at 3.100 bar, the configuration says 2.4"):
         SerialRig(config(emu, hard_limit=2.4), PARAMS).open()
     link = DeviceLink(emu.device_path, 921600)
     answer = link.request(proto.Hello, 2, timeout=0.5)  # a host of a newer protocol

@@ -161,7 +161,8 @@ def test_bad_arguments_name_their_field(sim_params):
 
 def test_openloop_fully_open_servo_valve_settles_the_pressure():
     p = preset("prototype")
-    r = simulate(p, Controller("openloop", gains={"u1": 1.0}), (0.3, 0.0), 15.0)
+    # 30 s: the twin's chamber fills and vents with the exhaust's 2 s time constant (docs/experiments.md)
+    r = simulate(p, Controller("openloop", gains={"u1": 1.0}), (0.3, 0.0), 30.0)
     assert r.status == "completed" and r.params.actuator == "servo"
     act = r["act1"]
     # the servo slews to fully open, stopping within its dead band of the end

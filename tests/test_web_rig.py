@@ -30,15 +30,15 @@ def test_an_emulator_session_from_the_panel_and_stop_all_disarms_it(live):
         page.select_option("#controller", "pid")
         for name, value in (("Kp", "20"), ("Kd", "2"), ("Ki", "10")):
             page.fill(f"#gain-{name}", value)
-        # theta* = 0.15 needs 2.66 bar: below the supply, above the rig's soft limit: refused at its field
-        page.fill("#theta", "0.15")
+        # theta* = 0.2 needs 3.22 bar: below the supply, above the rig's soft limit: refused at its field
+        page.fill("#theta", "0.2")
         page.fill("#duration", "30")
         before = len(http.get("/api/sessions").json()["sessions"])
         page.click("#start")
         page.wait_for_function("document.getElementById('err-setpoint.theta').textContent.length > 0",
                                timeout=60_000)
-        assert page.inner_text('[id="err-setpoint.theta"]') == ("the equilibrium needs 2.66 bar, above the rig's soft "
-                                                                "pressure limit 2.2 bar")
+        assert page.inner_text('[id="err-setpoint.theta"]') == ("the equilibrium needs 3.22 bar, above the rig's soft "
+                                                                "pressure limit 3 bar")
         assert len(http.get("/api/sessions").json()["sessions"]) == before
 
         page.fill("#theta", "0.05")
