@@ -85,7 +85,12 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
             raise IdentifyError("channels", f"{c!r} is not a measured channel (theta, gamma, P1, P2)")
         if c not in s:
             raise IdentifyError("channels", f"run {run_id} has no channel {c!r}")
-    measured = {c: s[c][:n] for c in want}
+    # a serial rig's sample k holds the pressures of the STATE that answered command k - 1 (SerialRig.read):
+    # the replay's pressure before command k is the rig's sample k + 1
+    lag = 1 if run.get("rig") in ("serial", "emulator") else 0
+    n -= lag
+    u = u[:n]
+    measured = {c: s[c][lag:n + lag] if c.startswith("P") else s[c][:n] for c in want}
     if every is None:
         every = max(1, n // MAX_FIT_SAMPLES)
     from softpneu.controllers import controller_spec

@@ -35,6 +35,8 @@ __all__ = ["EmulatorRunner", "check_rig_args", "step_test", "smoothed", "SMOOTH_
 
 #: The emulator rig's control rate (Hz), as :data:`server.rigs.EMULATOR_CONFIG`.
 RATE = RigConfig().rate
+#: A tick later than this (s) fails the run: its commands were not held as recorded.
+MAX_LATE_S = 0.2
 #: Window (s) of the centred moving average the metrics of a noisy tracker trace are read from.
 SMOOTH_S = 0.5
 
@@ -166,6 +168,9 @@ class EmulatorRunner:
                 delay = t0 + k / self.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+                elif -delay > MAX_LATE_S:
+                    # the loop lost the wall clock (a stalled machine): the run no longer is the case
+                    raise RigError(f"tick {k} ran {1e3 * -delay:.0f} ms late (more than {1e3 * MAX_LATE_S:.0f} ms)")
                 if commands is not None:  # a step test: the openloop level of this tick
                     ctrl.g[0] = commands[k]
                 row, cmd = loop.tick()
@@ -204,7 +209,7 @@ STEP_HOLD_S = 6.0
 
 
 def step_test(store_path: str, levels: tuple[float, ...] = STEP_LEVELS, hold_s: float = STEP_HOLD_S,
-              rate: float = 50.0, seed: int = 5) -> int:
+              rate: float = 50.0, seed: int = 5, attempts: int = 3) -> int:
     """An ``openloop`` step test of the twin on the emulator: servo positions ``levels``, each held ``hold_s``.
 
     Stored as a run (controller ``openloop``, the servo position in ``u1``) for ``softpneu identify``:
@@ -222,6 +227,8 @@ def step_test(store_path: str, levels: tuple[float, ...] = STEP_LEVELS, hold_s: 
         Command rate (Hz).
     seed : int
         The emulator's noise seed.
+    attempts : int
+        Runs to try: one that a stalled machine made late (:data:`MAX_LATE_S`) is repeated.
 
     Returns
     -------
@@ -238,13 +245,16 @@ def step_test(store_path: str, levels: tuple[float, ...] = STEP_LEVELS, hold_s: 
     try:
         case = Case("step test", "identification", "openloop", "planar", params, {"u1": levels[0]},
                     (0.0, 0.0), hold_s * len(levels))
-        ctrl = Controller("openloop", "planar", {"u1": levels[0]})
-        emu = runner._emulator(False, {})
-        try:
-            schedule = np.repeat(np.asarray(levels, float), int(round(hold_s * rate)))
-            runner._loop("identify", case, runner._config(emu), ctrl=ctrl, commands=schedule)
-        finally:
-            emu.stop()
+        schedule = np.repeat(np.asarray(levels, float), int(round(hold_s * rate)))
+        for _ in range(attempts):  # a run the machine stalled is kept (failed) and the test repeated
+            emu = runner._emulator(False, {})
+            try:
+                ctrl = Controller("openloop", "planar", {"u1": levels[0]})
+                res = runner._loop("identify", case, runner._config(emu), ctrl=ctrl, commands=schedule)
+            finally:
+                emu.stop()
+            if res.status == "completed":
+                break
         return runner.run_ids[-1]
     finally:
         runner.close()

@@ -14,7 +14,8 @@ bounded, parameters scaled by their starting values). Each channel is weighted b
 estimated from the measurement itself (the RMS of its second difference, which removes the smooth
 signal), so that theta in rad and pressures in bar count alike. The uncertainty of each estimate is
 the square root of the diagonal of ``s^2 (J^T J)^-1`` at the solution (``J`` the Jacobian of the
-weighted residuals, ``s^2`` their variance): valid for white measurement noise and a model that fits.
+weighted residuals, ``s^2`` their variance), times the batch-means factor of the residuals (about 1 for white noise;
+the correlated errors of a rig run would otherwise make it optimistic: :func:`_autocorrelation`).
 
 Identifiability is checked on the singular values of ``J``: a direction whose singular value is below
 ``rank_tol`` times the largest one (the outputs do not depend on it: too little excitation, or a
@@ -287,6 +288,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         sol, J = solve(active, held)
         nfev += int(sol.nfev)
         s2 = float(np.sum(sol.fun ** 2) / max(1, m - len(active)))
+        rho, inflation = _autocorrelation(sol.fun, len(chans))
         _, S, Vt = np.linalg.svd(J, full_matrices=False)
         if S_first is None:
             S_first = S
@@ -299,7 +301,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
                     new[n] = "the outputs do not depend on it (too little excitation, or unused by this run)"
         std_z = np.full(len(active), np.inf)
         if not weak.any():
-            cov = s2 * (Vt.T / S ** 2) @ Vt
+            cov = s2 * inflation * (Vt.T / S ** 2) @ Vt
             std_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
             d = np.where(std_z > 0, std_z, 1.0)
             corr = (cov / np.outer(d, d)).tolist() if len(active) == len(names) else corr
@@ -337,4 +339,29 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         status=status, message=message, residual_rms=res_rms,
         initial_rms=float(np.sqrt(np.mean(r0 ** 2))), channel_rms=rms, channels=chans, weights=weights,
         singular_values=[float(s) for s in S], correlation=corr, nfev=nfev, samples=int(idx.size),
-        params=fitted if status == "identified" else None, meta=dict(s2=s2))
+        params=fitted if status == "identified" else None, meta=dict(s2=s2, rho=rho, inflation=inflation))
+
+
+def _autocorrelation(r: np.ndarray, nchan: int) -> tuple[float, float]:
+    """The residuals' lag-1 autocorrelation ``rho`` and the variance factor of correlated residuals.
+
+    ``s^2 (J^T J)^-1`` holds for white residuals. Those of a rig run are not: the real-time loop's
+    timing and the unmodelled parts leave slow, correlated errors, and the white-noise formula then
+    claims a precision the data do not have. The factor is that of the batch-means method: per
+    channel, the variance of means over blocks of ``B`` samples times ``B``, over the variance, the
+    largest over ``B = 2, 4, ...`` up to a tenth of the samples (about 1 for white residuals).
+    """
+    parts = np.split(np.asarray(r, float), nchan) if nchan > 0 and r.size % nchan == 0 else [np.asarray(r, float)]
+    num = sum(float(np.dot(q[:-1], q[1:])) for q in parts)
+    den = sum(float(np.dot(q, q)) for q in parts)
+    rho = num / den if den > 0 else 0.0
+    factor = 1.0
+    for q in parts:
+        var = float(np.mean(q * q))
+        B = 2
+        while var > 0 and B <= q.size // 10:
+            k = q.size // B
+            means = q[:k * B].reshape(k, B).mean(axis=1)
+            factor = max(factor, B * float(np.mean(means * means)) / var)
+            B *= 2
+    return rho, factor

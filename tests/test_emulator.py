@@ -317,7 +317,9 @@ def test_tracker_follows_the_bending_in_the_mount_frame():
         try:
             assert host.ask(P.Hello).channels == 2  # spatial: two chambers
             assert host.ask(P.Arm).armed
-            for _ in range(40):
+            # the twin's valves fill a chamber over seconds (docs/experiments.md): command until it bends
+            deadline = time.monotonic() + 30.0
+            while emu.pose[0] <= 0.03 and time.monotonic() < deadline:
                 host.ask(P.Command, (OPEN_US, 1200))
                 time.sleep(0.01)
             theta, gamma = emu.pose
