@@ -16,6 +16,7 @@ from collections import defaultdict
 from collections.abc import Callable
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -154,9 +155,13 @@ def plot_experiment(fig_name: str, runs: list[tuple[Case, SimResult]], path: str
 def metrics_row(fig_name: str, case: Case, res: SimResult, rig: str = "sim") -> dict:
     """One row of ``metrics.csv``: the figure, the case, the law and its step metrics."""
     m = step_metrics(res, band=case.band)
+    servo = math.nan
+    if res.params.actuator == "servo":  # the paper's control input: total travel of the servo(s), full range = 1
+        act = np.stack([res["act1"], res["act2"]], axis=1)
+        servo = float(np.nansum(np.abs(np.diff(act, axis=0))))
     return dict(figure=fig_name, panel=case.panel, case=case.label, controller=case.controller,
                 plant=case.plant, status=res.status, **{k: m.get(k, math.nan) for k in TABLE_METRICS},
-                rig=rig, band=case.band)
+                servo_travel=servo, rig=rig, band=case.band)
 
 
 def write_tables(rows: list[dict], out_dir: str) -> dict[str, str]:
