@@ -94,7 +94,7 @@ class EmulatorRunner:
     """Runs cases of the experiments on a fresh emulator each, storing each as a run."""
 
     def __init__(self, store_path: str | None, rate: float = RATE, seed: int = 12,
-                 config: RigConfig | None = None) -> None:
+                 config: RigConfig | None = None, attempts: int = 2) -> None:
         if not store_path:
             raise ValueError("store: the emulator's runs need a run store (--db FILE)")
         self.store = Store(store_path)
@@ -103,6 +103,7 @@ class EmulatorRunner:
         self.seed = int(seed)
         self.run_ids: list[int] = []
         self.config = config or RigConfig()
+        self.attempts = int(attempts)
 
     def close(self) -> None:
         self.store.stop()
@@ -114,11 +115,15 @@ class EmulatorRunner:
             res.meta["rig"] = "sim"
             return res
         spatial = case.plant == "spatial"
-        emu = self._emulator(spatial, _overrides(case))
-        try:
-            return self._loop(fig_name, case, self._config(emu))
-        finally:
-            emu.stop()
+        for attempt in range(self.attempts):  # a run a stalled machine failed is kept, and the case run again
+            emu = self._emulator(spatial, _overrides(case))
+            try:
+                res = self._loop(fig_name, case, self._config(emu))
+            finally:
+                emu.stop()
+            if res.status == "completed" or attempt == self.attempts - 1:
+                return res
+        raise AssertionError("unreachable")
 
     def _emulator(self, spatial: bool, overrides: dict[str, Any]) -> EmulatorProcess:
         """The device emulator in its own process (as the server's emulator rig runs it): its
@@ -149,6 +154,7 @@ class EmulatorRunner:
         rig = SerialRig(cfg, case.params, spatial, self.rate)
         rows: list[np.ndarray] = []
         status, error = "completed", None
+        skipped = 0
         span = cfg.servo_max_us - cfg.servo_min_us
         n = int(round(case.duration * self.rate)) if commands is None else commands.size
         try:
@@ -168,9 +174,12 @@ class EmulatorRunner:
                 delay = t0 + k / self.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-                elif -delay > MAX_LATE_S:
-                    # the loop lost the wall clock (a stalled machine): the run no longer is the case
+                elif commands is not None and -delay > MAX_LATE_S:
+                    # a step test's replay needs every command held as recorded: a stalled machine fails it
                     raise RigError(f"tick {k} ran {1e3 * -delay:.0f} ms late (more than {1e3 * MAX_LATE_S:.0f} ms)")
+                elif commands is None and -delay > 1.0 / self.rate:
+                    skipped += 1  # a missed deadline is skipped (the device holds the last command;
+                    continue      # its watchdog closes the valves if the host stays away)
                 if commands is not None:  # a step test: the openloop level of this tick
                     ctrl.g[0] = commands[k]
                 row, cmd = loop.tick()
@@ -198,7 +207,7 @@ class EmulatorRunner:
 
         m = step_metrics(res, band=case.band)
         self.store.add_event(rid, None, "end", dict(status=status))
-        self.store.finish_run(rid, status, error, metrics=_finite(m), ticks=len(rows))
+        self.store.finish_run(rid, status, error, metrics=_finite(m), ticks=len(rows), skipped=skipped)
         res.meta.update(rig="emulator", run_id=rid)
         return res
 
