@@ -169,7 +169,8 @@ class EmulatorRunner:
             loop = _Loop(ctrl, rig, case, self.rate)
             self.store.add_event(rid, 0.0, "start", dict(figure=fig_name, setpoint=list(case.setpoint)))
             t0 = time.monotonic()
-            for k in range(n):
+            k = 0
+            while k < n:
                 # absolute deadlines: a late tick does not shift the ones after it
                 delay = t0 + k / self.rate - time.monotonic()
                 if delay > 0:
@@ -177,9 +178,13 @@ class EmulatorRunner:
                 elif commands is not None and -delay > MAX_LATE_S:
                     # a step test's replay needs every command held as recorded: a stalled machine fails it
                     raise RigError(f"tick {k} ran {1e3 * -delay:.0f} ms late (more than {1e3 * MAX_LATE_S:.0f} ms)")
-                elif commands is None and -delay > 1.0 / self.rate:
-                    skipped += 1  # a missed deadline is skipped (the device holds the last command;
-                    continue      # its watchdog closes the valves if the host stays away)
+                elif commands is None and -delay > 2.0 / self.rate:
+                    # missed deadlines are skipped, not caught up (the device holds the last command; its
+                    # watchdog closes the valves if the host stays away): on to the tick due now
+                    behind = min(int(-delay * self.rate), n - k)
+                    skipped += behind
+                    k += behind
+                    continue
                 if commands is not None:  # a step test: the openloop level of this tick
                     ctrl.g[0] = commands[k]
                 row, cmd = loop.tick()
@@ -187,6 +192,7 @@ class EmulatorRunner:
                 rows.append(np.concatenate([row, servo]))
                 if len(rows) % 200 == 0:
                     self.store.add_samples(rid, channels, np.array(rows[-200:]))
+                k += 1
         except RigError as exc:
             status, error = "failed", str(exc)
             self.store.add_event(rid, None, "fault", dict(message=str(exc)))
