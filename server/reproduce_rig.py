@@ -169,7 +169,7 @@ class EmulatorRunner:
             loop = _Loop(ctrl, rig, case, self.rate)
             self.store.add_event(rid, 0.0, "start", dict(figure=fig_name, setpoint=list(case.setpoint)))
             t0 = time.monotonic()
-            k = 0
+            k, last = 0, None
             while k < n:
                 # absolute deadlines: a late tick does not shift the ones after it
                 delay = t0 + k / self.rate - time.monotonic()
@@ -187,7 +187,9 @@ class EmulatorRunner:
                     continue
                 if commands is not None:  # a step test: the openloop level of this tick
                     ctrl.g[0] = commands[k]
-                row, cmd = loop.tick()
+                # the law steps over the time since its last tick: skipped deadlines included
+                row, cmd = loop.tick((k - last) / self.rate if last is not None else 1.0 / self.rate)
+                last = k
                 servo = [(c - cfg.servo_min_us) / span for c in cmd[:2]] + [0.0] * (2 - len(cmd[:2]))
                 rows.append(np.concatenate([row, servo]))
                 if len(rows) % 200 == 0:
@@ -284,7 +286,8 @@ class _Loop:
         self.rig = rig
         self.loop = ClosedLoop(ctrl, rig, case.params.to_array(case.plant == "spatial"), case.setpoint, rate)
 
-    def tick(self) -> tuple[np.ndarray, tuple[int, ...]]:
+    def tick(self, dt: float) -> tuple[np.ndarray, tuple[int, ...]]:
+        self.loop.dt = dt
         row = self.loop.tick()
         nb = len(BASE_CHANNELS)
         return row, self.rig.servo_command(row[nb - 2:nb])
