@@ -73,7 +73,8 @@ def test_commands_open_the_valve_and_the_tracker_sees_the_bend(emu):
     rig = SerialRig(config(emu), PARAMS)
     rig.open()
     rig.arm()
-    y = ticks(rig, OPEN, 60)
+    # 200 ticks (1 s at 200 Hz): the twin's valve fills the chamber over seconds (docs/experiments.md)
+    y = ticks(rig, OPEN, 200)
     assert emu.servo_us[0] > 2000  # a flow command near u_max becomes a nearly open servo
     assert y[L.Y_P1] > 1.15 and y[L.Y_P1] == pytest.approx(emu.pressures_bar[0], abs=0.05)
     assert y[L.Y_THETA] > 0.01 and y[L.Y_THETA] == pytest.approx(emu.pose[0], abs=0.03)
