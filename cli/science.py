@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
@@ -97,8 +98,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     for f in figs:
         if f not in FIGURES:
             raise CliError("figures", f"unknown figure {f!r} (known: {', '.join(FIGURES)}, all)")
+    figs, store = check_rig_args(args.rig, None if figs == list(FIGURES) else figs, args.db, args.out)
     bar = tqdm(desc="reproduce", unit="run", file=sys.stderr, disable=args.quiet)
-    written = reproduce(figs, args.out, progress=bar.update, total=lambda n: setattr(bar, "total", n))
+    written = reproduce(figs, args.out, progress=bar.update, total=lambda n: setattr(bar, "total", n),
+                        rig=args.rig, store_path=store)
     bar.close()
     for name, path in written.items():
         print(f"{name}: {path}")
@@ -152,9 +155,12 @@ def add_science_parsers(sub: Any) -> None:
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reproduce", help="the paper's simulation figures as PNG and a metrics table")
-    r.add_argument("figures", nargs="*", metavar="FIG", help="fig2 fig3 fig4 fig5 or all (default)")
+    r.add_argument("figures", nargs="*", metavar="FIG", help="fig2 .. fig9 or all (default)")
     r.add_argument("--out", default="figures", metavar="DIR")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--rig", default="sim", help="sim (default) or emulator: the experiments fig6-fig9 "
+                   "through the hardware path in real time, each stored as a run")
+    r.add_argument("--db", default=None, metavar="FILE", help="run store of --rig emulator (default DIR/runs.sqlite)")
     r.set_defaults(func=cmd_reproduce)
 
     c = sub.add_parser("check", help="stability conditions for a controller and gains (exit 1 if violated)")
@@ -165,3 +171,25 @@ def add_science_parsers(sub: Any) -> None:
     c.add_argument("--no-local", action="store_true", help="skip the linearised closed-loop analysis")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=cmd_check)
+
+
+def check_rig_args(rig: str, figures: list[str] | None, db: str | None, out_dir: str) -> tuple[list[str], str | None]:
+    """The figures and the run store of ``softpneu reproduce --rig``; :class:`CliError` names the flag.
+
+    Without figures the simulator reproduces every figure and the emulator the experiments.
+    """
+    from server.figures import FIGURES, RIGS
+    from softpneu.scenarios import EXPERIMENTS
+
+    if rig not in RIGS:
+        raise CliError("--rig", f"must be one of {', '.join(RIGS)}, got {rig!r}")
+    if rig == "sim":
+        if db is not None:
+            raise CliError("--db", "only --rig emulator stores runs")
+        return list(figures or FIGURES), None
+    figs = list(figures or EXPERIMENTS)
+    off = [f for f in figs if f not in EXPERIMENTS]
+    if off:
+        raise CliError("figures", f"{off[0]} is a simulation of Section 5.1; --rig emulator runs the "
+                                  f"experiments ({', '.join(EXPERIMENTS)})")
+    return figs, db or os.path.join(out_dir, "runs.sqlite")

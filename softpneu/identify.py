@@ -14,7 +14,8 @@ bounded, parameters scaled by their starting values). Each channel is weighted b
 estimated from the measurement itself (the RMS of its second difference, which removes the smooth
 signal), so that theta in rad and pressures in bar count alike. The uncertainty of each estimate is
 the square root of the diagonal of ``s^2 (J^T J)^-1`` at the solution (``J`` the Jacobian of the
-weighted residuals, ``s^2`` their variance): valid for white measurement noise and a model that fits.
+weighted residuals, ``s^2`` their variance), times the batch-means factor of the residuals (about 1 for white noise;
+the correlated errors of a rig run would otherwise make it optimistic: :func:`_autocorrelation`).
 
 Identifiability is checked on the singular values of ``J``: a direction whose singular value is below
 ``rank_tol`` times the largest one (the outputs do not depend on it: too little excitation, or a
@@ -57,7 +58,7 @@ class IdentifyError(InputError):
 
 
 @njit(cache=True)
-def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
+def _replay_kernel(x, par, ucmd, dt, nsub, method, out, native):
     """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law."""
     y = np.empty(L.NY)
     uin = np.zeros(2)
@@ -74,7 +75,7 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
         out[k, 3] = y[L.Y_P2]
         u[0] = ucmd[k, 0]
         u[1] = ucmd[k, 1]
-        actuate(u, x, servo, par, dt, uin)
+        actuate(u, x, servo, par, dt, uin, native)
         advance(t, x, uin, par, dt / nsub, nsub, sc, method)
         for i in range(x.shape[0]):
             if not math.isfinite(x[i]):
@@ -82,7 +83,8 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out):
     return ucmd.shape[0]
 
 
-def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2") -> np.ndarray:
+def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2",
+           native: bool = False) -> np.ndarray:
     """The plant's response to recorded commands, open loop, from rest.
 
     Parameters
@@ -96,6 +98,9 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
         Control rate (Hz); the command is held over each period.
     integrator : {'ros2', 'rk4'}
         As in :func:`softpneu.simulate.simulate`.
+    native : bool
+        The commands are in the actuator's own unit (a run of the ``openloop`` law: servo
+        positions), not flows to be turned into servo positions.
 
     Returns
     -------
@@ -108,7 +113,7 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     x = Plant(params, spatial).initial_state()
     ucmd = np.ascontiguousarray(np.nan_to_num(np.asarray(u, dtype=float)[:, :2]))
     out = np.full((ucmd.shape[0], 4), np.nan)
-    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out)
+    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out, bool(native))
     return out
 
 
@@ -187,7 +192,7 @@ def _check_names(names: Sequence[str]) -> list[str]:
 def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mapping[str, np.ndarray],
         names: Sequence[str], *, every: int = 1, initial: Mapping[str, float] | None = None,
         max_rel_std: float = 0.5, rank_tol: float = 1e-6, integrator: str = "ros2",
-        max_nfev: int = 200) -> FitResult:
+        max_nfev: int = 200, native: bool = False) -> FitResult:
     """Fit ``names`` of ``params`` to ``measured`` channels of a run whose commands were ``u``.
 
     Parameters
@@ -214,6 +219,8 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         As in :func:`softpneu.simulate.simulate`.
     max_nfev : int
         Most evaluations of the residual the least-squares solver may make.
+    native : bool
+        ``u`` is in the actuator's own unit (an ``openloop`` step test), see :func:`replay`.
 
     Returns
     -------
@@ -263,7 +270,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         return params.replace(**vals)
 
     def residuals_of(p: Params) -> tuple[np.ndarray, dict[str, float]]:
-        sim = replay(p, plant, u, rate, integrator)[idx]
+        sim = replay(p, plant, u, rate, integrator, native)[idx]
         parts, rms = [], {}
         for c in chans:
             d = sim[:, _COL[c]] - meas[c]
@@ -297,6 +304,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         sol, J = solve(active, held)
         nfev += int(sol.nfev)
         s2 = float(np.sum(sol.fun ** 2) / max(1, m - len(active)))
+        rho, inflation = _autocorrelation(sol.fun, len(chans))
         _, S, Vt = np.linalg.svd(J, full_matrices=False)
         if S_first is None:
             S_first = S
@@ -309,7 +317,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
                     new[n] = "the outputs do not depend on it (too little excitation, or unused by this run)"
         std_z = np.full(len(active), np.inf)
         if not weak.any():
-            cov = s2 * (Vt.T / S ** 2) @ Vt
+            cov = s2 * inflation * (Vt.T / S ** 2) @ Vt
             std_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
             d = np.where(std_z > 0, std_z, 1.0)
             corr = (cov / np.outer(d, d)).tolist() if len(active) == len(names) else corr
@@ -347,4 +355,29 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         status=status, message=message, residual_rms=res_rms,
         initial_rms=float(np.sqrt(np.mean(r0 ** 2))), channel_rms=rms, channels=chans, weights=weights,
         singular_values=[float(s) for s in S], correlation=corr, nfev=nfev, samples=int(idx.size),
-        params=fitted if status == "identified" else None, meta=dict(s2=s2))
+        params=fitted if status == "identified" else None, meta=dict(s2=s2, rho=rho, inflation=inflation))
+
+
+def _autocorrelation(r: np.ndarray, nchan: int) -> tuple[float, float]:
+    """The residuals' lag-1 autocorrelation ``rho`` and the variance factor of correlated residuals.
+
+    ``s^2 (J^T J)^-1`` holds for white residuals. Those of a rig run are not: the real-time loop's
+    timing and the unmodelled parts leave slow, correlated errors, and the white-noise formula then
+    claims a precision the data do not have. The factor is that of the batch-means method: per
+    channel, the variance of means over blocks of ``B`` samples times ``B``, over the variance, the
+    largest over ``B = 2, 4, ...`` up to a tenth of the samples (about 1 for white residuals).
+    """
+    parts = np.split(np.asarray(r, float), nchan) if nchan > 0 and r.size % nchan == 0 else [np.asarray(r, float)]
+    num = sum(float(np.dot(q[:-1], q[1:])) for q in parts)
+    den = sum(float(np.dot(q, q)) for q in parts)
+    rho = num / den if den > 0 else 0.0
+    factor = 1.0
+    for q in parts:
+        var = float(np.mean(q * q))
+        B = 2
+        while var > 0 and B <= q.size // 10:
+            k = q.size // B
+            means = q[:k * B].reshape(k, B).mean(axis=1)
+            factor = max(factor, B * float(np.mean(means * means)) / var)
+            B *= 2
+    return rho, factor
