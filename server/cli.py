@@ -177,10 +177,13 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"softpneu check: no equilibrium for the local analysis: {e.message}", file=sys.stderr)
             return 1
         raise CliError(_CHECK_FLAGS.get(e.field, "--controller"), e.message) from None
+    from .linear_cli import format_margins, linear_extras
+
+    extra = linear_extras(args, ctrl, params)  # --bode, --margins (python-control)
     if args.json:
-        print(json.dumps(report.as_dict(), indent=2, default=_json_default))
+        print(json.dumps({**report.as_dict(), **extra}, indent=2, default=_json_default))
     else:
-        print(report.summary())
+        print(report.summary() + ("\n" + format_margins(extra) if extra else ""))
     return 0 if report.holds else 1
 
 
@@ -249,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--c2", type=float, default=None, help="bound constant c2 (default: from the model)")
     c.add_argument("--no-local", action="store_true", help="skip the linearised closed-loop analysis")
     c.add_argument("--json", action="store_true")
+    from .linear_cli import add_check_flags
+
+    add_check_flags(c)  # --bode FILE.png, --margins (server/linear_cli.py)
     c.set_defaults(func=cmd_check)
 
     v = sub.add_parser("serve", help="the experiment server: REST API, live stream, run store")

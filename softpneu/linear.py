@@ -35,8 +35,8 @@ from .controllers import Controller
 from .errors import InputError
 from .params import Params, preset
 from .plant import actuate, advance
-from .stability import LocalAnalysis, StabilityError, _Loop, linearise
 from .simulate import prepare
+from .stability import LocalAnalysis, StabilityError, _Loop, linearise
 
 __all__ = ["INPUTS", "OUTPUTS", "LinearLoop", "linear_loop", "linearize", "loop_at_command", "margins",
            "bode_figure"]
@@ -268,21 +268,29 @@ def loop_at_command(controller: str = "idapbc", plant: str = "planar", setpoint:
 
 
 def margins(controller: str = "idapbc", plant: str = "planar", setpoint: Any = 0.5, rate: float = 1000.0,
-            gains: Mapping[str, float] | None = None, params: Params | None = None) -> dict[str, dict[str, float]]:
+            gains: Mapping[str, float] | None = None, params: Params | None = None,
+            points: int = 20000) -> dict[str, dict[str, float]]:
     """Gain and phase margins at the command of each chamber (``control.stability_margins``).
+
+    The loop transfer has the poles of the pressure's and the observers' integrators at ``z = 1``
+    and the nearly massless fast modes of the short links far out: python-control's polynomial
+    method is ill-conditioned on it and its default frequency grid misses crossings, so the
+    margins are taken on the frequency response (``control.frd``) over ``points`` frequencies,
+    log-spaced from 1 mHz to just below the Nyquist frequency.
 
     Returns
     -------
     dict
         ``{"u1": {gain_margin, gain_margin_db, phase_margin_deg, gain_crossover_hz,
-        phase_crossover_hz}, ...}``; a margin python-control finds infinite is ``inf``.
+        phase_crossover_hz}, ...}``; a margin without its crossover is ``inf`` (crossover ``nan``).
     """
     control = _control()
     out: dict[str, dict[str, float]] = {}
     nch = 2 if plant == "spatial" else 1
+    w = 2 * math.pi * np.logspace(-3, math.log10(0.499 * rate), int(points))
     for channel in ("u1", "u2")[:nch]:
         Lc = loop_at_command(controller, plant, setpoint, rate, gains, params, channel=channel)
-        gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(Lc)
+        gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(control.frd(Lc, w))
         gm, pm = float(gm), float(pm)
         out[channel] = dict(
             gain_margin=gm, gain_margin_db=20 * math.log10(gm) if 0 < gm < math.inf else math.inf,

@@ -38,7 +38,8 @@ class ControllerPolicy:
         if task is None:
             raise ValueError("env: give a softpneu environment (env.unwrapped)")
         if task.residual is not None:
-            raise ValueError("env: its action is a residual on top of a law; a ControllerPolicy gives the whole command")
+            raise ValueError("env: its action is a residual on top of a law; a ControllerPolicy gives the "
+                             "whole command")
         self.env = env
         self.task = task
         self.controller = Controller(name, task.plant, gains)

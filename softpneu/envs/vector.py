@@ -115,8 +115,8 @@ class PneuVectorEnv(VectorEnv):
         obs = self._observe()
         infos = self._infos(resetting)
         if terminated.any():
-            infos["reason"] = np.array([REASONS.get(int(s), "") if t else "" for s, t in zip(self._status, terminated,
-                                                                                             strict=True)], dtype=object)
+            reasons = [REASONS.get(int(s), "") if t else "" for s, t in zip(self._status, terminated, strict=True)]
+            infos["reason"] = np.array(reasons, dtype=object)
             infos["_reason"] = terminated.copy()
         return obs, rewards, terminated, truncated, infos
 
