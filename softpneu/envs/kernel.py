@@ -1,11 +1,11 @@
-"""The environments' compiled tick: ``M`` closed loops advanced ``n`` control ticks per call.
+"""The environments' compiled batch: ``M`` closed loops advanced ``NT[m]`` control ticks per call.
 
-Each tick is the tick of :func:`softpneu.simulate.run_loop`, in the same order and with the same
-kernels (``measure``, ``ctrl_step``, ``actuate``, ``advance``): the agent's action replaces the
-law's command (``residual = 0``) or is added to it (``residual = 1``, residual learning). The
-command is held over the ``n`` ticks of one agent step. Per loop the call accumulates the reward
-terms (:mod:`softpneu.envs.reward`) and stops that loop at a safety event: a measured chamber
-pressure above its limit (the tick's command is then not applied) or a non-finite state.
+Each tick is the closed loop's one tick, :func:`softpneu.tick.tick` (that of ``simulate`` and the
+:class:`~softpneu.simulate.Stepper`): the agent's action is the ``openloop`` law's constant command
+in the actuator's own unit (``G[m]`` holds it, ``native``), or the ``u_offset`` added to a law's
+command (``UOFF[m]``, residual learning); it is held over the ticks of one agent step. Per loop the
+call accumulates the reward terms (:mod:`softpneu.envs.reward`) and ends the loop's chunk at a safety
+event: a measured chamber pressure above its limit, or a non-finite state.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ import numpy as np
 from numba import njit, prange
 
 from .. import _layout as L
-from ..controllers._dispatch import ctrl_init, ctrl_step
-from ..plant import actuate, advance, make_scratch, measure, plant_sizes
+from ..controllers._dispatch import ctrl_init
+from ..plant import make_scratch, measure, plant_sizes
+from ..tick import tick
 
 __all__ = ["OK", "NONFINITE", "OVERPRESSURE", "ACC", "init_batch", "step_batch"]
 
@@ -29,33 +30,28 @@ ACC = 5
 
 
 @njit(cache=True, error_model="numpy")
-def init_one(m, X, UIN, SERVO, CS, Y, PAR, LPAR, G, cid, residual):
-    """Measure loop ``m`` at rest and initialise its law (as ``run_loop`` before its first tick)."""
+def init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid):
+    """Measure loop ``m`` at rest and initialise its law (as the Stepper before its first tick)."""
     for i in range(2):
         UIN[m, i] = 0.0
         SERVO[m, i] = 0.0
     measure(0.0, X[m], UIN[m], PAR[m], Y[m])
-    for i in range(L.NCS):
-        CS[m, i] = 0.0
-    if residual:
-        ctrl_init(cid, Y[m], G[m], LPAR[m], CS[m])
+    ctrl_init(cid, Y[m], G[m], PAR[m], CS[m])
 
 
 @njit(cache=True, error_model="numpy")
-def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, A, USCALE, PLIM, dt, K0, NT,
-              nsub, method, OUT, STATUS):
+def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
+              OUT, STATUS):
     par = PAR[m]
-    n = NT[m]
     x = X[m]
     uin = UIN[m]
     servo = SERVO[m]
     y = Y[m]
     u = U[m]
-    cs = CS[m]
-    est = EST[m]
     sp = SP[m]
     K, nch = plant_sizes(par)
     sc = make_scratch(K, x.shape[0])
+    n = NT[m]
     e2 = 0.0
     w2 = 0.0
     o2 = 0.0
@@ -63,45 +59,31 @@ def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, 
     ran = 0
     status = OK
     for k in range(n):
-        t = (K0[m] + k) * dt
-        measure(t, x, uin, par, y)
-        over = False
-        for ch in range(nch):
-            P = y[L.Y_P1 + ch]
-            if P > pmax:
-                pmax = P
-            if P > PLIM[m]:
-                over = True
-        if over:
-            status = OVERPRESSURE
-            break
-        if residual:
-            ctrl_step(cid, y, sp, G[m], LPAR[m], cs, dt, u, est)
-            for ch in range(nch):
-                u[ch] += A[m, ch]
-        else:
-            for ch in range(nch):
-                u[ch] = A[m, ch]
-        for ch in range(nch, 2):
-            u[ch] = 0.0
-        actuate(u, x, servo, par, dt, uin)
+        # the closed loop's tick (measure, law or open loop, actuator, plant): y is its measurement
+        tick(K0[m] + k, dt, x, uin, servo, CS[m], y, sp, u, EST[m], UOFF[m], False, cid, native, G[m], par, nsub,
+             method, sc)
+        ran += 1
         eth = y[L.Y_THETA] - sp[0]
         ega = y[L.Y_GAMMA] - sp[1] if nch == 2 else 0.0
         e2 += eth * eth + ega * ega
+        over = False
         for ch in range(nch):
             v = u[ch] / USCALE[m]
             w2 += v * v
-            d = y[L.Y_P1 + ch] - PLIM[m] if math.isfinite(PLIM[m]) else 0.0
-            if d > 0.0:
-                o2 += d * d
-        advance(t, x, uin, par, dt / nsub, nsub, sc, method)
-        ran += 1
+            P = y[L.Y_P1 + ch]
+            pmax = max(pmax, P)
+            if P > PLIM[m]:
+                over = True
+                o2 += (P - PLIM[m]) * (P - PLIM[m])
         bad = False
         for i in range(x.shape[0]):
             if not math.isfinite(x[i]):
                 bad = True
         if bad:
             status = NONFINITE
+            break
+        if over:  # the tick's measurement passed the limit: like a rig's soft trip, the episode ends
+            status = OVERPRESSURE
             break
     if status != NONFINITE:
         measure((K0[m] + ran) * dt, x, uin, par, y)
@@ -114,29 +96,29 @@ def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, 
 
 
 @njit(cache=True, error_model="numpy")
-def init_batch(X, UIN, SERVO, CS, Y, PAR, LPAR, G, cid, residual, MASK):
+def init_batch(X, UIN, SERVO, CS, Y, PAR, G, cid, MASK):
     """Initialise every loop with ``MASK[m]`` (its state ``X[m]`` set by the caller)."""
     for m in range(X.shape[0]):
         if MASK[m]:
-            init_one(m, X, UIN, SERVO, CS, Y, PAR, LPAR, G, cid, residual)
+            init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid)
 
 
 @njit(cache=True, error_model="numpy")
-def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, A, USCALE, PLIM, dt, K0, NT, nsub,
-               method, OUT, STATUS):
+def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
+               OUT, STATUS):
     """Advance loop ``m`` by ``NT[m]`` ticks (serially); ``Y`` is left at each loop's newest measurement."""
     for m in range(X.shape[0]):
-        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, A, USCALE, PLIM, dt, K0, NT,
-                  nsub, method, OUT, STATUS)
+        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+                  method, OUT, STATUS)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def step_batch_parallel(X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, A, USCALE, PLIM, dt, K0, NT,
-                        nsub, method, OUT, STATUS):
+def step_batch_parallel(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+                        method, OUT, STATUS):
     """:func:`step_batch` with the loops spread over numba's threads."""
     for m in prange(X.shape[0]):
-        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, LPAR, G, cid, residual, SP, A, USCALE, PLIM, dt, K0, NT,
-                  nsub, method, OUT, STATUS)
+        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+                  method, OUT, STATUS)
 
 
 def new_arrays(M: int, nx: int) -> dict[str, np.ndarray]:

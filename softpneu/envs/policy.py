@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..controllers import Controller
+from ..pneumatics import servo_target
 
 __all__ = ["ControllerPolicy"]
 
@@ -76,4 +77,8 @@ class ControllerPolicy:
             self.controller.reset(self._par, y)
         sp = np.array([obs[ix["theta_ref"]], obs[ix["gamma_ref"]] if "gamma_ref" in ix else 0.0])
         u, _ = self.controller.step(y, sp, self.dt)
-        return u[: self.task.nch].copy()
+        u = u[: self.task.nch].copy()
+        if self.task.params.actuator == "servo":  # the env's action is the valve's opening: the law's flow
+            for ch in range(self.task.nch):      # through the flow-to-position map at the measured pressure
+                u[ch] = servo_target(float(u[ch]), float(y[L.Y_P1 + ch]), self._par)
+        return u

@@ -45,13 +45,13 @@ class PneuEnv(gym.Env):
         nx = task.initial_state(task.params).shape[0]
         self._a = K.new_arrays(1, nx)
         self._par = task.par[None, :].copy()
-        self._lpar = task.par[None, :].copy()
-        self._g = np.zeros((1, 8)) if task.residual is None else task.residual.g[None, :].copy()
-        self._cid = 0 if task.residual is None else task.residual.spec.cid
+        law = task.law
+        self._g = law.g[None, :].copy()  # openloop: the action is its gain (the constant command)
+        self._uoff = np.zeros((1, 2))  # residual: the action is added to the law's command
+        self._cid = law.spec.cid
         self._nsub = task.substeps()
         self._method = INTEGRATORS.index(task.integrator)
         self._sp = np.zeros((1, 2))
-        self._act = np.zeros((1, 2))
         self._uscale = np.array([task.command_scale()])
         self._plim = np.array([task.pressure_limit])
         self._k0 = np.zeros(1, dtype=np.int64)
@@ -97,8 +97,8 @@ class PneuEnv(gym.Env):
         self.ticks = 0
         self.episode += 1
         self._done = False
-        K.init_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["Y"], self._par, self._lpar, self._g, self._cid,
-                     task.residual is not None, np.ones(1, dtype=np.bool_))
+        K.init_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["Y"], self._par, self._g, self._cid,
+                     np.ones(1, dtype=np.bool_))
         a["EST"][:] = 0.0
         obs = self._obs()
         info = self._info()
@@ -109,14 +109,18 @@ class PneuEnv(gym.Env):
         if self._done:
             raise RuntimeError("step: the episode has ended (or never started); call reset()")
         task = self.task
-        self._act[0, :task.nch] = task.check_action(action)
+        act = task.check_action(action)
+        if task.native:
+            self._g[0, :task.nch] = act
+        else:
+            self._uoff[0, :task.nch] = act
         n = min(task.ticks_per_step, task.max_ticks - self.ticks)
         a = self._a
         self._k0[0] = self.ticks
         self._nt[0] = n
-        K.step_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["EST"], a["Y"], a["U"], self._par, self._lpar,
-                     self._g, self._cid, task.residual is not None, self._sp, self._act, self._uscale, self._plim,
-                     task.dt, self._k0, self._nt, self._nsub, self._method, self._out, self._status)
+        K.step_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["EST"], a["Y"], a["U"], self._par, self._g, self._uoff,
+                     self._cid, task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
+                     self._nsub, self._method, self._out, self._status)
         self.ticks += int(self._out[0, 4])
         status = int(self._status[0])
         reward = float(task.reward.of(self._out[0]))

@@ -177,6 +177,16 @@ class Task:
         return int(round(self.max_seconds * self.rate))
 
     @property
+    def native(self) -> bool:
+        """The action is the command in the actuator's own unit (the ``openloop`` law), not a residual."""
+        return self.residual is None
+
+    @property
+    def law(self) -> Controller:
+        """The law the loop runs: the residual's, or ``openloop`` holding the action."""
+        return self.residual if self.residual is not None else Controller("openloop", self.plant)
+
+    @property
     def par(self) -> np.ndarray:
         """The nominal model, packed (what a law knows)."""
         return self.params.to_array(self.spatial)
@@ -288,14 +298,19 @@ def _range_option(v: Any, spatial: bool) -> tuple[tuple[float, float], tuple[flo
 
 
 def _command_limit(v: Any, params: Params, residual: Controller | None) -> tuple[float, float]:
-    if params.actuator == "regulator":  # a pressure command: from the atmosphere to the supply
+    """The command's range in its unit: the actuator's own (no residual), or the residual law's."""
+    unit = residual.spec.command if residual is not None else {"regulator": "pressure", "servo": "position"}.get(
+        params.actuator, "flow")
+    if unit == "pressure":  # an absolute pressure: from the atmosphere to the supply
         lo, hi = params.Patm, params.P0
+    elif unit == "position":  # the servo needle valve's opening, closed to fully open
+        lo, hi = 0.0, 1.0
     else:
         lo, hi = params.u_min, params.u_max if math.isfinite(params.u_max) else DEFAULT_COMMAND_LIMIT
     if v is not None:
-        hi = _number("command_limit", v)
-        if not hi > lo:
-            raise ValueError(f"command_limit: must exceed the smallest command {lo:g}, got {v!r}")
-        if params.actuator == "flow" and hi > params.u_max:
-            raise ValueError(f"command_limit: above the valve's maximum u_max = {params.u_max:g}")
+        top = hi if not (unit == "flow" and math.isinf(params.u_max)) else math.inf
+        cap = _number("command_limit", v)
+        if not lo < cap <= top:
+            raise ValueError(f"command_limit: must be in ({lo:g}, {top:g}] (the {unit} command's range), got {v!r}")
+        hi = cap
     return float(lo), float(hi)

@@ -49,14 +49,13 @@ class PneuVectorEnv(VectorEnv):
         nx = task.initial_state(task.params).shape[0]
         self._a = K.new_arrays(M, nx)
         self._par = np.tile(task.par, (M, 1))
-        self._lpar = np.tile(task.par, (M, 1))
-        g = np.zeros(8) if task.residual is None else task.residual.g
-        self._g = np.tile(g, (M, 1))
-        self._cid = 0 if task.residual is None else task.residual.spec.cid
+        law = task.law
+        self._g = np.tile(law.g, (M, 1))  # openloop: the action is its gain (the constant command)
+        self._uoff = np.zeros((M, 2))  # residual: the action is added to the law's command
+        self._cid = law.spec.cid
         self._nsub = task.substeps()
         self._method = INTEGRATORS.index(task.integrator)
         self._sp = np.zeros((M, 2))
-        self._act = np.zeros((M, 2))
         self._uscale = np.full(M, task.command_scale())
         self._plim = np.full(M, task.pressure_limit)
         self._k0 = np.zeros(M, dtype=np.int64)
@@ -98,15 +97,19 @@ class PneuVectorEnv(VectorEnv):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
             raise ValueError(f"actions[{bad}]: must be finite, got {a[bad].tolist()}")
         resetting = self._needs_reset.copy()
-        self._act[:, :task.nch] = np.clip(a, task.action_space.low, task.action_space.high)
+        act = np.clip(a, task.action_space.low, task.action_space.high)
+        if task.native:
+            self._g[:, :task.nch] = act
+        else:
+            self._uoff[:, :task.nch] = act
         if resetting.any():  # NEXT_STEP autoreset: these copies reset now and run no ticks
             self._reset_where(resetting)
         run = ~resetting
         self._nt[:] = np.where(run, np.minimum(task.ticks_per_step, task.max_ticks - self._k0), 0)
         A = self._a
-        self._step(A["X"], A["UIN"], A["SERVO"], A["CS"], A["EST"], A["Y"], A["U"], self._par, self._lpar,
-                   self._g, self._cid, task.residual is not None, self._sp, self._act, self._uscale, self._plim,
-                   task.dt, self._k0, self._nt, self._nsub, self._method, self._out, self._status)
+        self._step(A["X"], A["UIN"], A["SERVO"], A["CS"], A["EST"], A["Y"], A["U"], self._par, self._g, self._uoff,
+                   self._cid, task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
+                   self._nsub, self._method, self._out, self._status)
         self._k0 += self._out[:, 4].astype(np.int64)
         rewards = np.where(run, task.reward.of(self._out), 0.0)
         terminated = run & (self._status != K.OK)
@@ -132,8 +135,7 @@ class PneuVectorEnv(VectorEnv):
         self._k0[mask] = 0
         A["EST"][mask] = 0.0
         A["U"][mask] = 0.0
-        K.init_batch(A["X"], A["UIN"], A["SERVO"], A["CS"], A["Y"], self._par, self._lpar, self._g, self._cid,
-                     task.residual is not None, mask)
+        K.init_batch(A["X"], A["UIN"], A["SERVO"], A["CS"], A["Y"], self._par, self._g, self._cid, mask)
 
     def _observe(self) -> np.ndarray:
         A, task = self._a, self.task
