@@ -130,7 +130,7 @@ class PneuEnv(gym.Env):
         if terminated:
             info["reason"] = REASONS[status]
             if status == K.NONFINITE:  # the last finite observation (the state is gone)
-                obs = self._last_obs
+                obs = self._last_obs.copy()
         if not terminated or status != K.NONFINITE:
             obs = self._obs()
         self._done = terminated or truncated

@@ -86,6 +86,7 @@ class PneuVectorEnv(VectorEnv):
                 self._rngs[i] = seeding.np_random(s)[0]
         mask = np.ones(M, dtype=bool)
         self._reset_where(mask)
+        self._needs_reset[:] = False
         return self._observe(), self._infos(mask)
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
