@@ -69,7 +69,8 @@ class RigEnv(gym.Env):
     """``gymnasium.make("softpneu/Rig-v0", rig="emulator", db="experiments.db", ...)``.
 
     Options: those of :class:`softpneu.envs.simenv.PneuEnv` (not ``privileged``: a rig measures no
-    joint state; ``preset`` defaults to ``prototype``, the rig of Section 5.2; ``rate`` to the rig's),
+    joint state; ``preset`` defaults to ``prototype``, the rig of Section 5.2, ``setpoint`` to 0.06 rad,
+    ``rate`` to the rig's),
     and ``rig`` (``emulator`` or ``serial``), ``rig_config`` (the serial rig's TOML path or a
     ``RigConfig``), ``db`` (the run store's SQLite file), ``emulator`` (keyword arguments of
     :class:`hardware.emulator.Emulator`), ``settle_seconds`` (how long ``reset`` waits for the vented,
@@ -88,6 +89,7 @@ class RigEnv(gym.Env):
             raise ValueError(f"rig: must be emulator or serial, got {self.kind!r}")
         options.setdefault("preset", "prototype")
         options.setdefault("max_seconds", 10.0)
+        options.setdefault("setpoint", 0.06)  # the prototype's 0.06 rad needs 1.66 bar, below the 2.2 bar soft limit
         self.config = self._config(rig_opts)
         options.setdefault("rate", self.config.rate)
         if options.get("pressure_limit") is None:
