@@ -2,8 +2,8 @@
 
 ``gymnasium.make_vec("softpneu/Planar-v0", num_envs=M, **options)`` (or :func:`make_vector`) gives a
 :class:`PneuVectorEnv`: the same task, spaces and reward as :class:`~softpneu.envs.simenv.PneuEnv`,
-every copy stepped by :func:`softpneu.envs.kernel.step_batch` (threads over the copies where numba's
-parallel backend starts). Autoreset follows gymnasium's default (``NEXT_STEP``): the step after an
+every copy stepped by one call of :func:`softpneu.envs.kernel.step_batch` (``parallel=True``: threads
+over the copies, where numba's parallel backend starts). Autoreset follows gymnasium's default (``NEXT_STEP``): the step after an
 episode ends resets that copy and ignores its action. Copy ``i`` of ``reset(seed=s)`` draws from
 seed ``s + i``, as ``SyncVectorEnv`` seeds its copies, so copy ``i`` runs the episode a single env
 reset with ``seed=s + i`` runs.
@@ -27,8 +27,6 @@ from .task import Task
 
 __all__ = ["PneuVectorEnv", "make_vector"]
 
-#: Below this many copies one thread is faster than starting the pool.
-_PARALLEL_FROM = 64
 
 
 class PneuVectorEnv(VectorEnv):
@@ -36,7 +34,7 @@ class PneuVectorEnv(VectorEnv):
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, **options: Any) -> None:
+    def __init__(self, num_envs: int = 1, *, parallel: bool = False, **options: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive integer, got {num_envs!r}")
         options.pop("max_episode_steps", None)  # gymnasium passes the spec's (None: time limit in seconds)
@@ -65,7 +63,10 @@ class PneuVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(M)]
         self._needs_reset = np.ones(M, dtype=bool)
         self._obs_buf = np.zeros((M, task.observation_space.shape[0]))
-        self._step = K.step_batch_parallel if (M >= _PARALLEL_FROM and parallel_backend()) else K.step_batch
+        # threads over the copies only when asked: on the shared 2-core machine one thread was faster at
+        # every size measured (bench/bench_envs.py)
+        self.parallel = bool(parallel) and parallel_backend() is not None
+        self._step = K.step_batch_parallel if self.parallel else K.step_batch
 
     # -- gymnasium API --------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None,
@@ -164,6 +165,6 @@ class PneuVectorEnv(VectorEnv):
         return info
 
 
-def make_vector(num_envs: int, **options: Any) -> PneuVectorEnv:
+def make_vector(num_envs: int, parallel: bool = False, **options: Any) -> PneuVectorEnv:
     """``num_envs`` simulated envs in one batch (the same as ``gymnasium.make_vec(..., num_envs)``)."""
-    return PneuVectorEnv(num_envs, **options)
+    return PneuVectorEnv(num_envs, parallel=parallel, **options)
