@@ -3,10 +3,10 @@
 ``gymnasium.make_vec("softpneu/Planar-v0", num_envs=M, **options)`` (or :func:`make_vector`) gives a
 :class:`PneuVectorEnv`: the same task, spaces and reward as :class:`~softpneu.envs.simenv.PneuEnv`,
 every copy stepped by one call of :func:`softpneu.envs.kernel.step_batch` (``parallel=True``: threads
-over the copies, where numba's parallel backend starts). Autoreset follows gymnasium's default (``NEXT_STEP``): the step after an
-episode ends resets that copy and ignores its action. Copy ``i`` of ``reset(seed=s)`` draws from
-seed ``s + i``, as ``SyncVectorEnv`` seeds its copies, so copy ``i`` runs the episode a single env
-reset with ``seed=s + i`` runs.
+over the copies, where numba's parallel backend starts). Autoreset follows gymnasium's default
+(``NEXT_STEP``): the step after an episode ends resets that copy and ignores its action. Copy ``i``
+of ``reset(seed=s)`` draws from seed ``s + i``, as ``SyncVectorEnv`` seeds its copies, so copy ``i``
+runs the episode a single env reset with ``seed=s + i`` runs.
 """
 
 from __future__ import annotations
