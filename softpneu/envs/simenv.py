@@ -129,10 +129,8 @@ class PneuEnv(gym.Env):
         info = self._info()
         if terminated:
             info["reason"] = REASONS[status]
-            if status == K.NONFINITE:  # the last finite observation (the state is gone)
-                obs = self._last_obs.copy()
-        if not terminated or status != K.NONFINITE:
-            obs = self._obs()
+        # a blown-up state has no observation: the last finite one stands in (a copy, as gymnasium asks)
+        obs = self._last_obs.copy() if status == K.NONFINITE else self._obs()
         self._done = terminated or truncated
         return obs, reward, terminated, truncated, info
 
