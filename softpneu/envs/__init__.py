@@ -14,8 +14,6 @@ imported until ``gymnasium.make``):
 
 from __future__ import annotations
 
-from typing import Any
-
 import gymnasium as gym
 
 __all__ = ["register_envs", "ControllerPolicy", "PneuEnv", "PneuVectorEnv", "make_vector", "IDS"]
@@ -42,7 +40,3 @@ register_envs()
 from .policy import ControllerPolicy  # noqa: E402 - after the registration, which needs nothing of these
 from .simenv import PneuEnv  # noqa: E402
 from .vector import PneuVectorEnv, make_vector  # noqa: E402
-
-
-def __getattr__(name: str) -> Any:  # pragma: no cover - a clear message for a typo
-    raise AttributeError(f"module softpneu.envs has no attribute {name!r}")

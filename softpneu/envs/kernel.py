@@ -20,7 +20,8 @@ from ..controllers._dispatch import ctrl_init
 from ..plant import make_scratch, measure, plant_sizes
 from ..tick import tick
 
-__all__ = ["OK", "NONFINITE", "OVERPRESSURE", "ACC", "init_batch", "step_batch"]
+__all__ = ["OK", "NONFINITE", "OVERPRESSURE", "ACC", "init_one", "init_batch", "step_batch", "step_batch_parallel",
+           "new_arrays"]
 
 #: Status of a loop after a call.
 OK, NONFINITE, OVERPRESSURE = 0, 1, 2
