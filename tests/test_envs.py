@@ -223,3 +223,20 @@ def test_vector_env_bad_actions():
         venv.step(a)
     with pytest.raises(ValueError, match="num_envs"):
         envs.make_vector(0)
+
+
+def test_vector_env_runs_the_kernels_batch_stepper_tick_for_tick():
+    """The vector env's batch loop and softpneu.batch_stepper.BatchStepper run the same compiled tick."""
+    from softpneu.batch_stepper import BatchStepper
+
+    M = 3
+    venv = envs.make_vector(M, residual="idapbc", setpoint=0.4, ticks_per_step=10, max_seconds=2.0)
+    venv.reset(seed=0)
+    bs = BatchStepper(preset("paper-sim"), Controller("idapbc"), np.tile([0.4, 0.0], (M, 1)))
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a = rng.uniform(-5e-4, 5e-4, size=(M, 1))
+        obs, *_ = venv.step(a)
+        bs.advance(10, u_offset=np.hstack([a, np.zeros((M, 1))]))
+        np.testing.assert_array_equal(obs[:, 0], bs.measurement[:, 1])  # theta, to the bit
+        np.testing.assert_array_equal(obs[:, 4:], bs.estimates)
