@@ -14,6 +14,7 @@ from server.store import Store
 
 SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 2.2)
 PID = {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}  # the gains of the hardware-session tests
+IDAPBC = {"kp": 1.0, "ki": 80.0, "alpha_p": 40.0}  # theirs too: no overshoot towards the soft limit under load
 
 
 def make(tmp_path, **kw):
@@ -28,7 +29,7 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
     sim = gym.make("softpneu/Planar-v0", preset="prototype", setpoint=SP, rate=200.0, ticks_per_step=1)
     assert env.observation_space == sim.observation_space and env.action_space == sim.action_space
     try:
-        policy = envs.ControllerPolicy(env.unwrapped, "pid", PID)
+        policy = envs.ControllerPolicy(env.unwrapped, "idapbc", IDAPBC)
         obs, info = env.reset(seed=0)
         emu = env.unwrapped._emu
         assert info["settled"] and emu.armed
@@ -75,7 +76,7 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
 
 
 def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_path):
-    env = make(tmp_path, residual="pid", gains=PID, setpoint=SP, max_seconds=30.0,
+    env = make(tmp_path, residual="idapbc", gains=IDAPBC, setpoint=SP, max_seconds=30.0,
                emulator=dict(watchdog_ms=150, seed=3))
     try:
         obs, info = env.reset(seed=0)
@@ -92,7 +93,8 @@ def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_p
         # close in the middle of an episode: the device is disarmed and the run marked stopped
         obs, info = env.reset(seed=1)
         for _ in range(5):
-            env.step(np.zeros(1))
+            *_, term, trunc, step_info = env.step(np.zeros(1))
+            assert not (term or trunc), step_info.get("reason")
         assert emu.armed
         running = info["run_id"]
         env.close()
@@ -102,7 +104,7 @@ def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_p
     store = Store.open_direct(str(tmp_path / "experiments.db"))
     assert store.get_run(stalled)["status"] == "aborted"
     assert store.get_run(running)["status"] == "stopped"
-    assert store.get_run(running)["controller"] == "pid" and store.get_run(running)["gains"]["Kp"] == 20.0
+    assert store.get_run(running)["controller"] == "idapbc" and store.get_run(running)["gains"]["ki"] == 80.0
 
 
 @pytest.mark.parametrize("kwargs, match", [
