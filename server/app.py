@@ -25,7 +25,7 @@ from .experiments import Experiments
 from .manager import SessionManager
 from .rigkinds import RigKinds
 from .rigs import default_rig_kinds
-from .routes import catalogue, experiments, runs, sessions, stream
+from .routes import catalogue, experiments, meta, runs, sessions, stream
 from .routes.sweeps import sweeps_router
 from .store import Store, jsonsafe
 from .view3d import mount_view3d
@@ -85,7 +85,7 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
                   for e in exc.errors()]
         return JSONResponse({"detail": jsonsafe(errors)}, status_code=422)
 
-    for module in (catalogue, sessions, runs, experiments, stream):
+    for module in (catalogue, meta, sessions, runs, experiments, stream):
         app.include_router(module.router)
     mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/view3d.py)
     app.include_router(sweeps_router(config.db))  # sweeps and identification (server/routes/sweeps.py)

@@ -35,7 +35,7 @@ from hardware.rig import RigError
 from hardware.rigconfig import RigConfig
 from hardware.rigconfig import load as load_rig_config
 from hardware.serialrig import SerialRig
-from softpneu import _layout as L
+from softpneu import layout as L
 from softpneu.envs.task import OPTIONS, Task
 from softpneu.simulate import BASE_CHANNELS
 

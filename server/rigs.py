@@ -126,7 +126,11 @@ class EmulatorProcess:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
-    def start(self, timeout: float = 30.0) -> None:
+    def start(self, timeout: float = 180.0) -> None:
+        """Start the emulator and read its device path and tracker address (FieldError if it cannot).
+
+        ``timeout`` is generous: on a fresh install the emulator's first start compiles the plant's
+        kernels (about a minute on a small machine) before it prints its addresses."""
         cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0",
                "--watchdog-ms", str(self.watchdog_ms),
                *self.extra]

@@ -32,7 +32,6 @@ def mount_web(app: FastAPI, directory: Path | str = WEB_DIR) -> FastAPI:
     Without ``directory/index.html`` (an install that did not ship ``web/``) nothing is mounted and a
     warning is logged: the API works without the panel.
     """
-    _include_meta(app)
     directory = Path(directory)
     index = directory / "index.html"
     if not index.is_file():
@@ -46,11 +45,3 @@ def mount_web(app: FastAPI, directory: Path | str = WEB_DIR) -> FastAPI:
     app.mount("/web", StaticFiles(directory=directory), name="web")
     return app
 
-
-def _include_meta(app: FastAPI) -> None:
-    # the page reads its contracts from GET /api/meta: make sure the app has it (once)
-    from .routes.meta import router
-
-    if not any(getattr(r, "original_router", None) is router or getattr(r, "path", None) == "/api/meta"
-               for r in app.routes):
-        app.include_router(router)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
+from . import layout as L
 from .controllers import Controller
 from .errors import InputError
 from .params import Params, preset

@@ -8,8 +8,8 @@ import math
 import control  # the `control` extra (part of the test install)
 import numpy as np
 import pytest
-from server.cli import main
 
+from cli import main
 from softpneu.controllers import Controller
 from softpneu.errors import InputError
 from softpneu.linear import INPUTS, OUTPUTS, linear_loop, linearize, loop_at_command, margins

@@ -6,8 +6,8 @@ from __future__ import annotations
 import csv
 
 import pytest
-from server.cli import main
 
+from cli import main
 from server.identify_run import identify_stored_run
 from server.reproduce_rig import step_test
 from server.store import Store

@@ -8,9 +8,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-from server.cli import main
 
-from softpneu import _layout as L
+from cli import main
+from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.metrics import step_metrics
 from softpneu.params import ParamError, Params, preset

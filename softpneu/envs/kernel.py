@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .. import _layout as L
+from .. import layout as L
 from ..controllers._dispatch import ctrl_init
 from ..plant import make_scratch, measure, plant_sizes
 from ..tick import tick

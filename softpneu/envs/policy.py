@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _layout as L
+from .. import layout as L
 from ..controllers import Controller
 from ..pneumatics import servo_target
 
@@ -54,7 +54,7 @@ class ControllerPolicy:
         self._y = np.zeros(L.NY)
 
     def measurement(self, obs: np.ndarray) -> np.ndarray:
-        """The measurement vector an observation carries (``_layout`` order)."""
+        """The measurement vector an observation carries (``softpneu.layout`` order)."""
         o = np.asarray(obs, dtype=np.float64)
         ix, y, patm = self._index, self._y, self.task.params.Patm
         y[:] = 0.0

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from .. import _layout as L
+from .. import layout as L
 from ..plant import INTEGRATORS
 from . import kernel as K
 from .task import Task

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from .. import _layout as L
+from .. import layout as L
 from ..controllers import Controller
 from ..equilibrium import check_setpoint
 from ..params import Params, preset
@@ -241,7 +241,7 @@ class Task:
 
     def observe(self, y: np.ndarray, sp: tuple[float, float] | np.ndarray, est: np.ndarray | None = None,
                 x: np.ndarray | None = None) -> np.ndarray:
-        """The observation from a measurement ``y`` (``_layout`` order), clipped into the space."""
+        """The observation from a measurement ``y`` (``softpneu.layout`` order), clipped into the space."""
         parts = [y[L.Y_THETA], y[L.Y_THETA_DOT]]
         if self.spatial:
             parts += [y[L.Y_GAMMA], y[L.Y_GAMMA_DOT], y[L.Y_P1], y[L.Y_P2], sp[0], sp[1]]

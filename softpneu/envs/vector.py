@@ -18,7 +18,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .. import _layout as L
+from .. import layout as L
 from ..batch import parallel_backend
 from ..plant import INTEGRATORS
 from . import kernel as K
