@@ -185,16 +185,10 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """
     K, nch = plant_sizes(par)
     n = int(par[L.N])
-    # the paper's n = 3 with the sizes as compile-time constants: the small loops unroll
-    if nch == 1:
-        if n == 3:
-            _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 3, 1, 3)
-        else:
-            _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, n, 1, n)
-    elif n == 3:
-        _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 6, 2, 3)
-    else:
-        _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, 2 * n, 2, n)
+    # One copy of the body. Copies specialised on n = 3 (the sizes as compile-time constants, the
+    # small loops unrolled) made rhs about 1.8x faster but the cold compile several minutes long
+    # (every copy inlined into every stepper): kept out until kernels are specialised on first use.
+    _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -386,12 +380,7 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
     at 1 kHz and keeps the pressure coupling accurate.
     """
     K, nch = plant_sizes(par)
-    if K == 3 and nch == 1:  # n = 3 with compile-time sizes, as in rhs
-        _ros2(t, x, uin, par, h, nsub, ws, 3, 1)
-    elif K == 6 and nch == 2:
-        _ros2(t, x, uin, par, h, nsub, ws, 6, 2)
-    else:
-        _ros2(t, x, uin, par, h, nsub, ws, K, nch)
+    _ros2(t, x, uin, par, h, nsub, ws, K, nch)  # one copy, as in rhs
 
 
 @njit(cache=True, error_model="numpy", inline="always")
