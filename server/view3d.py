@@ -43,11 +43,11 @@ from softpneu.geometry import (
     tube_mesh,
     tube_vertices,
 )
-from softpneu.params import Params
+from softpneu.params import Params, preset
 
 from .errors import Conflict, FieldError, NotFound
 
-__all__ = ["Body", "PORT_ENV", "RATE", "Scene", "View3D", "mount_view3d", "pressure_colour"]
+__all__ = ["Body", "PORT_ENV", "RATE", "Scene", "View3D", "mount_view3d", "pressure_colour", "rest_sample"]
 
 log = logging.getLogger("softpneu.view3d")
 
@@ -63,6 +63,8 @@ CHAMBER_RADIUS = 0.55
 BODY_SIDES, CHAMBER_SIDES = 20, 12
 #: Length of the tip force arrow per unit of f0 (m per model force unit).
 ARROW_PER_FORCE = 0.01
+#: The preset drawn at rest before any session exists (the sim rig's default, ``server/rigs.py``).
+REST_PRESET = "paper-sim"
 
 
 # -- drawing ------------------------------------------------------------------------------------------
@@ -238,6 +240,12 @@ def _look(sample: dict[str, float]) -> tuple:
             q(g("P1"), 0.01), q(g("P2"), 0.01))
 
 
+def rest_sample(body: Body) -> dict[str, float]:
+    """The manipulator at rest: straight up (theta = gamma = 0, as is its setpoint), every chamber at
+    atmospheric pressure; no ``t`` (no session time: the drawn pose's ``t`` is null)."""
+    return dict(theta=0.0, gamma=0.0, theta_ref=0.0, gamma_ref=0.0, P1=body.Patm, P2=body.Patm)
+
+
 class View3D:
     """The viser server of one app and the thread that keeps its scene on the watched source.
 
@@ -258,7 +266,7 @@ class View3D:
         self.updates = 0
         self.busy_s = 0.0  # thread time spent drawing (the benchmark's figure)
         self._replay: dict[str, Any] | None = None  # run, body, t array, rows
-        self._bodies: dict[int, Body] = {}  # by session id
+        self._bodies: dict[int, Body] = {}  # by session id (0: the body at rest before any session)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._dirty = threading.Event()
@@ -348,16 +356,23 @@ class View3D:
             sample = dict(zip(rep["chans"], map(float, rep["data"][src["index"]]), strict=True))
             return rep["body"], sample, ("r", rep["run"], _look(sample))
         session = self.sessions.get(src["session"]) if src["session"] is not None else self._newest()
-        if session is None:
-            return None
-        _seq, row = session.latest()  # the stream's own newest sample: no second sampling path
-        if row is None:
-            return None
+        if session is None:  # before any session: the manipulator at rest (straight, chambers at Patm)
+            body = self._rest_body()
+            return body, rest_sample(body), ("rest",)
         body = self._bodies.get(session.id)
         if body is None:  # once per session: the colour scale needs an equilibrium solve
             body = self._bodies[session.id] = Body.of(session.spec.params, session.spec.spatial)
+        _seq, row = session.latest()  # the stream's own newest sample: no second sampling path
+        if row is None:  # started, no tick yet: its manipulator at rest
+            return body, rest_sample(body), ("s", session.id, "rest")
         sample = dict(zip(session.channels, map(float, row), strict=False))
         return body, sample, ("s", session.id, _look(sample))
+
+    def _rest_body(self) -> Body:
+        """The body drawn before any session: the sim rig's default preset, planar (solved once)."""
+        if self._bodies.get(0) is None:
+            self._bodies[0] = Body.of(preset(REST_PRESET), False)
+        return self._bodies[0]
 
     def _newest(self) -> Any:
         active = [s for s in self.sessions.list(active_only=True)]

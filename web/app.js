@@ -36,8 +36,9 @@
 
   // -- field errors ---------------------------------------------------------------------------------
   function clearErrors() {
-    document.querySelectorAll(".err").forEach((e) => { e.textContent = ""; });
+    document.querySelectorAll("#start-form .err").forEach((e) => { e.textContent = ""; });
     document.querySelectorAll(".field.invalid").forEach((e) => e.classList.remove("invalid"));
+    if (window.softpneuPlan) window.softpneuPlan.clearErrors();
   }
   function showError(field, msg) {
     const span = $("err-" + field);
@@ -55,7 +56,8 @@
     if (!detail) { showError("", `HTTP ${status}`); return; }
     for (const d of detail) {
       const loc = (d.loc || []).slice(d.loc && d.loc[0] === "body" ? 1 : 0);
-      showError(loc.join("."), d.msg);
+      if (loc[0] === "plan" && window.softpneuPlan) window.softpneuPlan.showError(loc.slice(1), d.msg);  // at its row
+      else showError(loc.join("."), d.msg);
     }
   }
 
@@ -149,6 +151,15 @@
     ev.preventDefault();
     clearErrors();
     const { body, bad } = readForm();
+    if ($("use-plan").checked) {
+      // the plan in place of setpoint and duration (docs/api.md, "Plans"); the editor checks its numbers
+      delete bad["setpoint.theta"]; delete bad["setpoint.gamma"]; delete bad.duration;
+      const p = window.softpneuPlan.read();
+      for (const [loc, msg] of p.bad) window.softpneuPlan.showError(loc, msg);
+      if (p.bad.length && !Object.keys(bad).length) { S.status = "invalid"; return; }
+      body.plan = p.plan;
+      delete body.setpoint; delete body.duration;
+    }
     if (Object.keys(bad).length) {
       // Nothing is started. Ask the server's check (which changes nothing) for its own message.
       const chk = await api("POST", "/api/check", {
@@ -171,6 +182,7 @@
       S.status = "invalid";
       return;
     }
+    S.planned = !!body.plan;
     watch(r.data.id, body.plant);
     loadRuns();  // the new run is in the history from its first tick
   }
@@ -186,6 +198,12 @@
     el.className = "badge " + cls;
     el.textContent = text;
     if (title !== undefined) el.title = title;
+  }
+  // the damping ratio the badge quotes: the least-damped oscillation's, else the smallest over the modes
+  function dampingOf(local) {
+    if (!local) return null;
+    const z = local.least_damped ? local.least_damped.damping : local.damping;
+    return typeof z === "number" && Number.isFinite(z) ? z : null;
   }
   function short(x) { return typeof x === "number" ? (Math.abs(x) >= 100 || (Math.abs(x) < 1e-2 && x !== 0) ? x.toExponential(2) : x.toFixed(3)) : String(x); }
   async function runCheck() {
@@ -214,8 +232,25 @@
       S.stability = rep;
       const loc = rep.local ? (rep.local.stable ? " · locally stable" : " · locally unstable") : "";
       const conds = rep.conditions || [];
-      const detail = conds.map((c) => `${c.equation} ${c.name}: margin ${short(c.margin)} ${c.holds ? "✓" : "✗"}`).join("\n");
-      if (rep.holds) {
+      let detail = conds.map((c) => `${c.equation} ${c.name}: margin ${short(c.margin)} ${c.holds ? "✓" : "✗"}`).join("\n");
+      const zeta = dampingOf(rep.local);
+      if (rep.local) detail += `\nlinearised loop: ${rep.local.stable ? "stable" : "UNSTABLE"}, spectral radius ` +
+        `${short(rep.local.spectral_radius)}` + (zeta !== null ? `, smallest damping ratio ζ = ${short(zeta)}` : "");
+      if (rep.local && !rep.local.stable) {
+        // red only for a loop that is unstable where it runs (the linearised loop at its equilibrium)
+        const first = conds.find((c) => !c.holds);
+        const text = "unstable: the linearised loop is unstable" + (zeta !== null ? ` (ζ = ${short(zeta)})` : "") +
+          (first ? ` · fails ${first.equation}: ${first.name}` : "") + loc;
+        badge("badge-fail", text, detail);
+      } else if (!rep.holds && rep.local && rep.local.stable) {
+        // The paper's conditions are sufficient, not necessary: failing them says nothing about this loop,
+        // whose linearisation is stable (with the paper's own IDA-PBC gains, (25) fails). Amber, not red.
+        const first = conds.find((c) => !c.holds);
+        const text = "the paper's sufficient conditions are not met" +
+          (first ? ` (${first.equation} ${first.name}, margin ${short(first.margin)})` : "") +
+          ", the linearised loop is stable" + (zeta !== null ? ` (ζ = ${short(zeta)})` : "");
+        badge("badge-warn", text, detail);
+      } else if (rep.holds) {
         let text = "stable: conditions hold";
         if (conds.length) {
           const min = conds.reduce((a, c) => (c.margin < a.margin ? c : a));
@@ -243,7 +278,10 @@
     $("session-id").textContent = id;
     setStatus("starting");
     $("stop").disabled = false;
+    S.paused = false; S.step = null; S.pauses = [];
+    $("session-step").textContent = "–";
     setButtons(true);
+    pollStatus(id);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     ws = new WebSocket(withToken(`${proto}//${location.host}/api/sessions/${id}/stream?rate=${STREAM_RATE}`));
     ws.binaryType = "arraybuffer";
@@ -294,11 +332,51 @@
     if (msg.error) $("err-form").textContent = msg.error;
     $("stop").disabled = true;
     $("start").disabled = false;
+    S.paused = false;
     setButtons(false);
     schedule();
     loadRuns();
+    showRun(S.session);  // its per-step metrics and events
   }
-  function setButtons(on) { $("set-theta").disabled = !on; $("set-gamma").disabled = !on; }
+  function setButtons(on) {
+    // a plan session's setpoint cannot be patched (409): set is for sessions without a plan
+    $("set-theta").disabled = !on || S.planned; $("set-gamma").disabled = !on || S.planned;
+    $("pause").disabled = !on || S.paused;
+    $("resume").disabled = !on || !S.paused;
+  }
+  // The session's status (GET /api/sessions/{id}) while it runs: paused (by the user or a suspender)
+  // and the plan step in force; the stream does not carry them.
+  let pollTimer = null, cmdGen = 0;
+  function showPaused(st) {
+    S.paused = !!st.paused;
+    if (st.step !== undefined && st.step !== null) { S.step = st.step; $("session-step").textContent = st.step; }
+    if (!S.end) {
+      setStatus(S.paused ? "paused" : (S.status === "paused" || S.status === "starting" ? "running" : S.status));
+      setButtons(true);
+    }
+  }
+  function pollStatus(id) {
+    clearTimeout(pollTimer);
+    const tick = async () => {
+      if (S.session !== id || S.end) return;
+      const gen = cmdGen;
+      const r = await api("GET", `/api/sessions/${id}`);
+      if (S.session !== id || S.end) return;
+      if (r.ok && gen === cmdGen) showPaused(r.data);  // an answer a pause/resume has overtaken is dropped
+      pollTimer = setTimeout(tick, 500);
+    };
+    pollTimer = setTimeout(tick, 500);
+  }
+  async function pauseResume(what) {
+    if (S.session == null || S.end) return;
+    $("err-pause").textContent = "";
+    cmdGen++;
+    const r = await api("POST", `/api/sessions/${S.session}/${what}`);
+    cmdGen++;
+    if (!r.ok) { $("err-pause").textContent = `${what}: ` + window.softpneuApi.message(r.data, `HTTP ${r.status}`); return; }
+    S.pauses.push({ what, answer: r.data });
+    showPaused(r.data);
+  }
   // Change the running session's setpoint (PATCH /api/sessions/{id}); applied at the next tick.
   async function setSetpoint() {
     if (S.session == null || S.end) return;
@@ -423,6 +501,40 @@
     if (S.replay) { S.replay.answer = r.data; S.replay.sent++; }
     replayBusy = false;
     if (replayAgain) { replayAgain = false; sendReplay(); }
+  }
+
+  // -- the run view: a stored run's per-step metrics (step_metrics) and its plan events ---------------------
+  const STEP_EVENTS = ["step", "pause", "resume", "suspender", "disturbance"];
+  async function showRun(id) {
+    if (id == null) return;
+    const r = await api("GET", `/api/runs/${id}`);
+    if (!r.ok) return;
+    const run = r.data;
+    S.runView = { id, step_metrics: run.step_metrics || [], events: (run.events || []).filter((e) => STEP_EVENTS.includes(e.kind)) };
+    $("run-view").hidden = false;
+    $("run-view-id").textContent = id;
+    $("run-view-summary").textContent = `${run.controller} · ${run.status}` + (run.plan ? ` · plan of ${run.plan.steps.length} steps, ${run.plan.duration} s` : "");
+    $("run-view-events").textContent = S.runView.events.length
+      ? "events: " + S.runView.events.map((e) => `${e.kind} at ${metric(e.t)} s` + (e.data && e.data.step !== undefined ? ` (step ${e.data.step})` : "")
+        + (e.kind === "suspender" && e.data ? ` (${e.data.channel} = ${metric(e.data.value)}, ${e.data.action})` : "")).join(" · ")
+      : "events: none of the plan's";
+    const rows = S.runView.step_metrics;
+    const keys = [];
+    for (const m of rows) for (const k of Object.keys(m)) if (!["step", "at", "kind"].includes(k) && !keys.includes(k)) keys.push(k);
+    const t = $("step-metrics");
+    const head = t.querySelector("thead"), body = t.querySelector("tbody");
+    head.innerHTML = ""; body.innerHTML = "";
+    const hr = document.createElement("tr");
+    for (const h of ["step", "at (s)", "kind"].concat(keys)) cell(hr, h, "th");
+    head.appendChild(hr);
+    for (const m of rows) {
+      const tr = document.createElement("tr");
+      tr.dataset.step = m.step;
+      cell(tr, String(m.step)); cell(tr, metric(m.at), "td", "num"); cell(tr, m.kind);
+      for (const k of keys) cell(tr, metric(m[k]), "td", "num");
+      body.appendChild(tr);
+    }
+    if (!rows.length) { const tr = document.createElement("tr"); cell(tr, "(no per-step metrics stored)", "td", "muted"); body.appendChild(tr); }
   }
 
   // -- run history: filters (server), sort (client), tags, notes, delete --------------------------------
@@ -592,6 +704,7 @@
       tr.appendChild(editableCell(run, "notes"));
       const act = document.createElement("td");
       act.className = "actions";
+      act.appendChild(button("steps", "steps", "this run's per-step metrics and plan events", () => showRun(run.id)));
       act.appendChild(button("▶ 3D", "replay", "replay this run in the 3D view", () => replay(run)));
       act.appendChild(button("delete", "delete", "DELETE /api/runs/{id} (asks first)", () => deleteRun(run)));
       tr.appendChild(act);
@@ -713,6 +826,8 @@
   async function init() {
     $("start-form").addEventListener("submit", start);
     $("stop").addEventListener("click", stop);
+    $("pause").addEventListener("click", () => pauseResume("pause"));
+    $("resume").addEventListener("click", () => pauseResume("resume"));
     $("stop-all").addEventListener("click", stopAll);
     $("refresh-runs").addEventListener("click", loadRuns);
     $("compare-runs").addEventListener("click", compare);
