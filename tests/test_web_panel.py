@@ -164,9 +164,22 @@ def test_stability_badge_follows_the_gains(page):
     page.wait_for_function("""() => { const s = window.softpneu.stability;
         return s && s.controller === 'idapbc' && s.setpoint[0] === 0.5 && !!s.conditions; }""", timeout=60_000)
     badge = page.locator("#stability")
-    assert "(25)" in badge.inner_text() and "fails" in badge.inner_text()
+    # amber, not red: the paper's sufficient conditions fail, the linearised loop is stable (with its damping)
+    rep = _js(page, "window.softpneu.stability")
+    assert rep["holds"] is False and rep["local"]["stable"] is True
+    zeta = rep["local"]["least_damped"]["damping"]
+    assert 0 < zeta < 1
+    assert "badge-warn" in badge.get_attribute("class")
+    assert badge.inner_text() == ("the paper's sufficient conditions are not met ((25) lambda_min(Theta(25)) > 0, "
+                                  f"margin {next(c for c in rep['conditions'] if not c['holds'])['margin']:.3f}), "
+                                  f"the linearised loop is stable (ζ = {zeta:.3f})")
+    # red only when the linearised loop is unstable: the PID law (its default gains) at the same setpoint
+    page.select_option("#controller", "pid")
+    page.wait_for_function("""() => { const s = window.softpneu.stability;
+        return s && s.controller === 'pid' && s.setpoint[0] === 0.5 && !!s.local; }""", timeout=60_000)
+    assert _js(page, "window.softpneu.stability.local.stable") is False
     assert "badge-fail" in badge.get_attribute("class")
-    assert "locally stable" in badge.inner_text()
+    assert badge.inner_text().startswith("unstable: the linearised loop is unstable (ζ = ")
     page.select_option("#controller", "regulator")
     page.fill("#theta", "0.2")
     page.wait_for_function("""() => { const s = window.softpneu.stability;

@@ -60,7 +60,8 @@ def test_a_two_step_plan_built_in_the_table_runs_to_completion(live, browser):
         assert [e["data"]["step"] for e in run["events"] if e["kind"] == "step"] == [0, 1]
         samples = http.get(f"/api/runs/{sid}/samples", params={"channels": "theta_ref"}).json()["samples"]
         refs = dict(zip(samples["t"], samples["theta_ref"], strict=True))
-        assert refs[max(t for t in refs if t < 1.5)] == pytest.approx(0.3) and samples["theta_ref"][-1] == pytest.approx(0.5)
+        assert refs[max(t for t in refs if t < 1.5)] == pytest.approx(0.3)
+        assert samples["theta_ref"][-1] == pytest.approx(0.5)
         # the run view: one row of per-step metrics per step, the server's values
         page.wait_for_function(f"window.softpneu.runView && window.softpneu.runView.id === {sid}", timeout=30_000)
         rows = page.locator("#step-metrics tbody tr")

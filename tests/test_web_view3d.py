@@ -3,6 +3,8 @@ its token rule, and the view in the panel (real uvicorn, real viser, Debian's Ch
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import numpy as np
 import pytest
@@ -100,7 +102,7 @@ def test_live_session_is_drawn_in_the_3d_view(live, browser):
         frame = page.locator("#view3d-frame")
         page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
         page.wait_for_timeout(300)
-        blank = _central(frame.screenshot())  # before any session: the grid and the base frame only
+        blank = _central(frame.screenshot())  # before any session: the manipulator at rest (straight, empty)
         page.fill("#theta", "0.8")
         page.fill("#f0", "2")
         page.fill("#duration", "30")
@@ -118,7 +120,7 @@ def test_live_session_is_drawn_in_the_3d_view(live, browser):
         page.wait_for_timeout(500)  # a few 30 Hz frames
         drawn = _central(frame.screenshot())
         assert drawn.std() > 20, "the 3D canvas is blank"
-        # the manipulator (tube, chambers, ghost, tip frame, arrow) appeared over the empty grid
+        # the manipulator bent (tube, chambers, ghost, tip frame, arrow) is not the one at rest
         assert np.mean(np.abs(drawn - blank).max(axis=2) > 40) > 0.02
         page.click("#stop")
         page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
@@ -126,6 +128,33 @@ def test_live_session_is_drawn_in_the_3d_view(live, browser):
         done = http.get("/api/view3d").json()["updates"]
         page.wait_for_timeout(500)  # the run has ended: the picture no longer changes, nothing is sent
         assert http.get("/api/view3d").json()["updates"] == done
+
+
+def test_the_manipulator_is_drawn_at_rest_before_any_session(tmp_path, browser):
+    with running_server(str(tmp_path / "experiments.db")) as port:
+        base = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=base, timeout=60) as http, panel(browser, base + "/") as page:
+            assert http.get("/api/sessions").json()["sessions"] == []
+            frame = page.locator("#view3d-frame")
+            page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
+            s = _wait_view(http, lambda s: s["clients"] >= 1 and s["pose"] is not None, timeout=60.0)
+            pose = s["pose"]
+            # straight up along +z, l_T long, the chamber at atmospheric pressure (blue), no session time
+            assert pose["t"] is None and pose["theta"] == 0.0 and pose["gamma"] == 0.0
+            assert np.allclose(pose["tip"], [0.0, 0.0, 0.1], atol=1e-12) and pose["length"] == pytest.approx(0.1)
+            assert pose["P"] == [1.0] and pose["colours"] == [[40, 90, 220]] and pose["f0"] == 0.0
+            assert s["source"] == {"kind": "live", "session": None}
+            # and on the canvas: the tube over the grid, not a blank frame
+            shot = None
+            deadline = time.monotonic() + 30.0
+            while time.monotonic() < deadline:
+                page.wait_for_timeout(300)
+                shot = _central(frame.screenshot())
+                blue = (shot[..., 2] > shot[..., 0] + 60) & (shot[..., 2] > 120)  # the chamber's blue
+                if shot.std() > 20 and blue.mean() > 0.002:
+                    break
+            assert shot is not None and shot.std() > 20, "the 3D canvas is blank before any session"
+            assert blue.mean() > 0.002, "no chamber drawn before any session"
 
 
 def test_replay_slider_moves_the_pose(live, browser):
