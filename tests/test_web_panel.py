@@ -45,7 +45,8 @@ def test_page_and_static_files_are_served(live):
     base, http = live
     r = http.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
-    for path in ("/web/api.js", "/web/app.js", "/web/sweeps.js", "/web/style.css",
+    for path in ("/web/api.js", "/web/plans.js", "/web/app.js", "/web/sweeps.js", "/web/experiments.js",
+                 "/web/style.css",
                  "/web/vendor/uPlot-1.6.32.iife.min.js", "/web/vendor/uPlot-1.6.32.min.css"):
         assert http.get(path).status_code == 200, path
     assert "/" not in http.get("/openapi.json").json()["paths"]

@@ -131,11 +131,13 @@ def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_ri
         assert wait_for(up, 120.0, 0.2), "softpneu serve did not answer"
         page = http.get("/")
         assert page.status_code == 200 and "softpneu control panel" in page.text
-        for path in ("/web/api.js", "/web/app.js", "/web/sweeps.js", "/web/style.css",
+        for path in ("/web/api.js", "/web/plans.js", "/web/app.js", "/web/sweeps.js", "/web/experiments.js",
+                     "/web/style.css",
                      "/web/vendor/uPlot-1.6.32.iife.min.js", "/web/vendor/uPlot-1.6.32.min.css"):
             r = http.get(path)
             assert r.status_code == 200 and len(r.content) > 200, path
-            assert f'"{path}"' in page.text or path not in ("/web/api.js", "/web/app.js", "/web/sweeps.js")
+            assert f'"{path}"' in page.text or path not in ("/web/api.js", "/web/plans.js", "/web/app.js",
+                                                                   "/web/sweeps.js", "/web/experiments.js")
         viser = http.get("/viser/")  # the 3D view (viser's own client, through the proxy)
         assert viser.status_code == 200 and "<html" in viser.text.lower()
         assert http.get("/api/meta").json()["statuses"][0] == "running"
