@@ -65,7 +65,7 @@
       ks.setAttribute("aria-label", `step ${i} kind`);
       for (const k of KINDS) ks.add(new Option(k, k));
       ks.value = row.kind;
-      ks.addEventListener("change", () => { row.kind = ks.value; row.values = {}; render(); });
+      ks.addEventListener("change", () => { row.kind = ks.value; row.values = {}; row.extra = {}; render(); });
       kt.appendChild(ks);
       tr.appendChild(kt);
       // time
