@@ -17,6 +17,9 @@
   const state = { experiments: [], selected: null, detail: null, overlay: null, started: [], error: null };
   window.softpneuExperiments = state;
   let plot = null;
+  // the run statuses of GET /api/meta (in their order): the one that is not final runs; the first final
+  // one is a trial that ran to its end (the only ones the server's statistics count)
+  let RUNNING = null, COMPLETED = null;
 
   function cell(tr, text, tag, cls) {
     const td = document.createElement(tag || "td");
@@ -59,7 +62,7 @@
       b.title = "each controller's trials overlaid, mean ± sd";
       b.addEventListener("click", () => select(e.id));
       act.appendChild(b);
-      if (e.status === "running") {
+      if (e.status === RUNNING) {
         const s = document.createElement("button");
         s.type = "button"; s.className = "stop"; s.textContent = "stop"; s.title = "POST /api/experiments/{id}/stop";
         s.addEventListener("click", async () => { await API.request("POST", `/api/experiments/${e.id}/stop`); refresh(); });
@@ -142,7 +145,7 @@
     $("exp-title").textContent = `experiment ${e.id}${e.name ? " (" + e.name + ")" : ""} · ${e.status}${live}`;
     renderStats(e);
     await overlay(e, seq);
-    if (e.status === "running") pollTimer = setTimeout(() => { refresh(); show(); }, 1000);
+    if (e.status === RUNNING) pollTimer = setTimeout(() => { refresh(); show(); }, 1000);
     else refresh();
   }
   function armKey(run) { return run.controller + " " + JSON.stringify(run.gains || {}); }
@@ -153,7 +156,7 @@
     const head = t.querySelector("thead"), body = t.querySelector("tbody");
     head.replaceChildren(); body.replaceChildren();
     const hr = document.createElement("tr");
-    for (const h of ["controller", "trials", "completed", "metric", "mean ± sd", "min", "max", "n"]) cell(hr, h, "th");
+    for (const h of ["controller", "trials", "trials completed", "metric", "mean ± sd", "min", "max", "n"]) cell(hr, h, "th");
     head.appendChild(hr);
     const channel = $("exp-channel").value;
     for (const pc of e.per_controller || []) {
@@ -192,7 +195,7 @@
   }
 
   async function overlay(e, seq) {
-    const done = (e.runs || []).filter((x) => x.status === "completed");
+    const done = (e.runs || []).filter((x) => x.status === COMPLETED);
     $("err-exp-view").textContent = "";
     if (!done.length) { state.overlay = null; if (plot) { plot.destroy(); plot = null; } $("plot-experiment").replaceChildren(); return; }
     const runs = done.slice(0, MAX_COMPARE);
@@ -246,7 +249,15 @@
       series: series.slice(1).map((x) => x.label), bands: bands.length, points: data.t.length, offsets: data.runs.map((x) => x.t0) };
   }
 
-  function init() {
+  async function init() {
+    try {
+      const meta = await API.meta();
+      RUNNING = meta.statuses.find((x) => !meta.final_statuses.includes(x));
+      COMPLETED = meta.final_statuses[0];
+    } catch (e) {
+      $("experiments-message").textContent = e.message;
+      return;
+    }
     $("exp-form").addEventListener("submit", start);
     $("refresh-experiments").addEventListener("click", refresh);
     $("exp-step").addEventListener("change", show);
