@@ -390,10 +390,13 @@ class SerialRig(Rig):
         self.lost_in_row = 0
         self._last_answer = now
         if isinstance(msg, proto.NackMsg) and msg.reason == proto.Nack.NOT_ARMED:
-            # why: the flags of a STATE tell (watchdog or trip); a DISARM asks for one without acting
-            st = self.link.request(proto.Disarm, timeout=self._timeout)
-            if isinstance(st, proto.State):
-                msg = st
+            # why: the flags of a STATE tell (watchdog or trip); a DISARM asks for one without acting. This
+            # is the run's end, not a tick: give the answer the link's whole timeout, and a second try
+            for _ in range(2):
+                st = self.link.request(proto.Disarm, timeout=max(self._timeout, self.config.timeout_ms / 1e3))
+                if isinstance(st, proto.State):
+                    msg = st
+                    break
         if isinstance(msg, proto.NackMsg) or not isinstance(msg, proto.State):
             self._expect_state(msg, "command")
         assert isinstance(msg, proto.State)

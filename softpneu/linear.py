@@ -111,6 +111,8 @@ def linear_loop(controller: str = "idapbc", plant: str = "planar", setpoint: Any
         Control rate in Hz; the model's period is ``1/rate``.
     params : Params, optional
         The model (default ``paper-sim``, as ``softpneu check``).
+    integrator : {"ros2", "rk4"}
+        The plant's integrator over one control period (as for :func:`softpneu.simulate.simulate`).
 
     Returns
     -------
@@ -182,6 +184,7 @@ def linearize(controller: str = "idapbc", plant: str = "planar", setpoint: Any =
     controller : str
         ``idapbc`` (law (16), or (63) on the spatial plant), ``backstepping``, ``pid``, ``smc``, ``regulator``.
     plant : {"planar", "spatial"}
+        The plant: one chamber (4) or two (48).
     setpoint : float or (theta*, gamma*)
         The equilibrium (a number is ``theta*``).
     rate : float
@@ -190,6 +193,8 @@ def linearize(controller: str = "idapbc", plant: str = "planar", setpoint: Any =
         Gains; missing ones take the paper's values.
     params : Params, optional
         The model (default ``paper-sim``).
+    integrator : {"ros2", "rk4"}
+        The plant's integrator over one control period (as for :func:`softpneu.simulate.simulate`).
 
     Returns
     -------
@@ -220,9 +225,10 @@ def loop_at_command(controller: str = "idapbc", plant: str = "planar", setpoint:
 
     Parameters
     ----------
+    controller, plant, setpoint, rate, gains, params, integrator
+        As for :func:`linearize`.
     channel : {"u1", "u2"}
         The chamber whose command is broken (``u2`` on the spatial plant only).
-    Other parameters as in :func:`linearize`.
 
     Returns
     -------
@@ -278,6 +284,13 @@ def margins(controller: str = "idapbc", plant: str = "planar", setpoint: Any = 0
     margins are taken on the frequency response (``control.frd``) over ``points`` frequencies,
     log-spaced from 1 mHz to just below the Nyquist frequency.
 
+    Parameters
+    ----------
+    controller, plant, setpoint, rate, gains, params
+        As for :func:`linearize` (integrator ``ros2``).
+    points : int
+        Number of frequencies of the response the margins are read from.
+
     Returns
     -------
     dict
@@ -304,6 +317,16 @@ def bode_figure(controller: str = "idapbc", plant: str = "planar", setpoint: Any
     """Bode plot of ``theta* -> theta`` and ``f0 -> theta`` (``control.bode_plot``); a matplotlib Figure.
 
     Frequencies from 0.01 Hz to the Nyquist frequency ``rate/2``.
+
+    Parameters
+    ----------
+    controller, plant, setpoint, rate, gains, params
+        As for :func:`linearize` (integrator ``ros2``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Magnitude (dB) and phase (deg) over frequency (Hz) of both transfers.
     """
     control = _control()
     sys = linearize(controller, plant, setpoint, rate, gains, params)

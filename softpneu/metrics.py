@@ -111,6 +111,13 @@ def step_metrics(result: Any, band: float = 0.02) -> dict[str, float]:
     ----------
     result : SimResult
         A run's samples: ``result[name]`` gives a channel (``t``, ``theta``, ``theta_ref``, ...).
+    band : float
+        Settling band as a fraction of the step (0.02: 2 %).
+
+    Returns
+    -------
+    dict
+        The metrics named above; empty for a run without samples.
     """
     t = result["t"]
     out: dict[str, float] = {}

@@ -113,6 +113,18 @@ def valve_scale(ch: int, par) -> float:
     flow-to-position map (:func:`servo_target`) knows only the nominal valve: Section 5.2
     ascribes the small overshoot on gamma of Fig. 8 to the two valves differing, which the
     laws do not model (docs/experiments.md).
+
+    Parameters
+    ----------
+    ch : int
+        The chamber (0: valve 1, 1: valve 2).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        1 for valve 1, ``valve2_scale`` for valve 2.
     """
     return par[L.VALVE2_SCALE] if ch == 1 else 1.0
 

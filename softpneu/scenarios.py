@@ -139,7 +139,25 @@ G12 = dict(kp=0.3, km=20.0, kv=1.0, alpha=10.0)
 
 
 def servo_pid(Kp: float, Kd: float, Ki: float) -> dict[str, float]:
-    """PID (44) gains given on the servo position (Section 5.2), in the twin's flow units."""
+    """PID (44) gains given on the servo position (Section 5.2), in the twin's flow units.
+
+    Each gain is multiplied by :data:`FULL_FLOW`, the twin's full-open valve flow, so that a
+    servo position of 1 is the flow of the open valve.
+
+    Parameters
+    ----------
+    Kp : float
+        Proportional gain, servo position (0..1) per rad of tracking error.
+    Kd : float
+        Derivative gain on the rate ``theta'``, servo position per rad/s.
+    Ki : float
+        Integral gain, servo position per rad s of integrated error.
+
+    Returns
+    -------
+    dict
+        ``{"Kp", "Kd", "Ki"}`` in flow units, the ``pid`` law's gains.
+    """
     return dict(Kp=Kp * FULL_FLOW, Kd=Kd * FULL_FLOW, Ki=Ki * FULL_FLOW)
 
 

@@ -119,9 +119,11 @@ def test_arm_and_commands_open_the_valve_and_the_pressure_rises(slow_watchdog_ho
     assert host.ask(P.Command, (OPEN_US, OPEN_US)).reason == P.Nack.RANGE
     assert emu.servo_us == (CLOSED_US,)
     first = st = host.ask(P.Command, (OPEN_US,))
-    # command until the servo is well open (it slews the full range in 0.7 s); the device's clock, not ours
-    deadline = time.monotonic() + 30.0
-    while emu.servo_position[0] <= 0.3 and time.monotonic() < deadline:
+    # command until the servo is well open (it slews the full range in 0.7 s) and the chamber has filled a
+    # little (the twin's valve takes seconds); the device's clock, not ours
+    deadline = time.monotonic() + 60.0
+    while (emu.servo_position[0] <= 0.3 or st.pressure_counts[0] <= first.pressure_counts[0] + 3000) \
+            and time.monotonic() < deadline:
         st = host.ask(P.Command, (OPEN_US,))
         assert isinstance(st, P.State) and st.armed and st.servo_us == (OPEN_US,)
         time.sleep(0.005)

@@ -12,7 +12,8 @@ import pytest
 import softpneu.envs as envs
 from server.store import Store
 
-SP = 0.06  # rad: the prototype's equilibrium needs 1.66 bar (soft limit 2.2)
+SP = 0.06  # rad: well below the twin's soft limit (3.0 bar)
+TRIP = 2.2  # bar: the episodes' own pressure limit, below a fully open valve's 2.9 bar
 PID = {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}  # the gains of the hardware-session tests
 IDAPBC = {"kp": 1.0, "ki": 80.0, "alpha_p": 40.0}  # theirs too: no overshoot towards the soft limit under load
 
@@ -25,7 +26,7 @@ def make(tmp_path, **kw):
 
 
 def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_next(tmp_path):
-    env = make(tmp_path, setpoint=SP, ticks_per_step=1, max_seconds=8.0)
+    env = make(tmp_path, setpoint=SP, ticks_per_step=1, max_seconds=8.0, pressure_limit=TRIP)
     sim = gym.make("softpneu/Planar-v0", preset="prototype", setpoint=SP, rate=200.0, ticks_per_step=1)
     assert env.observation_space == sim.observation_space and env.action_space == sim.action_space
     try:
@@ -48,14 +49,14 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
         assert np.mean(rewards[-400:]) > np.mean(rewards[:100])  # tracking improved over the episode
         first = info["run_id"]
 
-        # the next episode opens the valve fully: the host's soft limit (2.2 bar) disarms, the episode ends
+        # the next episode opens the valve fully: the host's soft limit (TRIP) disarms, the episode ends
         obs, info = env.reset(seed=1)
         assert info["run_id"] != first and emu.armed
         while True:
             obs, r, term, trunc, info = env.step(env.action_space.high)
             if term or trunc:
                 break
-        assert term and not trunc and "soft pressure limit" in info["reason"]
+        assert term and not trunc and "pressure limit" in info["reason"]
         assert not emu.armed and env.observation_space.contains(obs)
         tripped = info["run_id"]
     finally:
@@ -70,7 +71,7 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
     assert np.all(rows[:, 1] == SP)
     np.testing.assert_allclose(rows[:, 2], actions, rtol=0, atol=1e-12)  # the valve opening the policy chose
     bad = store.get_run(tripped)
-    assert bad["status"] == "aborted" and "soft pressure limit" in bad["error"]
+    assert bad["status"] == "aborted" and "pressure limit" in bad["error"]
     kinds = [e["kind"] for e in store.events(tripped)]
     assert kinds[0] == "start" and "fault" in kinds and kinds[-1] == "end"
 
@@ -112,7 +113,7 @@ def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_p
     (dict(randomize="k=0.2"), "randomize"),
     (dict(rig="robot"), "rig: must be emulator or serial"),
     (dict(rig="serial"), "rig_config"),
-    (dict(pressure_limit=3.0), "pressure_limit: 3 bar is above the rig's soft limit"),
+    (dict(pressure_limit=3.5), "pressure_limit: 3.5 bar is above the rig's soft limit"),
     (dict(rate=2000.0), "rate: 2000 Hz is above the rig's max_rate"),
     (dict(colour="red"), "colour: unknown option"),
 ])

@@ -32,7 +32,27 @@ ACC = 5
 
 @njit(cache=True, error_model="numpy")
 def init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid):
-    """Measure loop ``m`` at rest and initialise its law (as the Stepper before its first tick)."""
+    """Measure loop ``m`` at rest and initialise its law (as the Stepper before its first tick).
+
+    Parameters
+    ----------
+    m : int
+        The loop's row in the arrays.
+    X : ndarray (M, nx)
+        Plant states (row ``m`` set by the caller).
+    UIN, SERVO : ndarray (M, 2)
+        Held actuator inputs and servo positions; row ``m`` is zeroed.
+    CS : ndarray (M, NCS)
+        The laws' state slots; row ``m`` is initialised (:func:`softpneu.controllers._dispatch.ctrl_init`).
+    Y : ndarray (M, NY)
+        Out: row ``m`` gets the loop's measurement at rest (``softpneu.layout`` ``Y_*`` slots).
+    PAR : ndarray (M, npar)
+        Packed parameters per loop (:meth:`softpneu.params.Params.to_array`).
+    G : ndarray (M, ngains)
+        The law's gains per loop, in its spec's order.
+    cid : int
+        The law's id (``softpneu.controllers._dispatch``).
+    """
     for i in range(2):
         UIN[m, i] = 0.0
         SERVO[m, i] = 0.0
@@ -98,7 +118,15 @@ def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, US
 
 @njit(cache=True, error_model="numpy")
 def init_batch(X, UIN, SERVO, CS, Y, PAR, G, cid, MASK):
-    """Initialise every loop with ``MASK[m]`` (its state ``X[m]`` set by the caller)."""
+    """Initialise every loop with ``MASK[m]`` (its state ``X[m]`` set by the caller).
+
+    Parameters
+    ----------
+    X, UIN, SERVO, CS, Y, PAR, G, cid
+        As for :func:`init_one`, for every loop.
+    MASK : ndarray (M,) of bool
+        The loops to initialise; the others are left alone.
+    """
     for m in range(X.shape[0]):
         if MASK[m]:
             init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid)
@@ -107,7 +135,57 @@ def init_batch(X, UIN, SERVO, CS, Y, PAR, G, cid, MASK):
 @njit(cache=True, error_model="numpy")
 def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
                OUT, STATUS):
-    """Advance loop ``m`` by ``NT[m]`` ticks (serially); ``Y`` is left at each loop's newest measurement."""
+    """Advance loop ``m`` by ``NT[m]`` ticks (serially); ``Y`` is left at each loop's newest measurement.
+
+    Each tick is :func:`softpneu.tick.tick`; a loop's chunk ends early at a non-finite state or a
+    measured chamber pressure above ``PLIM[m]``. Every array has one row per loop ``m``.
+
+    Parameters
+    ----------
+    X : ndarray (M, nx)
+        Plant states, advanced in place.
+    UIN, SERVO : ndarray (M, 2)
+        Held actuator inputs and servo positions (in/out).
+    CS : ndarray (M, NCS)
+        The laws' state slots, kept between calls.
+    EST : ndarray (M, NEST)
+        Out: the laws' estimates of the last tick.
+    Y : ndarray (M, NY)
+        Out: each loop's newest measurement (``softpneu.layout`` ``Y_*`` slots).
+    U : ndarray (M, 2)
+        Out: the last tick's command.
+    PAR : ndarray (M, npar)
+        Packed parameters per loop (:meth:`softpneu.params.Params.to_array`).
+    G : ndarray (M, ngains)
+        The law's gains per loop; for the ``openloop`` law the agent's action (the constant command).
+    UOFF : ndarray (M, 2)
+        Added to the law's command before the actuator (the residual agent's action).
+    cid : int
+        The law's id (``softpneu.controllers._dispatch``).
+    native : bool
+        The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
+    SP : ndarray (M, 2)
+        Setpoints ``theta*, gamma*`` (rad).
+    USCALE : ndarray (M,)
+        The command's span, which normalises the effort term.
+    PLIM : ndarray (M,)
+        Chamber pressure limit (bar): a measurement above it ends the loop's chunk (``OVERPRESSURE``).
+    dt : float
+        Control period (s).
+    K0 : ndarray (M,) of int
+        Index of each loop's first tick of this call (its time ``K0[m] dt``).
+    NT : ndarray (M,) of int
+        Ticks to run per loop (0: the loop is left alone).
+    nsub : int
+        Integrator steps per control period.
+    method : int
+        Integrator: 0 ROS2, 1 RK4 (:func:`softpneu.plant.advance`).
+    OUT : ndarray (M, ACC)
+        Out: per loop the sums of the squared tracking error, of the squared normalised command and of
+        the squared pressure above the limit, the highest measured pressure, and the ticks run.
+    STATUS : ndarray (M,) of int
+        Out: ``OK``, ``NONFINITE`` or ``OVERPRESSURE`` per loop.
+    """
     for m in range(X.shape[0]):
         _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                   method, OUT, STATUS)
@@ -116,13 +194,33 @@ def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCA
 @njit(cache=True, error_model="numpy", parallel=True)
 def step_batch_parallel(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                         method, OUT, STATUS):
-    """:func:`step_batch` with the loops spread over numba's threads."""
+    """:func:`step_batch` with the loops spread over numba's threads.
+
+    Parameters
+    ----------
+    X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method, OUT, STATUS
+        As for :func:`step_batch`.
+    """
     for m in prange(X.shape[0]):
         _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                   method, OUT, STATUS)
 
 
 def new_arrays(M: int, nx: int) -> dict[str, np.ndarray]:
-    """The per-loop state arrays of ``M`` loops with ``nx`` plant states."""
+    """The per-loop state arrays of ``M`` loops with ``nx`` plant states.
+
+    Parameters
+    ----------
+    M : int
+        Number of loops.
+    nx : int
+        Length of the plant state (:func:`softpneu.plant.state_len`).
+
+    Returns
+    -------
+    dict
+        Zeroed ``X``, ``UIN``, ``SERVO``, ``CS``, ``EST``, ``Y``, ``U``, one row per loop
+        (the arrays of :func:`step_batch`).
+    """
     return dict(X=np.zeros((M, nx)), UIN=np.zeros((M, 2)), SERVO=np.zeros((M, 2)), CS=np.zeros((M, L.NCS)),
                 EST=np.zeros((M, L.NEST)), Y=np.zeros((M, L.NY)), U=np.zeros((M, 2)))

@@ -82,6 +82,22 @@ def parse_uncertainty(spec: Mapping[str, Any] | Iterable[str] | str | None, base
 
 
 def draw(ranges: Mapping[str, tuple[float, float]], base: Params, rng: np.random.Generator) -> tuple[Params, dict]:
-    """One model with every ranged parameter uniform in its range; also the drawn values."""
+    """One model with every ranged parameter uniform in its range; also the drawn values.
+
+    Parameters
+    ----------
+    ranges : mapping
+        ``{param: (lo, hi)}``, as :func:`parse_uncertainty` returns.
+    base : Params
+        The nominal model; the parameters without a range keep its values.
+    rng : numpy.random.Generator
+        The source of the draws (the environment's ``np_random``).
+
+    Returns
+    -------
+    tuple
+        ``(params, values)``: the drawn model (``base`` itself when ``ranges`` is empty) and
+        ``{param: value}`` drawn.
+    """
     values = {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in ranges.items()}
     return (base.replace(**values) if values else base), values

@@ -166,5 +166,20 @@ class PneuVectorEnv(VectorEnv):
 
 
 def make_vector(num_envs: int, parallel: bool = False, **options: Any) -> PneuVectorEnv:
-    """``num_envs`` simulated envs in one batch (the same as ``gymnasium.make_vec(..., num_envs)``)."""
+    """``num_envs`` simulated envs in one batch (the same as ``gymnasium.make_vec(..., num_envs)``).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of copies, at least 1.
+    parallel : bool
+        Spread the copies over numba's threads (:func:`softpneu.envs.kernel.step_batch_parallel`)
+        where numba's parallel backend starts; else one thread.
+    **options
+        The task's options, as for :class:`~softpneu.envs.simenv.PneuEnv`.
+
+    Returns
+    -------
+    PneuVectorEnv
+    """
     return PneuVectorEnv(num_envs, parallel=parallel, **options)
