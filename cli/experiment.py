@@ -90,7 +90,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     bar = tqdm(total=exp.total, desc=f"experiment ({len(req.controllers)} x {req.trials})", unit="trial",
                file=sys.stderr, disable=args.quiet)
     interrupts = {"n": 0}
-    asked = threading.Event()
+    answers: list[str] = []
 
     def on_sigint(signum: int, frame: Any) -> None:
         interrupts["n"] += 1
@@ -102,16 +102,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             s.pause()
         except Exception:  # noqa: BLE001 - not running (between trials): the next one is asked about
             pass
-        asked.set()
+        # ask at once (the answer is read in a thread: a second Ctrl-C must still end the wait)
+        threading.Thread(target=lambda: answers.append(_ask()), daemon=True).start()
 
     old = signal.signal(signal.SIGINT, on_sigint)
     try:
         experiments.start(exp, on_trial=lambda e, s: bar.update(1))
-        answers: list[str] = []
         while not exp.wait(0.2):
-            if asked.is_set():  # read the answer in a thread: a second Ctrl-C must still end the wait
-                asked.clear()
-                threading.Thread(target=lambda: answers.append(_ask()), daemon=True).start()
             if answers:
                 answer = answers.pop(0)
                 if answer == "resume" and not exp._stop.is_set():

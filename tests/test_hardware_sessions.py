@@ -251,7 +251,9 @@ def test_a_spatial_session_on_the_emulator_reaches_theta_and_gamma(client):
     """Two chambers, gamma read from the tracker's azimuth (docs/hardware.md, "tracker")."""
     try:
         r = client.post("/api/sessions", json={"rig": "emulator", "plant": "spatial", "controller": "pid",
-                                               "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0},
+                                               # softer than the planar tests' (20, 2, 10): on the twin's two
+                                               # unequal valves those make gamma limit-cycle (docs/experiments.md)
+                                               "gains": {"Kp": 10.0, "Kd": 2.0, "Ki": 2.0},
                                                "setpoint": {"theta": SP, "gamma": 0.3}, "duration": 8.0,
                                                "wait": True})
         assert r.status_code == 201, r.text
