@@ -89,7 +89,7 @@ def main() -> None:
         print(f"| {d:g} | {np.median(a):.2f} [{a.min():.2f}-{a.max():.2f}] | {d / np.median(a):.0f}x | "
               f"{np.median(b):.2f} | {d / np.median(b):.0f}x | {np.median(a / b):.1f} |")
     r = np.array(rates)
-    print(f"\nstore ingest (500-row chunks, the scripted session's): median {np.median(r) / 1e3:.0f}k samples/s "
+    print(f"\nstore ingest (500-row chunks): median {np.median(r) / 1e3:.0f}k samples/s "
           f"[{r.min() / 1e3:.0f}k-{r.max() / 1e3:.0f}k]")
 
 
