@@ -29,6 +29,7 @@ __all__ = [
     "chain_terms",
     "orientation",
     "h_of_theta",
+    "joint_disturbance",
     "gas_storage",
     "mass_matrix",
 ]
@@ -55,6 +56,30 @@ def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
         ``h(theta)``.
     """
     return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def joint_disturbance(t: float, i: int, par) -> float:
+    """The bounded time-varying disturbance ``sigma`` on joint ``i``: ``amp sin(2 pi f t + i)``.
+
+    Parameters
+    ----------
+    t : float
+        Time (s).
+    i : int
+        The joint (its phase).
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    float
+        The torque (0 when the amplitude is 0).
+    """
+    amp = par[L.SIG_AMP]
+    if amp == 0.0:
+        return 0.0
+    return amp * math.sin(2.0 * math.pi * par[L.SIG_FREQ] * t + i)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -386,7 +411,7 @@ def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
 # area at ow (planar: 4 per link; spatial: joint axes, origins and Jacobian columns, 9 per joint).
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
     """:func:`planar_terms` with ``q = src[osrc:osrc+n]``, ``q' = src[osrc+n:osrc+2n]``, gravity ``(gx, 0, 0)``.
 
@@ -395,7 +420,7 @@ def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
     lk = par[L.LT] / n
     mk = par[L.MT] / n
     m_tip = par[L.TIP_MASS]
-    sw = mk if par[L.SELF_WEIGHT] > 0.5 else 0.0
+    sw = mk * par[L.SELF_WEIGHT]  # the flag is 1.0 or 0.0: branch-free for the tracer (kernelgen)
     ot = oc + n
     phi = 0.0
     for i in range(n):
@@ -445,7 +470,7 @@ def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
             ws[oM + j * n + k] = ws[oM + k * n + j]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
     """:func:`chain_terms` of the spatial chain (``K = 2n``) in the flat layout, rotations in scalars.
 
@@ -457,7 +482,7 @@ def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
     lk = par[L.LT] / n
     mk = par[L.MT] / n
     m_tip = par[L.TIP_MASS]
-    self_w = par[L.SELF_WEIGHT] > 0.5
+    sw = mk * par[L.SELF_WEIGHT]  # 1.0 or 0.0 (branch-free for the tracer)
     oax = ow
     oor = ow + 3 * K
     oj = ow + 6 * K
@@ -534,7 +559,6 @@ def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
                 ws[ow + 9 * K + 2] = x2
             else:
                 mass = mk
-                sw = mk if self_w else 0.0
                 f0_ = sw * gx
                 f1_ = sw * gy
                 f2_ = sw * gz

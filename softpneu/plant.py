@@ -18,9 +18,10 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
-from .model import chain_flat, chain_terms, gas_storage, h_of_theta, make_work, orientation, planar_flat
+from .model import chain_flat, chain_terms, gas_storage, h_of_theta, joint_disturbance, make_work, orientation, planar_flat
+from .fixed_kernels import advance_fixed
 from .params import Params
-from .pneumatics import clip_flow, exhaust_flow, servo_move, servo_target, valve_flow, valve_scale
+from .pneumatics import clip_flow, pressure_partials, pressure_rate, servo_move, servo_target
 
 __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
@@ -96,16 +97,14 @@ def make_scratch(K: int, N: int):
     return np.zeros(_offsets(K, N)[-1])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _chol(ws, o, K):
     """Cholesky factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place (lower)."""
     for j in range(K):
         s = ws[o + j * K + j]
         for k in range(j):
             s -= ws[o + j * K + k] * ws[o + j * K + k]
-        if s <= 0.0:
-            s = 1e-300
-        d = math.sqrt(s)
+        d = math.sqrt(max(s, 1e-300))  # a guard against round-off (M is SPD); a branch-free max for the tracer
         ws[o + j * K + j] = d
         for i in range(j + 1, K):
             s = ws[o + i * K + j]
@@ -114,7 +113,7 @@ def _chol(ws, o, K):
             ws[o + i * K + j] = s / d
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _chol_solve(ws, o, K, b, ob, out, oout):
     """Solve ``L L^T out = b`` with the factor at ``ws[o:]``; ``b[ob:]`` and ``out[oout:]`` of length K."""
     for i in range(K):
@@ -129,32 +128,66 @@ def _chol_solve(ws, o, K, b, ob, out, oout):
         out[oout + i] = s / ws[o + i * K + i]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
     n = int(par[L.N])
-    A = par[L.AREA]
-    r = par[L.RAD]
     theta = 0.0
     thetad = 0.0
     for i in range(n):
         theta += src[osrc + i]
         thetad += src[osrc + K + i]
-    V = par[L.V0] + A * r * theta
-    act = par[L.ACT]
+    V = par[L.V0] + par[L.AREA] * par[L.RAD] * theta
     for ch in range(nch):
-        P = src[osrc + 2 * K + ch]
-        if act > 1.5:  # pressure regulator: first-order response to the commanded pressure
-            dst[odst + 2 * K + ch] = (uin[ch] - P) / par[L.REG_TAU]
-            continue
-        if act > 0.5:
-            inflow = valve_flow(uin[ch], P, par) * valve_scale(ch, par)
-        else:
-            inflow = uin[ch]
-        dst[odst + 2 * K + ch] = (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
+        dst[odst + 2 * K + ch] = pressure_rate(src[osrc + 2 * K + ch], uin[ch], thetad, V, par, ch)
 
 
 @njit(cache=True, error_model="numpy")
+def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
+    """:func:`rhs` for ``K`` joints, ``nch`` chambers and ``n`` links."""
+    N = 2 * K + nch + (1 if nch == 2 else 0)
+    oM, oMk, _, oc, ob, _, ow, _, _, _, _, _, _, _, _ = _offsets(K, N)
+    A = par[L.AREA]
+    r = par[L.RAD]
+    kst = par[L.K]
+    theta = 0.0
+    for i in range(n):
+        theta += src[osrc + i]
+    h = h_of_theta(theta, A, r, par[L.V0])
+    gauge = 0.0
+    for ch in range(nch):
+        gauge += src[osrc + 2 * K + ch] - par[L.PATM]
+    torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
+    # gravity along -x of the base frame, seen from the bending plane turned by phi
+    g = par[L.GRAV]
+    if nch == 2:
+        phi = src[osrc + 2 * K + 2]
+        chain_flat(src, osrc, n, par, -g * math.cos(phi), g * math.sin(phi), 0.0, 0.0, 0.0, par[L.F0],
+                   ws, oM, oc, ow)
+    else:
+        planar_flat(src, osrc, n, par, -g, 0.0, par[L.F0], ws, oM, oc, ow)
+    for i in range(K):
+        qdi = src[osrc + K + i]
+        d = par[L.D0] + par[L.D1] * qdi * qdi
+        bi = -ws[oc + i] - kst * src[osrc + i] - d * qdi + ws[oc + K + i]
+        if i < n:
+            bi += torque_p
+        bi += joint_disturbance(t, i, par)
+        ws[ob + i] = bi
+        dst[odst + i] = qdi
+    if keep_m:
+        for i in range(K * K):
+            ws[oMk + i] = ws[oM + i]
+    _chol(ws, oM, K)
+    _chol_solve(ws, oM, K, ws, ob, dst, odst + K)
+    _pressure_rates(src, osrc, uin, par, K, nch, dst, odst)
+    if nch == 2:
+        dst[odst + 2 * K + 2] = phi_rate(src, osrc, par, K)
+
+
+# One explicit signature: called with literal offsets and flags, numba would compile a copy per literal.
+@njit("void(float64, float64[::1], int64, float64[::1], float64[::1], float64[::1], int64, float64[::1], boolean)",
+      cache=True, error_model="numpy")
 def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
@@ -189,52 +222,6 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     # small loops unrolled) made rhs about 1.8x faster but the cold compile several minutes long
     # (every copy inlined into every stepper): kept out until kernels are specialised on first use.
     _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
-    """:func:`rhs` for ``K`` joints, ``nch`` chambers and ``n`` links."""
-    N = 2 * K + nch + (1 if nch == 2 else 0)
-    oM, oMk, _, oc, ob, _, ow, _, _, _, _, _, _, _, _ = _offsets(K, N)
-    A = par[L.AREA]
-    r = par[L.RAD]
-    kst = par[L.K]
-    theta = 0.0
-    for i in range(n):
-        theta += src[osrc + i]
-    h = h_of_theta(theta, A, r, par[L.V0])
-    gauge = 0.0
-    for ch in range(nch):
-        gauge += src[osrc + 2 * K + ch] - par[L.PATM]
-    torque_p = gauge * A * r * h  # (5): (P - Patm) A r h(theta) G; (55) sums both chambers
-    # gravity along -x of the base frame, seen from the bending plane turned by phi
-    g = par[L.GRAV]
-    if nch == 2:
-        phi = src[osrc + 2 * K + 2]
-        chain_flat(src, osrc, n, par, -g * math.cos(phi), g * math.sin(phi), 0.0, 0.0, 0.0, par[L.F0],
-                   ws, oM, oc, ow)
-    else:
-        planar_flat(src, osrc, n, par, -g, 0.0, par[L.F0], ws, oM, oc, ow)
-    amp = par[L.SIG_AMP]
-    w = 2.0 * math.pi * par[L.SIG_FREQ]
-    for i in range(K):
-        qdi = src[osrc + K + i]
-        d = par[L.D0] + par[L.D1] * qdi * qdi
-        bi = -ws[oc + i] - kst * src[osrc + i] - d * qdi + ws[oc + K + i]
-        if i < n:
-            bi += torque_p
-        if amp != 0.0:
-            bi += amp * math.sin(w * t + i)
-        ws[ob + i] = bi
-        dst[odst + i] = qdi
-    if keep_m:
-        for i in range(K * K):
-            ws[oMk + i] = ws[oM + i]
-    _chol(ws, oM, K)
-    _chol_solve(ws, oM, K, ws, ob, dst, odst + K)
-    _pressure_rates(src, osrc, uin, par, K, nch, dst, odst)
-    if nch == 2:
-        dst[odst + 2 * K + 2] = phi_rate(src, osrc, par, K)
 
 
 @njit(cache=True, error_model="numpy")
@@ -280,25 +267,7 @@ def rk4_advance(t, x, uin, par, h, nsub, ws):
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _pressure_partials(x, uin, par, K, ch, theta, thetad, V):
-    """``(d P_ch' / d P_ch, d P_ch' / d theta')`` of (3) with the actuator and the exhaust."""
-    P = x[2 * K + ch]
-    act = par[L.ACT]
-    if act > 1.5:
-        return -1.0 / par[L.REG_TAU], 0.0
-    A = par[L.AREA]
-    r = par[L.RAD]
-    eps = 1e-6 * max(P, 1.0)
-    dout = (exhaust_flow(P + eps, par) - exhaust_flow(P - eps, par)) / (2.0 * eps)
-    din = 0.0
-    if act > 0.5:
-        din = (valve_flow(uin[ch], P + eps, par) - valve_flow(uin[ch], P - eps, par)) / (2.0 * eps)
-        din *= valve_scale(ch, par)
-    return (-A * r * thetad + (din - dout) * par[L.RST]) / V, -P * A * r / V
-
-
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     """Factor the W-matrix of :func:`_w_solve` at ``oW``; per-chamber terms at ``owv``."""
     n = int(par[L.N])
@@ -314,7 +283,7 @@ def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     arh = A * r * h_of_theta(theta, A, r, par[L.V0])
     s_e = 0.0
     for ch in range(nch):
-        d, e = _pressure_partials(x, uin, par, K, ch, theta, thetad, V)
+        d, e = pressure_partials(x[2 * K + ch], uin[ch], thetad, V, par, ch)
         ws[owv + ch] = 1.0 / (1.0 - g * d)
         ws[owv + 2 + ch] = e
         s_e += e * ws[owv + ch]
@@ -331,7 +300,7 @@ def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     _chol(ws, oW, K)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
     """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages (``rvec``, ``out`` in the scratch).
 
@@ -383,7 +352,7 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
     _ros2(t, x, uin, par, h, nsub, ws, K, nch)  # one copy, as in rhs
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
     N = 2 * K + nch + (1 if nch == 2 else 0)
     _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
@@ -404,7 +373,13 @@ def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
 
 @njit(cache=True, error_model="numpy")
 def advance(t, x, uin, par, h, nsub, sc, method):
-    """One control period: ``method`` 0 = ROS2 (default), 1 = RK4."""
+    """One control period: ``method`` 0 = ROS2 (default), 1 = RK4.
+
+    The shapes of :data:`softpneu.kernelgen.SHAPES` run their straight-line step
+    (:mod:`softpneu.fixed_kernels`, the same arithmetic as the loops below).
+    """
+    if advance_fixed(t, x, uin, par, h, nsub, method):
+        return
     if method == 0:
         ros2_advance(t, x, uin, par, h, nsub, sc)
     else:

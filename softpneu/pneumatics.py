@@ -13,7 +13,8 @@ from numba import njit
 
 from . import layout as L
 
-__all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "valve_scale", "clip_flow", "servo_target", "servo_move"]
+__all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "valve_scale", "clip_flow", "servo_target", "servo_move",
+           "pressure_rate", "pressure_partials"]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -213,3 +214,70 @@ def servo_move(s: float, target: float, dt: float, par, ch: int = 0) -> float:
     step = min(par[L.SLEW] * dt, abs(err) - band)
     s += step if err > 0.0 else -step
     return min(max(s, 0.0), 1.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def pressure_rate(P: float, u: float, thetad: float, V: float, par, ch: int) -> float:
+    """``dP/dt`` of one chamber, (3): the actuator's inflow, the exhaust and the volume change.
+
+    Parameters
+    ----------
+    P : float
+        Absolute chamber pressure.
+    u : float
+        The chamber's held actuator input: a flow (ideal actuator, clipped), a servo position
+        (needle valve) or a commanded pressure (regulator: a first-order response to it).
+    thetad : float
+        Bending rate ``theta'``.
+    V : float
+        Chamber volume ``V0 + A r theta``.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    ch : int
+        The chamber (its valve's conductance, :func:`valve_scale`).
+
+    Returns
+    -------
+    float
+        ``P'``.
+    """
+    act = par[L.ACT]
+    if act > 1.5:  # pressure regulator: first-order response to the commanded pressure
+        return (u - P) / par[L.REG_TAU]
+    if act > 0.5:
+        inflow = valve_flow(u, P, par) * valve_scale(ch, par)
+    else:
+        inflow = u
+    A = par[L.AREA]
+    r = par[L.RAD]
+    return (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def pressure_partials(P: float, u: float, thetad: float, V: float, par, ch: int) -> tuple[float, float]:
+    """``(d P' / d P, d P' / d theta')`` of :func:`pressure_rate`, for the W-method's Jacobian.
+
+    The flows' slopes are central differences (the valve and the exhaust have kinks).
+
+    Parameters
+    ----------
+    P, u, thetad, V, par, ch
+        As for :func:`pressure_rate`.
+
+    Returns
+    -------
+    tuple of float
+        The two partial derivatives.
+    """
+    act = par[L.ACT]
+    if act > 1.5:
+        return -1.0 / par[L.REG_TAU], 0.0
+    A = par[L.AREA]
+    r = par[L.RAD]
+    eps = 1e-6 * max(P, 1.0)
+    dout = (exhaust_flow(P + eps, par) - exhaust_flow(P - eps, par)) / (2.0 * eps)
+    din = 0.0
+    if act > 0.5:
+        din = (valve_flow(u, P + eps, par) - valve_flow(u, P - eps, par)) / (2.0 * eps)
+        din *= valve_scale(ch, par)
+    return (-A * r * thetad + (din - dout) * par[L.RST]) / V, -P * A * r / V
