@@ -47,6 +47,7 @@ import softpneu_old.simulate as OS  # noqa: E402
 from softpneu.batch import simulate_batch  # noqa: E402
 from softpneu.batch_stepper import BatchStepper  # noqa: E402
 from softpneu.controllers import Controller  # noqa: E402
+from softpneu.kernelgen import SHAPES, op_counts  # noqa: E402
 from softpneu.params import preset  # noqa: E402
 from softpneu.plant import make_scratch, plant_sizes  # noqa: E402
 from softpneu.simulate import Stepper, simulate  # noqa: E402
@@ -67,6 +68,15 @@ def run_old(plant: str, n: int, sp, dur: float):
     t0 = time.perf_counter()
     r = OS.simulate(p, OC.Controller("idapbc", plant), sp, dur)
     return time.perf_counter() - t0, r.meta["final_state"]
+
+
+def cpu_times() -> tuple[float, float]:
+    """(all, steal) jiffies of the machine from /proc/stat (steal: time the hypervisor gave others)."""
+    try:
+        f = [float(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    except OSError:
+        return 0.0, 0.0
+    return sum(f), f[7] if len(f) > 7 else 0.0
 
 
 def spread(v: list[float]) -> str:
@@ -125,8 +135,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # -- cost per tick against the operation count -----------------------------------------
     print("\n## Cost per tick against the operation count (ROS2, 1 kHz; best of 3)\n")
-    print("| plant | n | flops/tick | transcendentals/tick | new ns/tick | GFLOP/s | old ns/tick | new/old speed |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("Traced ops: the operations of one ROS2 step as `softpneu.kernelgen` writes it (arithmetic + "
+          "sin/cos/sqrt/log; the straight-line code of the generated shapes, marked *, is exactly this).\n")
+    print("| plant | n | flops/tick | transcendentals/tick | traced ops/step | new ns/tick | GFLOP/s | old ns/tick "
+          "| new/old speed |")
+    print("|---|---|---|---|---|---|---|---|---|")
     cost = []
     for plant in ("planar", "spatial"):
         for n in (1, 3, 10, 20):
@@ -136,11 +149,13 @@ def main(argv: list[str] | None = None) -> int:
             bo = min(run_old(plant, n, sp, dur)[0] for _ in range(3))
             ticks = dur * 1000
             fl = KC.tick_flops(n, plant == "spatial")
+            oc = op_counts("ros2", plant == "spatial", n)
+            star = "*" if (plant == "spatial", n) in SHAPES else ""
             row = dict(plant=plant, n=n, flops=fl, trans=KC.tick_transcendentals(n, plant == "spatial"),
-                       new_ns=bn / ticks * 1e9, old_ns=bo / ticks * 1e9)
+                       traced=oc, new_ns=bn / ticks * 1e9, old_ns=bo / ticks * 1e9)
             cost.append(row)
-            print(f"| {plant} | {n} | {fl:,} | {row['trans']} | {row['new_ns']:,.0f} | {fl / row['new_ns']:.2f} | "
-                  f"{row['old_ns']:,.0f} | {bo / bn:.2f}x |")
+            print(f"| {plant} | {n}{star} | {fl:,} | {row['trans']} | {oc['arith']:,} + {oc['math']} | "
+                  f"{row['new_ns']:,.0f} | {fl / row['new_ns']:.2f} | {row['old_ns']:,.0f} | {bo / bn:.2f}x |")
     raw["cost"] = cost
 
     # -- batches ------------------------------------------------------------------------------
@@ -150,8 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     gains = [dict(kp=float(v)) for v in rng.uniform(0.3, 2.0, R)]
     base = preset("paper-sim").replace(f0=2.0)
     ctrls = [Controller("idapbc", "planar", g) for g in gains]
-    per_thread, two_vs_one, bs_thread, bs_two = [], [], [], []
+    per_thread, two_vs_one, bs_thread, bs_two, steal = [], [], [], [], []
     for _ in range(a.repeats):
+        c0 = cpu_times()
         w1, _x = run_new("planar", 3, (0.5, 0.0), a.duration)
         one = a.duration / w1
         t = time.perf_counter()
@@ -171,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         for _c in range(10):
             bsp.advance(ticks // 10)
         bpar = R * a.batch_duration / (time.perf_counter() - t)
+        c1 = cpu_times()
+        steal.append(100.0 * (c1[1] - c0[1]) / max(c1[0] - c0[0], 1.0))
         per_thread.append(ser / one)
         two_vs_one.append(par / ser)
         bs_thread.append(bser / one)
@@ -184,7 +202,10 @@ def main(argv: list[str] | None = None) -> int:
                      ("BatchStepper (10 chunks), 1 thread vs one long simulate()", bs_thread),
                      ("BatchStepper (10 chunks), 2 threads vs 1", bs_two)):
         print(f"| {label} | {statistics.median(v):.2f}x | {spread(v)} |")
-    raw["batch"] = dict(per_thread=per_thread, two_vs_one=two_vs_one, bs_thread=bs_thread, bs_two=bs_two)
+    print(f"\nCPU steal during the repeats (the hypervisor running others on these cores): "
+          f"{statistics.median(steal):.1f} % median, {spread(steal)} %")
+    raw["batch"] = dict(per_thread=per_thread, two_vs_one=two_vs_one, bs_thread=bs_thread, bs_two=bs_two,
+                        steal_percent=steal)
 
     # -- Stepper overhead and memory per run ------------------------------------------------
     st = Stepper(base, Controller("idapbc"), (0.5, 0.0))

@@ -7,6 +7,8 @@ planar n=3, 3D n=3.
 # ruff: noqa
 import math
 
+__all__ = ["advance_fixed"]
+
 from numba import njit
 
 from softpneu.model import h_of_theta, joint_disturbance, orientation
@@ -4393,7 +4395,25 @@ def ros2_spatial3(t0, x, uin, par, h, nsub):
 
 @njit(cache=True, error_model="numpy")
 def advance_fixed(t, x, uin, par, h, nsub, method):
-    """Run the specialised step of this shape if there is one; ``False`` if there is none."""
+    """Advance ``x`` by the specialised steps of its shape if there are some; ``False`` if there are none.
+
+    Parameters
+    ----------
+    t : float
+        Time at the start (s).
+    x : ndarray
+        Plant state, advanced in place.
+    uin : ndarray
+        The held actuator input.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`): the shape is read from them.
+    h : float
+        Step size (s).
+    nsub : int
+        Number of steps.
+    method : int
+        0 ROS2, 1 RK4 (:func:`softpneu.plant.advance`).
+    """
     n = int(par[0])
     spatial = par[29] > 0.5
     if method == 0 and spatial == False and n == 3:

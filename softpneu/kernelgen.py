@@ -21,7 +21,7 @@ from . import layout as L
 from . import model, plant
 from .staging import Sym, SymArray, Tracer, traced
 
-__all__ = ["SHAPES", "OPAQUE", "trace_step", "source"]
+__all__ = ["SHAPES", "OPAQUE", "trace_step", "op_counts", "source"]
 
 #: (spatial, n) of the specialised kernels: the paper's planar and 3D chains (n = 3, Section 5).
 #: Each costs its compile time once per installation (about 6 s planar, 20 s 3D on the 2-core
@@ -52,6 +52,20 @@ def trace_step(method: str, spatial: bool, n: int) -> tuple[list[str], list[str]
 
     ``loads`` read the parameters, the held input and the state (``par_i``, ``uin_i``, ``x_i``),
     ``stores`` write the new state back; the step's start time is ``t``, its size ``h``.
+
+    Parameters
+    ----------
+    method : {"ros2", "rk4"}
+        The integrator (:func:`softpneu.plant.ros2_advance`, :func:`softpneu.plant.rk4_advance`).
+    spatial : bool
+        The 3D plant (48) (else the planar one (4)).
+    n : int
+        Links.
+
+    Returns
+    -------
+    tuple of list of str
+        The statements.
     """
     tr = Tracer()
     K, nch = (2 * n, 2) if spatial else (n, 1)
@@ -72,6 +86,30 @@ def trace_step(method: str, spatial: bool, n: int) -> tuple[list[str], list[str]
     if missing:
         raise RuntimeError(f"the traced step left x{sorted(missing)} unwritten")
     return tr.loads, tr.body, x.stores()
+
+
+def op_counts(method: str, spatial: bool, n: int) -> dict[str, int]:
+    """Operations of one traced step of ``method`` for any shape (generated or not).
+
+    ``arith``: additions, subtractions, multiplications, divisions, negations (after the
+    folding of identities, before the compiler's own common-subexpression elimination);
+    ``math``: ``sin``, ``cos``, ``sqrt``, ``log`` calls; ``helpers``: calls of :data:`OPAQUE`
+    helpers (pneumatics, ``h(theta)``, the disturbance, the orientation), each a few more.
+
+    Parameters
+    ----------
+    method, spatial, n
+        As for :func:`trace_step`.
+
+    Returns
+    -------
+    dict
+        ``arith``, ``math``, ``helpers``.
+    """
+    _, body, _ = trace_step(method, spatial, n)
+    math_calls = sum("math." in s for s in body)
+    helpers = sum(any(f"{name}(" in s for name in OPAQUE) for s in body)
+    return dict(arith=len(body) - math_calls - helpers, math=math_calls, helpers=helpers)
 
 
 def _function(method: str, spatial: bool, n: int) -> list[str]:
@@ -109,6 +147,8 @@ def source() -> str:
         "# ruff: noqa",
         "import math",
         "",
+        '__all__ = ["advance_fixed"]',
+        "",
         "from numba import njit",
         "",
     ]
@@ -117,7 +157,25 @@ def source() -> str:
         for method in METHODS:
             out += _function(method, spatial, n)
     out += ["", "", '@njit(cache=True, error_model="numpy")', "def advance_fixed(t, x, uin, par, h, nsub, method):",
-            '    """Run the specialised step of this shape if there is one; ``False`` if there is none."""',
+            '    """Advance ``x`` by the specialised steps of its shape if there are some; ``False`` if there are none.',
+            "",
+            "    Parameters",
+            "    ----------",
+            "    t : float",
+            "        Time at the start (s).",
+            "    x : ndarray",
+            "        Plant state, advanced in place.",
+            "    uin : ndarray",
+            "        The held actuator input.",
+            "    par : ndarray",
+            "        Packed parameters (:meth:`softpneu.params.Params.to_array`): the shape is read from them.",
+            "    h : float",
+            "        Step size (s).",
+            "    nsub : int",
+            "        Number of steps.",
+            "    method : int",
+            "        0 ROS2, 1 RK4 (:func:`softpneu.plant.advance`).",
+            '    """',
             f"    n = int(par[{L.N}])", f"    spatial = par[{L.SPATIAL}] > 0.5"]
     for mi, method in enumerate(METHODS):
         for spatial, n in SHAPES:

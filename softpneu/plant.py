@@ -18,8 +18,17 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
-from .model import chain_flat, chain_terms, gas_storage, h_of_theta, joint_disturbance, make_work, orientation, planar_flat
 from .fixed_kernels import advance_fixed
+from .model import (
+    chain_flat,
+    chain_terms,
+    gas_storage,
+    h_of_theta,
+    joint_disturbance,
+    make_work,
+    orientation,
+    planar_flat,
+)
 from .params import Params
 from .pneumatics import clip_flow, pressure_partials, pressure_rate, servo_move, servo_target
 

@@ -97,7 +97,18 @@ def _is_num(v: Any) -> bool:
 
 
 def fmt(v: Value) -> str:
-    """Source text of a value: a symbol's name, a float that reads back exactly."""
+    """Source text of a value: a symbol's name, a float that reads back exactly.
+
+    Parameters
+    ----------
+    v : Sym, SymArray, float or int
+        The value (an array only if it may be passed by name).
+
+    Returns
+    -------
+    str
+        Its text in the generated code.
+    """
     if isinstance(v, Sym):
         return v.name
     if isinstance(v, SymArray):
@@ -257,6 +268,15 @@ def traced(tr: Tracer, modules: Sequence[types.ModuleType], opaque: dict[str, in
     Every numba dispatcher in those modules' globals is replaced by its Python function, or,
     for a name in ``opaque`` (name -> number of results), by a shim that emits a call to it;
     ``math``, ``max`` and ``min`` by shims. All is restored on exit.
+
+    Parameters
+    ----------
+    tr : Tracer
+        Where the statements go.
+    modules : sequence of module
+        The modules whose kernels are traced.
+    opaque : dict
+        Helper name -> number of results, for the helpers kept as calls.
     """
     saved: list[tuple[dict[str, Any], str, Any, bool]] = []
     shim_math = _MathShim(tr)
