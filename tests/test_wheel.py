@@ -1,7 +1,9 @@
 """A package that carries itself: the wheel, installed in a fresh venv outside the checkout, serves the whole
 panel, starts the emulator rig and finds the example rig configuration, the protocol vectors and the firmware.
 
-Slow (a fresh venv installs every dependency from the package index: a few minutes), but it runs in CI.
+The fresh venv takes the dependencies from the test venv (a ``.pth`` line; installing them again from the
+package index cost a minute and a half of every CI run); that the wheel declares every distribution its code
+imports is checked apart (``test_the_wheel_declares_what_its_code_imports``).
 """
 
 from __future__ import annotations
@@ -10,8 +12,12 @@ import json
 import os
 import shutil
 import signal
+import ast
 import subprocess
 import sys
+import sysconfig
+import tomllib
+from importlib.metadata import packages_distributions
 from pathlib import Path
 
 import httpx
@@ -65,8 +71,11 @@ def installed(tmp_path_factory):
     venv = tmp / "venv"
     _run([sys.executable, "-m", "venv", str(venv)], tmp, 300)
     py = venv / "bin" / "python"
-    _run([str(py), "-m", "pip", "install", "-q", str(wheels[0])], tmp, 1500)
     site = _run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp, 60).strip()
+    # the dependencies: the test venv's site-packages after the fresh one's (a path, so its .pth files, the
+    # checkout's editable install among them, are not run)
+    (Path(site) / "softpneu-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    _run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheels[0])], tmp, 600)
     _warm_the_kernels(py, tmp)
     return py, Path(site)
 
@@ -161,3 +170,56 @@ def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_ri
             proc.wait(30)
         log.close()
     assert wait_for(lambda: not _processes_under(venv), 30.0, 0.2), _processes_under(venv)
+
+
+def _imported_top_modules(package_dirs: list[Path]) -> dict[str, str]:
+    """Top-level modules imported at any level of the packages' code -> a file importing it."""
+    found: dict[str, str] = {}
+    for d in package_dirs:
+        for f in d.rglob("*.py"):
+            for node in ast.walk(ast.parse(f.read_text(), str(f))):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    names = [node.module]
+                else:
+                    continue
+                for name in names:
+                    found.setdefault(name.split(".")[0], str(f.relative_to(ROOT)))
+    return found
+
+
+def test_the_wheel_declares_what_its_code_imports():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {n for r in project["dependencies"] for n in _dist_names(r)}
+    optional = {n for extra in project.get("optional-dependencies", {}).values() for r in extra
+                for n in _dist_names(r)}
+    own = {"softpneu", "server", "hardware", "cli", "web"}
+    dists = packages_distributions()
+    missing = {}
+    for mod, where in _imported_top_modules([ROOT / p for p in sorted(own)]).items():
+        if mod in own or mod in sys.stdlib_module_names or mod == "__future__":
+            continue
+        names = {_dist_name(d) for d in dists.get(mod, [_NOT_INSTALLED.get(mod, mod)])}
+        if not names & (declared | optional):
+            missing[mod] = where
+    assert not missing, f"imported but not declared in pyproject.toml: {missing}"
+    assert {"numpy", "scipy", "numba", "fastapi", "uvicorn", "viser", "pyserial", "sqlite-utils"} <= declared
+
+
+# optional distributions the test venv does not have, by the module they provide
+_NOT_INSTALLED = {"sksurgerynditracker": "scikit-surgerynditracker"}
+
+
+def _dist_names(requirement: str) -> set[str]:
+    """The distribution a requirement names, and those its extras name (``dask[distributed]``)."""
+    head = requirement.split(";")[0]
+    extras = head.split("[", 1)[1].split("]")[0].split(",") if "[" in head else []
+    return {_dist_name(head)} | {e.strip().lower() for e in extras if e.strip()}
+
+
+def _dist_name(requirement: str) -> str:
+    name = requirement.split(";")[0].split("[")[0]
+    for sep in "<>=!~ ":
+        name = name.split(sep)[0]
+    return name.strip().lower().replace("_", "-")
