@@ -411,7 +411,7 @@ def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
 # area at ow (planar: 4 per link; spatial: joint axes, origins and Jacobian columns, 9 per joint).
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
     """:func:`planar_terms` with ``q = src[osrc:osrc+n]``, ``q' = src[osrc+n:osrc+2n]``, gravity ``(gx, 0, 0)``.
 
@@ -470,7 +470,7 @@ def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
             ws[oM + j * n + k] = ws[oM + k * n + j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
     """:func:`chain_terms` of the spatial chain (``K = 2n``) in the flat layout, rotations in scalars.
 

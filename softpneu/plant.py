@@ -106,7 +106,7 @@ def make_scratch(K: int, N: int):
     return np.zeros(_offsets(K, N)[-1])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _chol(ws, o, K):
     """Cholesky factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place (lower)."""
     for j in range(K):
@@ -122,7 +122,7 @@ def _chol(ws, o, K):
             ws[o + i * K + j] = s / d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _chol_solve(ws, o, K, b, ob, out, oout):
     """Solve ``L L^T out = b`` with the factor at ``ws[o:]``; ``b[ob:]`` and ``out[oout:]`` of length K."""
     for i in range(K):
@@ -137,7 +137,7 @@ def _chol_solve(ws, o, K, b, ob, out, oout):
         out[oout + i] = s / ws[o + i * K + i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
     n = int(par[L.N])
@@ -151,7 +151,7 @@ def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
         dst[odst + 2 * K + ch] = pressure_rate(src[osrc + 2 * K + ch], uin[ch], thetad, V, par, ch)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
     """:func:`rhs` for ``K`` joints, ``nch`` chambers and ``n`` links."""
     N = 2 * K + nch + (1 if nch == 2 else 0)
@@ -276,7 +276,7 @@ def rk4_advance(t, x, uin, par, h, nsub, ws):
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     """Factor the W-matrix of :func:`_w_solve` at ``oW``; per-chamber terms at ``owv``."""
     n = int(par[L.N])
@@ -309,7 +309,7 @@ def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     _chol(ws, oW, K)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
     """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages (``rvec``, ``out`` in the scratch).
 
@@ -361,7 +361,7 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
     _ros2(t, x, uin, par, h, nsub, ws, K, nch)  # one copy, as in rhs
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
     N = 2 * K + nch + (1 if nch == 2 else 0)
     _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
