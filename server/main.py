@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import ipaddress
+import logging
+import threading
+import time
 from dataclasses import replace
 
 import uvicorn
@@ -10,7 +13,7 @@ import uvicorn
 from .app import create_app
 from .config import ServerConfig
 
-__all__ = ["serve", "make_server", "is_loopback", "TOKEN_ENV", "InsecureBindError"]
+__all__ = ["serve", "make_server", "warm_kernels", "is_loopback", "TOKEN_ENV", "InsecureBindError"]
 
 #: Environment variable holding the API token (required on a non-loopback address).
 TOKEN_ENV = "SOFTPNEU_TOKEN"
@@ -51,13 +54,45 @@ def make_server(host: str = "127.0.0.1", port: int = 8000, db: str = "experiment
     return uvicorn.Server(uv)
 
 
+log = logging.getLogger("softpneu.server")
+
+
+def warm_kernels() -> None:
+    """Run the simulator's compiled loop once, planar and 3D (a few ticks each), and log how long it took.
+
+    On a fresh install numba compiles the kernels on their first call (about a minute on a small
+    machine) and caches them; started in the background when the server starts, that wait overlaps
+    the user's first look at the panel instead of delaying the first session. With a warm cache it
+    takes milliseconds. Errors are logged, never raised: a session compiles what it needs anyway.
+    """
+    from softpneu.controllers import Controller
+    from softpneu.params import preset
+    from softpneu.simulate import simulate
+
+    t0 = time.perf_counter()
+    try:
+        p = preset("paper-sim")
+        simulate(p, Controller("idapbc", "planar"), (0.3, 0.0), 0.003)
+        simulate(p, Controller("idapbc", "spatial"), (0.3, 0.1), 0.003)
+    except Exception as exc:  # noqa: BLE001 - a warm-up must not take the server down
+        log.warning("kernel warm-up failed: %s", exc)
+        return
+    took = time.perf_counter() - t0
+    if took > 2.0:
+        log.info("simulator kernels compiled and cached in %.0f s (once per installation)", took)
+
+
 def serve(host: str = "127.0.0.1", port: int = 8000, db: str = "experiments.db", *, token: str | None = None,
           log_level: str = "info", **settings: object) -> None:
     """Serve the API and the panel until interrupted.
 
     Bound to 127.0.0.1 by default. Any other address needs a token (``token`` or the
     environment variable ``SOFTPNEU_TOKEN``); without one this raises :class:`InsecureBindError`.
+    The simulator's kernels are loaded (or, on a fresh install, compiled) in the background meanwhile
+    (:func:`warm_kernels`).
     """
-    make_server(host, port, db, token=token, log_level=log_level, **settings).run()
+    server = make_server(host, port, db, token=token, log_level=log_level, **settings)
+    threading.Thread(target=warm_kernels, name="softpneu-warm-up", daemon=True).start()
+    server.run()
 
 

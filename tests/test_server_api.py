@@ -369,3 +369,19 @@ def test_scenarios_give_runnable_sessions(client):
     run = client.get(f"/api/runs/{out.json()['id']}").json()
     assert run["status"] == "completed" and run["scenario"].startswith("fig2/")
     assert run["parameters"]["u_max"] == 0.01 and run["parameters"]["f0"] == 2.0
+
+
+def test_the_kernel_warm_up_loads_the_loop_and_a_failure_is_only_logged(monkeypatch, caplog):
+    import server.main as main
+    import softpneu.simulate as sim
+
+    main.warm_kernels()  # compiles or loads the planar and 3D loops; raises nothing
+    assert sim.run_chunk.signatures, "the compiled loop was not loaded"
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler today")
+
+    monkeypatch.setattr(sim, "simulate", broken)
+    with caplog.at_level("WARNING", logger="softpneu.server"):
+        main.warm_kernels()
+    assert "kernel warm-up failed: no compiler today" in caplog.text
