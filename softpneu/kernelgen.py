@@ -157,7 +157,8 @@ def source() -> str:
         for method in METHODS:
             out += _function(method, spatial, n)
     out += ["", "", '@njit(cache=True, error_model="numpy")', "def advance_fixed(t, x, uin, par, h, nsub, method):",
-            '    """Advance ``x`` by the specialised steps of its shape if there are some; ``False`` if there are none.',
+            '    """Advance ``x`` by the specialised steps of its shape if there are some; '
+            '``False`` if there are none.',
             "",
             "    Parameters",
             "    ----------",

@@ -8,11 +8,11 @@ imports is checked apart (``test_the_wheel_declares_what_its_code_imports``).
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import shutil
 import signal
-import ast
 import subprocess
 import sys
 import sysconfig
