@@ -254,14 +254,18 @@ def test_a_spatial_session_on_the_emulator_reaches_theta_and_gamma(client):
                                                # softer than the planar tests' (20, 2, 10): on the twin's two
                                                # unequal valves those make gamma limit-cycle (docs/experiments.md)
                                                "gains": {"Kp": 10.0, "Kd": 2.0, "Ki": 2.0},
-                                               "setpoint": {"theta": SP, "gamma": 0.3}, "duration": 8.0,
+                                               # 14 s: at theta* = 0.06 the tracker's azimuth is noisy (gamma
+                                               # swings -0.7..1.0 about its mean) and the integral takes 10 s
+                                               # to bring that mean to 0.3; at 8 s it was 0.14-0.25 (2 of 3 runs
+                                               # failed, before and after issue 14), at 14 s 0.32-0.36 over 4 s
+                                               "setpoint": {"theta": SP, "gamma": 0.3}, "duration": 14.0,
                                                "wait": True})
         assert r.status_code == 201, r.text
         run = r.json()
         assert run["status"] == "completed", run["error"]
         s = client.get(f"/api/runs/{run['id']}/samples", params={"channels": "theta,gamma,P2"}).json()["samples"]
         t = np.array(s["t"])
-        tail = t >= t[-1] - 2.0
+        tail = t >= t[-1] - 4.0
         assert abs(np.mean(np.array(s["theta"], float)[tail]) - SP) < 0.2 * SP
         assert abs(np.mean(np.array(s["gamma"], float)[tail]) - 0.3) < 0.1
         assert np.max(np.array(s["P2"], float)) > 1.1  # the second chamber is driven
