@@ -122,8 +122,10 @@ def test_arm_and_commands_open_the_valve_and_the_pressure_rises(slow_watchdog_ho
     # command until the servo is well open (it slews the full range in 0.7 s) and the chamber has filled a
     # little (the twin's valve takes seconds); the device's clock, not ours
     deadline = time.monotonic() + 60.0
-    while (emu.servo_position[0] <= 0.3 or st.pressure_counts[0] <= first.pressure_counts[0] + 3000) \
-            and time.monotonic() < deadline:
+    # (the reading must also pass 1.12 bar: a rise of 3000 counts from a first reading just under 1 bar
+    # stopped at 1.0989 once, below the 1.1 asserted next)
+    while (emu.servo_position[0] <= 0.3 or st.pressure_counts[0] <= first.pressure_counts[0] + 3000
+           or emu.counts_to_pressure(st.pressure_counts[0]) <= 1.12) and time.monotonic() < deadline:
         st = host.ask(P.Command, (OPEN_US,))
         assert isinstance(st, P.State) and st.armed and st.servo_us == (OPEN_US,)
         time.sleep(0.005)
