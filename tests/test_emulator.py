@@ -163,8 +163,9 @@ def test_overpressure_trips_latches_and_clears_below_the_limit_over_tcp():
         port = emu.start_tcp()
         host = Host(f"socket://127.0.0.1:{port}")
         try:
+            emu.exhaust_blocked = True  # the trip's pressure then stays above the limit however slow the test
             assert host.ask(P.Arm).armed
-            t_end = time.monotonic() + 3.0
+            t_end = time.monotonic() + 30.0
             while time.monotonic() < t_end:
                 ans = host.ask(P.Command, (OPEN_US,))
                 if not isinstance(ans, P.State):
@@ -176,8 +177,9 @@ def test_overpressure_trips_latches_and_clears_below_the_limit_over_tcp():
             assert max(st.pressure_counts) >= emu.hard_limit_counts - 200
             assert emu.stats["overpressure_trips"] == 1
             assert host.ask(P.Arm).reason == P.Nack.TRIPPED
-            assert host.ask(P.ClearFault).reason == P.Nack.STILL_HIGH  # the valve is still closing
-            t_end = time.monotonic() + 3.0
+            assert host.ask(P.ClearFault).reason == P.Nack.STILL_HIGH  # the chamber cannot vent
+            emu.exhaust_blocked = False
+            t_end = time.monotonic() + 30.0
             while emu.pressures_bar[0] > 1.45 and time.monotonic() < t_end:
                 time.sleep(0.005)
             st = host.ask(P.Disarm)
