@@ -9,13 +9,12 @@ import math
 
 __all__ = ["advance_fixed"]
 
-from numba import njit
-
+from softpneu.jit import kernel
 from softpneu.model import h_of_theta, joint_disturbance, orientation
 from softpneu.pneumatics import pressure_partials, pressure_rate
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def ros2_planar3(t0, x, uin, par, h, nsub):
     """``ros2_advance`` of :mod:`softpneu.plant` for the planar (4), n = 3 (K = 3)."""
     par_6 = par[6]
@@ -947,7 +946,7 @@ def ros2_planar3(t0, x, uin, par, h, nsub):
         x[6] = v898
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def ros2_spatial3(t0, x, uin, par, h, nsub):
     """``ros2_advance`` of :mod:`softpneu.plant` for the spatial (48), n = 3 (K = 6)."""
     par_6 = par[6]
@@ -4393,7 +4392,7 @@ def ros2_spatial3(t0, x, uin, par, h, nsub):
         x[14] = v3398
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def advance_fixed(t, x, uin, par, h, nsub, method):
     """Advance ``x`` by the specialised steps of its shape if there are some; ``False`` if there are none.
 

@@ -122,7 +122,7 @@ def _function(method: str, spatial: bool, n: int) -> list[str]:
     lines = [
         "",
         "",
-        '@njit(cache=True, error_model="numpy")',
+        "@kernel",
         f"def {_name(method, spatial, n)}(t0, x, uin, par, h, nsub):",
         f'    """``{"ros2" if method == "ros2" else "rk4"}_advance`` of :mod:`softpneu.plant` for the {what}."""',
     ]
@@ -149,14 +149,13 @@ def source() -> str:
         "",
         '__all__ = ["advance_fixed"]',
         "",
-        "from numba import njit",
-        "",
+        "from softpneu.jit import kernel",
     ]
     out += [f"from {mod} import {', '.join(sorted(names))}" for mod, names in sorted(by_module.items())]
     for spatial, n in SHAPES:
         for method in METHODS:
             out += _function(method, spatial, n)
-    out += ["", "", '@njit(cache=True, error_model="numpy")', "def advance_fixed(t, x, uin, par, h, nsub, method):",
+    out += ["", "", "@kernel", "def advance_fixed(t, x, uin, par, h, nsub, method):",
             '    """Advance ``x`` by the specialised steps of its shape if there are some; '
             '``False`` if there are none.',
             "",

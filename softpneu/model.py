@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
+from .jit import kernel
 
 __all__ = [
     "chain_terms",
@@ -35,7 +36,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@kernel(inline="always", error_model="python")
 def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
     """``h(theta) = 1 + log(1 + A r theta / V0)``, the factor of the pressure torque in (5).
 
@@ -58,7 +59,7 @@ def h_of_theta(theta: float, A: float, r: float, V0: float) -> float:
     return 1.0 + math.log(max(1.0 + A * r * theta / V0, 1e-9))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def joint_disturbance(t: float, i: int, par) -> float:
     """The bounded time-varying disturbance ``sigma`` on joint ``i``: ``amp sin(2 pi f t + i)``.
 
@@ -82,7 +83,7 @@ def joint_disturbance(t: float, i: int, par) -> float:
     return amp * math.sin(2.0 * math.pi * par[L.SIG_FREQ] * t + i)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def orientation(P1: float, P2: float, Patm: float, reg: float) -> tuple[float, float, float]:
     """Bending-plane orientation ``phi`` from (1) with ``P3 = Patm``, and its pressure gradient.
 
@@ -411,7 +412,7 @@ def mass_matrix(par: np.ndarray, q: np.ndarray) -> np.ndarray:
 # area at ow (planar: 4 per link; spatial: joint axes, origins and Jacobian columns, 9 per joint).
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
     """:func:`planar_terms` with ``q = src[osrc:osrc+n]``, ``q' = src[osrc+n:osrc+2n]``, gravity ``(gx, 0, 0)``.
 
@@ -470,7 +471,7 @@ def planar_flat(src, osrc, n, par, gx, fx, fz, ws, oM, oc, ow):
             ws[oM + j * n + k] = ws[oM + k * n + j]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def chain_flat(src, osrc, n, par, gx, gy, gz, fx, fy, fz, ws, oM, oc, ow):
     """:func:`chain_terms` of the spatial chain (``K = 2n``) in the flat layout, rotations in scalars.
 

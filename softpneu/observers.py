@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
 from . import layout as L
+from .jit import kernel
 from .model import h_of_theta
 
 __all__ = ["disturbance_target", "disturbance_update", "outflow_beta", "outflow_update"]
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def disturbance_target(theta: float, thetad: float, gauge: float, par) -> float:
     """The value (17) drives ``G^dagger delta0_hat`` towards.
 
@@ -49,7 +48,7 @@ def disturbance_target(theta: float, thetad: float, gauge: float, par) -> float:
     return gauge * A * r * h - par[L.K] * theta / n - par[L.D0] * qd - par[L.D1] * qd * qd * qd
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def disturbance_update(mean_hat: float, target: float, alpha: float, dt: float) -> float:
     """One control period of (17) in mean form: the exact step of the first-order filter.
 
@@ -72,7 +71,7 @@ def disturbance_update(mean_hat: float, target: float, alpha: float, dt: float) 
     return mean_hat + (1.0 - math.exp(-alpha * dt)) * (target - mean_hat)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def outflow_beta(P: float, theta: float, alpha_p: float, par) -> float:
     """``beta'(P, theta) = -alpha'/(R_s T) (A r theta + V0) P`` of (22).
 
@@ -96,7 +95,7 @@ def outflow_beta(P: float, theta: float, alpha_p: float, par) -> float:
     return -alpha_p / par[L.RST] * V * P
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def outflow_update(d_hat: float, u_applied: float, d_tilde: float, alpha_p: float, dt: float) -> float:
     """One control period of ``d/dt delta_hat = alpha' (u - delta_tilde)`` (22, reading note 1).
 

@@ -19,6 +19,7 @@ from numba import njit
 
 from . import layout as L
 from .fixed_kernels import advance_fixed
+from .jit import kernel
 from .model import (
     chain_flat,
     chain_terms,
@@ -35,7 +36,7 @@ from .pneumatics import clip_flow, pressure_partials, pressure_rate, servo_move,
 __all__ = ["Plant", "plant_sizes", "rhs", "rk4_advance", "measure", "stored_energy", "substeps_for", "state_len"]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def plant_sizes(par) -> tuple[int, int]:
     """``(K, nch)``: number of dynamic joints and of pressurised chambers.
 
@@ -50,7 +51,7 @@ def plant_sizes(par) -> tuple[int, int]:
     return n, 1
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def state_len(par) -> int:
     """Length of the plant state vector.
 
@@ -68,7 +69,7 @@ def state_len(par) -> int:
     return 2 * K + nch + (1 if nch == 2 else 0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def phi_rate(src, osrc, par, K):
     """``phi' = (phi_s(P1, P2) - phi) / phi_tau`` with ``phi_s`` the orientation (1); state at ``src[osrc:]``."""
     phis, _, _ = orientation(src[osrc + 2 * K], src[osrc + 2 * K + 1], par[L.PATM], par[L.PHI_REG])
@@ -80,7 +81,7 @@ def phi_rate(src, osrc, par, K):
 # fixed offsets (no views, no tuples, no 2-D arrays in the hot path; bench/README.md says why).
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _offsets(K, N):
     """Offsets into the scratch: M, kept M, W factor, c (and tau), b, tmp, chain work, stages, wv, size."""
     oM = 0
@@ -106,7 +107,7 @@ def make_scratch(K: int, N: int):
     return np.zeros(_offsets(K, N)[-1])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _chol(ws, o, K):
     """Cholesky factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place (lower)."""
     for j in range(K):
@@ -122,7 +123,7 @@ def _chol(ws, o, K):
             ws[o + i * K + j] = s / d
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _chol_solve(ws, o, K, b, ob, out, oout):
     """Solve ``L L^T out = b`` with the factor at ``ws[o:]``; ``b[ob:]`` and ``out[oout:]`` of length K."""
     for i in range(K):
@@ -137,7 +138,7 @@ def _chol_solve(ws, o, K, b, ob, out, oout):
         out[oout + i] = s / ws[o + i * K + i]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
     """``dP/dt`` of each chamber: (3) with the actuator's inflow and the exhaust."""
     n = int(par[L.N])
@@ -151,7 +152,7 @@ def _pressure_rates(src, osrc, uin, par, K, nch, dst, odst):
         dst[odst + 2 * K + ch] = pressure_rate(src[osrc + 2 * K + ch], uin[ch], thetad, V, par, ch)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
     """:func:`rhs` for ``K`` joints, ``nch`` chambers and ``n`` links."""
     N = 2 * K + nch + (1 if nch == 2 else 0)
@@ -195,8 +196,7 @@ def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
 
 
 # One explicit signature: called with literal offsets and flags, numba would compile a copy per literal.
-@njit("void(float64, float64[::1], int64, float64[::1], float64[::1], float64[::1], int64, float64[::1], boolean)",
-      cache=True, error_model="numpy")
+@kernel("void(float64, float64[::1], int64, float64[::1], float64[::1], float64[::1], int64, float64[::1], boolean)")
 def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
@@ -233,7 +233,7 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def rk4_advance(t, x, uin, par, h, nsub, ws):
     """Advance ``x`` in place by ``nsub`` classical Runge-Kutta steps of size ``h``.
 
@@ -276,7 +276,7 @@ def rk4_advance(t, x, uin, par, h, nsub, ws):
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     """Factor the W-matrix of :func:`_w_solve` at ``oW``; per-chamber terms at ``owv``."""
     n = int(par[L.N])
@@ -309,7 +309,7 @@ def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
     _chol(ws, oW, K)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
     """Solve ``(I - gamma h J) out = rvec`` for the ROS2 stages (``rvec``, ``out`` in the scratch).
 
@@ -348,7 +348,7 @@ def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
         ws[oout + i] = ws[orv + i]
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def ros2_advance(t, x, uin, par, h, nsub, ws):
     """Advance ``x`` in place by ``nsub`` steps of the L-stable ROS2 W-method.
 
@@ -361,7 +361,7 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
     _ros2(t, x, uin, par, h, nsub, ws, K, nch)  # one copy, as in rhs
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
     N = 2 * K + nch + (1 if nch == 2 else 0)
     _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
@@ -380,7 +380,7 @@ def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
             x[i] += h * (1.5 * ws[ok1 + i] + 0.5 * ws[ok2 + i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def advance(t, x, uin, par, h, nsub, sc, method):
     """One control period: ``method`` 0 = ROS2 (default), 1 = RK4.
 
@@ -395,7 +395,7 @@ def advance(t, x, uin, par, h, nsub, sc, method):
         rk4_advance(t, x, uin, par, h, nsub, sc)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def measure(t, x, uin, par, y):
     """What a rig measures: ``t, theta, gamma, theta', gamma', P1, P2, P3`` (absolute).
 
@@ -522,7 +522,7 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
     return max(1, int(math.ceil(lam * dt / courant)))
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def actuate(u, x, servo, par, dt, uin, native=False):
     """Turn the controller's command into the plant input held over the next period.
 

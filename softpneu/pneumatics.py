@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
 from . import layout as L
+from .jit import kernel
 
 __all__ = ["flow_ratio", "exhaust_flow", "valve_flow", "valve_scale", "clip_flow", "servo_target", "servo_move",
            "pressure_rate", "pressure_partials"]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def flow_ratio(down: float, up: float, b: float) -> float:
     """Fraction of the choked flow through an orifice, ``psi`` (ISO 6358 form).
 
@@ -49,7 +48,7 @@ def flow_ratio(down: float, up: float, b: float) -> float:
     return math.sqrt(max(1.0 - s * s, 0.0))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def exhaust_flow(P: float, par) -> float:
     """Outflow ``delta'`` through the fixed exhaust restrictor.
 
@@ -81,7 +80,7 @@ def exhaust_flow(P: float, par) -> float:
     return par[L.EXH_C] * P * flow_ratio(Patm, P, par[L.CRIT])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def valve_flow(s: float, P: float, par) -> float:
     """Inflow through the needle valve at servo position ``s`` in [0, 1] (Section 5.2).
 
@@ -106,7 +105,7 @@ def valve_flow(s: float, P: float, par) -> float:
     return par[L.VALVE_C0] * s * par[L.PSUP] * par[L.RHO0] * flow_ratio(P, par[L.PSUP], par[L.CRIT])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def valve_scale(ch: int, par) -> float:
     """Conductance of chamber ``ch``'s needle valve relative to the nominal ``C0``.
 
@@ -130,7 +129,7 @@ def valve_scale(ch: int, par) -> float:
     return par[L.VALVE2_SCALE] if ch == 1 else 1.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def clip_flow(u: float, par) -> float:
     """Clip a flow command to the circuit's limits ``[u_min, u_max]``.
 
@@ -153,7 +152,7 @@ def clip_flow(u: float, par) -> float:
     return u
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def servo_target(u: float, P: float, par) -> float:
     """Servo position that makes the valve deliver flow ``u`` at chamber pressure ``P``.
 
@@ -178,7 +177,7 @@ def servo_target(u: float, P: float, par) -> float:
     return 1.0 if s > 1.0 else s
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def servo_move(s: float, target: float, dt: float, par, ch: int = 0) -> float:
     """Advance RC servo ``ch`` by one period: dead band, then slew-rate limited motion.
 
@@ -216,7 +215,7 @@ def servo_move(s: float, target: float, dt: float, par, ch: int = 0) -> float:
     return min(max(s, 0.0), 1.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def pressure_rate(P: float, u: float, thetad: float, V: float, par, ch: int) -> float:
     """``dP/dt`` of one chamber, (3): the actuator's inflow, the exhaust and the volume change.
 
@@ -253,7 +252,7 @@ def pressure_rate(P: float, u: float, thetad: float, V: float, par, ch: int) -> 
     return (-P * A * r * thetad + (inflow - exhaust_flow(P, par)) * par[L.RST]) / V
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def pressure_partials(P: float, u: float, thetad: float, V: float, par, ch: int) -> tuple[float, float]:
     """``(d P' / d P, d P' / d theta')`` of :func:`pressure_rate`, for the W-method's Jacobian.
 

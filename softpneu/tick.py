@@ -11,16 +11,15 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
 from . import layout as L
 from .controllers._dispatch import ctrl_step
+from .jit import kernel
 from .plant import actuate, advance, measure
 
 __all__ = ["tick", "run_chunk", "record"]
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, nsub, method, sc):
     """Control tick ``k`` (at ``t = k dt``): the plant state ``x`` is advanced in place by ``dt``.
 
@@ -88,7 +87,7 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
     advance(t, x, uin, par, dt / nsub, nsub, sc, method)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def record(out, row, y, sp, u, uin, est, nest, eout):
     """One sample row: ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` in ``out``, estimates in ``eout``.
 
@@ -130,7 +129,7 @@ def record(out, row, y, sp, u, uin, est, nest, eout):
         eout[row, i] = est[i]
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, dt, nsub, method, sc,
               thref, garef, useref, out, eout, nest, dec):
     """Ticks ``k0 .. k0 + n - 1``, recording every ``dec``-th (row ``i // dec`` of ``out``, ``eout``).

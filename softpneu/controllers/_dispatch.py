@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from numba import njit
-
+from ..jit import kernel
 from . import backstepping, idapbc, idapbc3d, openloop, pid, regulator, smc
 
 IDAPBC, BACKSTEPPING, PID, SMC, REGULATOR, IDAPBC3D, OPENLOOP = range(7)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def ctrl_init(cid, y, g, par, cs):
     for i in range(cs.shape[0]):
         cs[i] = 0.0
@@ -29,7 +28,7 @@ def ctrl_init(cid, y, g, par, cs):
         idapbc3d.init(y, g, par, cs)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def ctrl_step(cid, y, sp, g, par, cs, dt, u, est):
     if cid == IDAPBC:
         idapbc.step(y, sp, g, par, cs, dt, u, est)

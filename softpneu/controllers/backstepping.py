@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
@@ -14,7 +13,7 @@ KP, KM, KI, ALPHA, ALPHA_P = range(5)
 init = idapbc.init
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (40), read as ``u' = delta_tilde + P A r theta'/(R_s T)
     + V/(R_s T) (dP*/dt - k_i (P - P*) - theta' A r h / k_m)``.

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
@@ -13,7 +12,7 @@ from ..pneumatics import clip_flow
 KP, KM, KI, ALPHA, ALPHA_P = range(5)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step.
 
@@ -34,7 +33,7 @@ def init(y, g, par, cs):
     cs[1] = -outflow_beta(y[L.Y_P1], y[L.Y_THETA], g[ALPHA_P], par)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (16).
 

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
@@ -12,7 +11,7 @@ from ..pneumatics import clip_flow
 KP, KM, KI, KII, ALPHA, ALPHA_P = range(6)  # KII is k_I of (49)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step.
 
@@ -34,7 +33,7 @@ def init(y, g, par, cs):
     cs[3] = y[L.Y_P2] / (y[L.Y_P1] + y[L.Y_P2])  # eta_hat of (49), logged
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """Law (63), re-derived from (57)-(61) (reading note 5).
 

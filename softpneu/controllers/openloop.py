@@ -11,14 +11,13 @@ residual policies (the ``u_offset`` of :class:`softpneu.simulate.Stepper`).
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 
 U1, U2 = range(2)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step (none here).
 
@@ -37,7 +36,7 @@ def init(y, g, par, cs):
     pass
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """``u_i = const`` per chamber; the setpoint ``sp`` is not read.
 

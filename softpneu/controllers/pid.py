@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..pneumatics import clip_flow
 
 KP, KD, KI = range(3)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step.
 
@@ -30,14 +29,14 @@ def init(y, g, par, cs):
     cs[1] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _axis(e, xd, integ, g, par, dt):
     # as printed: no anti-windup (conditional integration was tried and left a
     # steady-state offset with the flow clipped at zero; docs/model.md)
     return clip_flow(g[KP] * e - g[KD] * xd + g[KI] * integ, par), integ + e * dt
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """``u'' = K_p (theta* - theta) - K_d theta' + K_i int (theta* - theta)`` (44), clipped.
 

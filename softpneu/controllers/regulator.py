@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update
 
 KP, KM, KV, ALPHA = range(4)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step.
 
@@ -30,7 +29,7 @@ def init(y, g, par, cs):
     cs[0] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """``u = k/n theta + k_p (theta* - theta) - k_v/k_m theta' + G^dagger delta0_hat``.
 

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
 from .. import layout as L
+from ..jit import kernel
 from ..pneumatics import clip_flow
 
 KE, KI, MU, BETA0 = range(4)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def init(y, g, par, cs):
     """Set the law's state slots from the first measurement, before its first step.
 
@@ -32,7 +31,7 @@ def init(y, g, par, cs):
     cs[1] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _axis(x, xd, xs, integ, g, par):
     e = xs - x
     # Reading note 6: the printed S = x' - K_e e - K_i int e gives the switching term
@@ -44,7 +43,7 @@ def _axis(x, xd, xs, integ, g, par):
     return clip_flow(uc, par), S
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def step(y, sp, g, par, cs, dt, u, est):
     """``u = -k x* - K_e x' + K_i (x* - x) + tanh(S/mu) (D0 |x'| + k |x* - x| + beta0)``.
 

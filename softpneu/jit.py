@@ -1,0 +1,52 @@
+"""How the simulator's hot kernels are compiled: numba's options in one place.
+
+:func:`kernel` is ``numba.njit`` with the options every function on the closed-loop tick
+shares (:mod:`softpneu.tick` and everything it calls): cached on disk, numpy's
+floating-point error model, and **no reference counting** (numba's ``_nrt=False`` target
+option, the one numba's own string kernels use).
+
+Why the last: each call between compiled functions that takes arrays increments and
+decrements their reference counts with atomic instructions, out of line. A tick makes
+about twenty such calls; measured on the planar n = 3 plant (2-core VM, best of 5 x 20 000
+ticks), the same tick took 713 ns with reference counting and 578 ns without it, with the
+same state bit for bit (the arithmetic is untouched).
+
+What it costs: a kernel compiled this way may not allocate (``np.empty`` and friends;
+numba refuses to compile it) and must not return an array (nothing would keep it alive).
+The functions that allocate (``make_scratch``, ``energy``, the batch drivers) keep plain
+``njit``; they can call kernels freely.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from numba import njit
+
+__all__ = ["kernel"]
+
+_OPTIONS: dict[str, Any] = dict(cache=True, error_model="numpy", _nrt=False)
+
+
+def kernel(signature: Callable | str | None = None, **options: Any) -> Any:
+    """``njit`` for a function on the tick: cached, ``error_model="numpy"``, no reference counting.
+
+    Use as ``@kernel``, ``@kernel(inline="always")`` or ``@kernel("void(float64, ...)")``.
+
+    Parameters
+    ----------
+    signature : callable or str, optional
+        The function itself (bare ``@kernel``), or an explicit numba signature (one compiled
+        copy instead of one per literal argument type).
+    **options
+        Further ``njit`` options; they override the shared ones.
+
+    Returns
+    -------
+    numba dispatcher, or a decorator that makes one
+    """
+    if callable(signature):  # bare @kernel
+        return njit(**_OPTIONS)(signature)
+    opts = {**_OPTIONS, **options}
+    return njit(signature, **opts) if signature is not None else njit(**opts)
