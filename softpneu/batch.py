@@ -43,7 +43,7 @@ _OK, _NONFINITE = 0, 1
 
 
 @njit(cache=True)
-def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     """Run ``r`` of the batch: :func:`~softpneu.tick.run_chunk` over all ticks, every ``dec``-th recorded."""
     par = PAR[r]
     nx = NX[r]
@@ -66,7 +66,7 @@ def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, o
     measure(0.0, x, uin, par, y)
     ctrl_init(cid, y, G[r], par, cs)
     ticks, code = run_chunk(0, nticks, x, uin, servo, cs, y, sp, u, est, uoff, False, cid, native, G[r], par, dt,
-                            NSUB[r], method, sc, noref, noref, False, out[r], eout[r], nest, dec)
+                            NSUB[r], method, sc, noref, noref, False, out[r], out[r], nest, _NCOL, _NB, dec)
     for i in range(nx):
         X[r, i] = x[i]
     NREC[r] = ticks
@@ -74,15 +74,15 @@ def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, o
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+def _batch_parallel(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     for r in prange(X.shape[0]):
-        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
+        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
 
 
 @njit(cache=True)
-def _batch_serial(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE):
+def _batch_serial(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     for r in range(X.shape[0]):
-        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, eout, nest, NREC, CODE)
+        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
 
 
 @njit(cache=True, parallel=True)
@@ -336,15 +336,15 @@ def simulate_batch(
             NSUB[i] = cache[key]
     nest = len(ctrls[0].estimate_names)
     S = (nticks + decimate - 1) // decimate
-    out = np.full((R, S, _NCOL), np.nan)
-    eout = np.full((R, S, L.NEST), np.nan)
+    # the rows in BatchResult.data's order (base, extra, estimates), written in place by the kernel
+    out = np.full((R, S, _NCOL + nest), np.nan)
     NREC = np.zeros(R, dtype=np.int64)
     CODE = np.zeros(R, dtype=np.int64)
     method = INTEGRATORS.index(integrator)
     cid = ctrls[0].spec.cid
     use_par = parallel_backend() is not None if parallel is None else bool(parallel)
     native = ctrls[0].spec.command == "native"
-    args = (X, NX, cid, native, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, eout, nest, NREC, CODE)
+    args = (X, NX, cid, native, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, nest, NREC, CODE)
     t0 = time.perf_counter()
     if use_par:
         try:
@@ -358,7 +358,6 @@ def simulate_batch(
             for i, x in enumerate(x0):
                 X[i, : len(x)] = x
             out[:] = np.nan
-            eout[:] = np.nan
             t0 = time.perf_counter()
             _batch_serial(*args)
     else:
@@ -371,9 +370,8 @@ def simulate_batch(
     message = ["" if c == _OK else f"the state became non-finite at t = {(NREC[i] - 1) * dt:.4g} s"
                for i, c in enumerate(CODE)]
     nrec = (NREC + decimate - 1) // decimate
-    data = np.concatenate([out, eout[:, :, :nest]], axis=2)
     return BatchResult(
-        channels=BASE_CHANNELS + EXTRA_CHANNELS + tuple(ctrls[0].estimate_names), data=data,
+        channels=BASE_CHANNELS + EXTRA_CHANNELS + tuple(ctrls[0].estimate_names), data=out,
         final_state=[X[i, : NX[i]].copy() for i in range(R)], status=status, message=message, nrec=nrec,
         ticks=NREC.copy(), controller=controller, plant=plant, gains=[dict(c.gains) for c in ctrls],
         params=plist, setpoints=sp, rate=float(rate), decimate=decimate, duration=float(duration),

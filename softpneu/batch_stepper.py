@@ -25,7 +25,7 @@ from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
-from .simulate import _NB, _NCOL, BASE_CHANNELS, EXTRA_CHANNELS, SimulationError, _check_settings, prepare
+from .simulate import _NB, BASE_CHANNELS, EXTRA_CHANNELS, SimulationError, _check_settings, prepare
 from .tick import run_chunk
 
 __all__ = ["BatchStepper"]
@@ -33,7 +33,7 @@ __all__ = ["BatchStepper"]
 
 @njit(cache=True)
 def _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
-         THREF, GAREF, useref, out, eout, nest, ACTIVE, DONE, CODE):
+         THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     DONE[r] = 0
     CODE[r] = 0
     if not ACTIVE[r]:
@@ -42,25 +42,25 @@ def _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native,
     sc = make_scratch(K, X.shape[1])
     done, code = run_chunk(TICKS[r], n, X[r], UIN[r], SERVO[r], CS[r], Y[r], SP[r], U[r], EST[r], UOFF[r],
                            HOLD[r], cid, native, G[r], PAR[r], dt, NSUB[r], method, sc, THREF[r], GAREF[r],
-                           useref, out[r], eout[r], nest, 1)
+                           useref, out[r], xout[r], nest, _NB, 0, 1)
     DONE[r] = done
     CODE[r] = code
 
 
 @njit(cache=True, parallel=True)
 def _advance_parallel(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB,
-                      method, THREF, GAREF, useref, out, eout, nest, ACTIVE, DONE, CODE):
+                      method, THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     for r in prange(X.shape[0]):
         _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
-             THREF, GAREF, useref, out, eout, nest, ACTIVE, DONE, CODE)
+             THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE)
 
 
 @njit(cache=True)
 def _advance_serial(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB,
-                    method, THREF, GAREF, useref, out, eout, nest, ACTIVE, DONE, CODE):
+                    method, THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     for r in range(X.shape[0]):
         _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
-             THREF, GAREF, useref, out, eout, nest, ACTIVE, DONE, CODE)
+             THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE)
 
 
 def _per_run(value: Any, M: int, name: str) -> list[Any]:
@@ -320,12 +320,13 @@ class BatchStepper:
             if UOFF.shape != (M, 2) or not np.all(np.isfinite(UOFF)):
                 raise SimulationError("u_offset", f"must be finite with shape ({M}, 2), got {np.shape(u_offset)}")
             UOFF[HOLD] = 0.0
-        out = np.full((M, n, _NCOL), np.nan)
-        eout = np.full((M, n, L.NEST), np.nan)
+        # the rows where they are returned (base and estimates; the extra channels apart): no copy
+        out = np.full((M, n, _NB + self._nest), np.nan)
+        xout = np.full((M, n, len(EXTRA_CHANNELS)), np.nan)
         CODE = np.zeros(M, dtype=np.int64)
         args = (self._TICKS, n, self._X, self._UIN, self._SERVO, self._CS, self._Y, self._SP, self._U, self._EST,
                 UOFF, HOLD, self._cid, self._native, self._G, self._PAR, self.dt, self._NSUB, self._method,
-                thref, garef, useref, out, eout, self._nest, self._ACTIVE, self.done, CODE)
+                thref, garef, useref, out, xout, self._nest, self._ACTIVE, self.done, CODE)
         if self.parallel:
             _advance_parallel(*args)
         else:
@@ -335,5 +336,5 @@ class BatchStepper:
             self._ACTIVE[i] = False
             self.status[i] = "failed"
             self.message[i] = f"the state became non-finite at t = {(self._TICKS[i] - 1) * self.dt:.4g} s"
-        self.extra = out[:, :, _NB:]
-        return np.concatenate([out[:, :, :_NB], eout[:, :, :self._nest]], axis=2)
+        self.extra = xout
+        return out

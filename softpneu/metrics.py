@@ -91,7 +91,8 @@ def axis_metrics(t: np.ndarray, x: np.ndarray, ref: float, x0: float | None = No
     if half.size > 3:
         rate = np.diff(half) / dt
         w = max(1, int(round(0.5 / dt)))
-        out["vibration"] = float(np.sqrt(np.mean((rate - _moving_average(rate, w)) ** 2)))
+        with np.errstate(over="ignore", invalid="ignore"):  # a run that blew up scores inf (or nan), not a warning
+            out["vibration"] = float(np.sqrt(np.mean((rate - _moving_average(rate, w)) ** 2)))
     else:
         out["vibration"] = math.nan
     return out

@@ -109,33 +109,40 @@ def make_scratch(K: int, N: int):
 
 @kernel(inline="always")
 def _chol(ws, o, K):
-    """Cholesky factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place (lower)."""
+    """``L D L^T`` factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place.
+
+    Unit lower ``L`` below the diagonal, ``1 / D`` on it, and ``L D`` (the products the
+    elimination reuses) above it. Square-root free and one division per row: the divisions
+    and square roots of a Cholesky factor and its solves were the longest chain of the step
+    (docs/architecture.md, "Square-root-free factors").
+    """
     for j in range(K):
-        s = ws[o + j * K + j]
+        d = ws[o + j * K + j]
         for k in range(j):
-            s -= ws[o + j * K + k] * ws[o + j * K + k]
-        d = math.sqrt(max(s, 1e-300))  # a guard against round-off (M is SPD); a branch-free max for the tracer
-        ws[o + j * K + j] = d
+            d -= ws[o + j * K + k] * ws[o + k * K + j]
+        rd = 1.0 / max(d, 1e-300)  # a guard against round-off (M is SPD); a branch-free max for the tracer
+        ws[o + j * K + j] = rd
         for i in range(j + 1, K):
             s = ws[o + i * K + j]
             for k in range(j):
-                s -= ws[o + i * K + k] * ws[o + j * K + k]
-            ws[o + i * K + j] = s / d
+                s -= ws[o + i * K + k] * ws[o + k * K + j]
+            ws[o + j * K + i] = s  # (L D)_ij
+            ws[o + i * K + j] = s * rd
 
 
 @kernel(inline="always")
 def _chol_solve(ws, o, K, b, ob, out, oout):
-    """Solve ``L L^T out = b`` with the factor at ``ws[o:]``; ``b[ob:]`` and ``out[oout:]`` of length K."""
+    """Solve ``L D L^T out = b`` with the factor of :func:`_chol` at ``ws[o:]``; ``b[ob:]``, ``out[oout:]``: K long."""
     for i in range(K):
         s = b[ob + i]
         for k in range(i):
             s -= ws[o + i * K + k] * out[oout + k]
-        out[oout + i] = s / ws[o + i * K + i]
+        out[oout + i] = s
     for i in range(K - 1, -1, -1):
-        s = out[oout + i]
+        s = out[oout + i] * ws[o + i * K + i]
         for k in range(i + 1, K):
             s -= ws[o + k * K + i] * out[oout + k]
-        out[oout + i] = s / ws[o + i * K + i]
+        out[oout + i] = s
 
 
 @kernel(inline="always")

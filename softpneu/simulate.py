@@ -398,20 +398,21 @@ class Stepper:
         useref = refs[0] is not None
         thref, garef = (refs[0], refs[1]) if useref else (self._noref, self._noref)
         uoff = self._zero if (u_offset is None or hold) else _finite_pair(u_offset, "u_offset")
-        out = np.empty((n, _NCOL))
-        eout = np.empty((n, L.NEST))
+        # the rows are written where they are returned: no copy, and half the fresh memory to fault in
+        data = np.empty((n, _NB + self._nest))
+        extra = np.empty((n, len(EXTRA_CHANNELS)))
         done, code = run_chunk(self.ticks, n, self._x, self._uin, self._servo, self._cs, self._y, self._sp, self._u,
                                self._est, uoff, bool(hold), self._cid, self._native, self._g, self._par, self.dt,
-                               self.substeps, self._method, self._sc, thref, garef, useref, out, eout,
-                               self._nest, 1)
+                               self.substeps, self._method, self._sc, thref, garef, useref, data, extra,
+                               self._nest, _NB, 0, 1)
         self.ticks += done
         if code == 1:
             self.status = "failed"
             self.message = f"the state became non-finite at t = {(self.ticks - 1) * self.dt:.4g} s"
-        self.extra = out[:done, _NB:]
-        if self._nest:
-            return np.concatenate([out[:done, :_NB], eout[:done, :self._nest]], axis=1)
-        return out[:done, :_NB].copy()
+        if done < n:
+            data, extra = data[:done].copy(), extra[:done].copy()
+        self.extra = extra
+        return data
 
 
 class Rig(Protocol):

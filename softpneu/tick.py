@@ -88,13 +88,18 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
 
 
 @kernel
-def record(out, row, y, sp, u, uin, est, nest, eout):
-    """One sample row: ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` in ``out``, estimates in ``eout``.
+def record(out, xout, row, y, sp, u, uin, est, nest, eo, xo):
+    """One sample row: ``BASE_CHANNELS`` and the estimates in ``out``, ``EXTRA_CHANNELS`` in ``xout``.
+
+    The caller chooses the columns, so that the rows land where they are returned, with no
+    copy afterwards (``out`` and ``xout`` may be the same array).
 
     Parameters
     ----------
     out : ndarray
-        Rows of ``BASE_CHANNELS`` then ``EXTRA_CHANNELS`` (written).
+        Rows with ``BASE_CHANNELS`` at columns ``0 ..`` and the estimates at ``eo ..`` (written).
+    xout : ndarray
+        Rows with ``EXTRA_CHANNELS`` at columns ``xo ..`` (written).
     row : int
         The row to write.
     y : ndarray
@@ -109,8 +114,8 @@ def record(out, row, y, sp, u, uin, est, nest, eout):
         The law's estimates.
     nest : int
         How many.
-    eout : ndarray
-        Rows of estimates (written).
+    eo, xo : int
+        First column of the estimates in ``out`` and of the extra channels in ``xout``.
     """
     out[row, 0] = y[L.Y_T]
     out[row, 1] = y[L.Y_THETA]
@@ -121,18 +126,18 @@ def record(out, row, y, sp, u, uin, est, nest, eout):
     out[row, 6] = y[L.Y_P2]
     out[row, 7] = u[0]
     out[row, 8] = u[1]
-    out[row, 9] = y[L.Y_THETA_DOT]
-    out[row, 10] = y[L.Y_GAMMA_DOT]
-    out[row, 11] = uin[0]
-    out[row, 12] = uin[1]
     for i in range(nest):
-        eout[row, i] = est[i]
+        out[row, eo + i] = est[i]
+    xout[row, xo] = y[L.Y_THETA_DOT]
+    xout[row, xo + 1] = y[L.Y_GAMMA_DOT]
+    xout[row, xo + 2] = uin[0]
+    xout[row, xo + 3] = uin[1]
 
 
 @kernel
 def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, dt, nsub, method, sc,
-              thref, garef, useref, out, eout, nest, dec):
-    """Ticks ``k0 .. k0 + n - 1``, recording every ``dec``-th (row ``i // dec`` of ``out``, ``eout``).
+              thref, garef, useref, out, xout, nest, eo, xo, dec):
+    """Ticks ``k0 .. k0 + n - 1``, recording every ``dec``-th (row ``i // dec`` of ``out``, ``xout``: :func:`record`).
 
     With ``useref`` the setpoint of tick ``k0 + i`` is ``(thref[i], garef[i])`` (left in ``sp``),
     else ``sp`` is held. Returns ``(ticks done, 0 ok | 1 non-finite state)``; a tick that leaves
@@ -185,11 +190,13 @@ def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, 
     useref : bool
         Take the setpoint from ``thref``, ``garef``.
     out : ndarray
-        Out: recorded rows (BASE_CHANNELS then EXTRA_CHANNELS).
-    eout : ndarray
-        Out: recorded estimates.
+        Out: recorded rows, ``BASE_CHANNELS`` at columns ``0 ..`` and the estimates at ``eo ..``.
+    xout : ndarray
+        Out: recorded rows, ``EXTRA_CHANNELS`` at columns ``xo ..`` (may be ``out``).
     nest : int
         Number of estimates.
+    eo, xo : int
+        First column of the estimates in ``out`` and of the extra channels in ``xout``.
     dec : int
         Record every ``dec``-th tick.
     """
@@ -200,7 +207,7 @@ def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, 
             sp[1] = garef[i]
         tick(k0 + i, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, nsub, method, sc)
         if i % dec == 0:
-            record(out, i // dec, y, sp, u, uin, est, nest, eout)
+            record(out, xout, i // dec, y, sp, u, uin, est, nest, eo, xo)
         for j in range(nx):
             if not math.isfinite(x[j]):
                 return i + 1, 1

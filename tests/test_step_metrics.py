@@ -118,3 +118,13 @@ def test_runs_align_on_any_chosen_step():
             align_offsets([a, b, c], bad)
         assert exc.value.field == "step"
     assert setpoint_changes(np.array([]), np.array([])) == []
+
+
+def test_a_run_that_blew_up_scores_inf_not_a_warning():
+    # the unclipped PID of Figs. 2 and 4 diverges within 10 ms: samples growing past 1e150
+    from softpneu.metrics import axis_metrics
+
+    t = np.arange(9) / RATE
+    x = np.array([0.0, -1.5e2, 5.6e3, -5.9e5, -3.3e8, 1.8e13, 4.1e22, -9.4e47, -1.4e158])
+    m = axis_metrics(t, x, 0.5)  # the suite turns warnings into errors
+    assert m["vibration"] == math.inf and m["settling_time"] == math.inf and m["overshoot"] > 1e20
