@@ -1,6 +1,6 @@
 """The Fig. 2-5 final states of the new kernel against the old one, next to the old one's own rounding sensitivity.
 
-    python bench/check_final_states.py            # about 3 minutes on the 2-core VM (plus JIT warm-up)
+    python bench/check_final_states.py            # about 10 s on the 2-core VM once compiled (the first run compiles both kernels)
     python bench/check_final_states.py --json out.json
 
 Issue 14 asks the final states of the Fig. 2-5 scenarios to stay within 1e-9 of the old kernel's
