@@ -1,11 +1,11 @@
 """The Fig. 2-5 final states of the new kernel against the old one, next to the old one's own rounding sensitivity.
 
-    python bench/check_final_states.py            # about 10 s on the 2-core VM once compiled (the first run compiles both kernels)
+    python bench/check_final_states.py            # about 10 s once compiled (the first run compiles both kernels)
     python bench/check_final_states.py --json out.json
 
 Issue 14 asks the final states of the Fig. 2-5 scenarios to stay within 1e-9 of the old kernel's
 (commit 873eb56, ``bench/old_kernel.py``) "or any change explained". The square-root-free factor
-of the inertia and W matrices (``softpneu.plant._chol``) rounds differently in the last bits. For
+of the inertia and W matrices (``softpneu.plant._ldl``) rounds differently in the last bits. For
 each case this prints:
 
 * ``new - old``: the largest difference of the final state and last sample row;

@@ -108,13 +108,13 @@ def make_scratch(K: int, N: int):
 
 
 @kernel(inline="always")
-def _chol(ws, o, K):
+def _ldl(ws, o, K):
     """``L D L^T`` factor of the SPD ``K x K`` matrix at ``ws[o:]`` (row-major), in place.
 
     Unit lower ``L`` below the diagonal, ``1 / D`` on it, and ``L D`` (the products the
     elimination reuses) above it. Square-root free and one division per row: the divisions
     and square roots of a Cholesky factor and its solves were the longest chain of the step
-    (docs/architecture.md, "Square-root-free factors").
+    (docs/architecture.md, "What made the tick fast, and what it changed").
     """
     for j in range(K):
         d = ws[o + j * K + j]
@@ -131,8 +131,8 @@ def _chol(ws, o, K):
 
 
 @kernel(inline="always")
-def _chol_solve(ws, o, K, b, ob, out, oout):
-    """Solve ``L D L^T out = b`` with the factor of :func:`_chol` at ``ws[o:]``; ``b[ob:]``, ``out[oout:]``: K long."""
+def _ldl_solve(ws, o, K, b, ob, out, oout):
+    """Solve ``L D L^T out = b`` with the factor of :func:`_ldl` at ``ws[o:]``; ``b[ob:]``, ``out[oout:]``: K long."""
     for i in range(K):
         s = b[ob + i]
         for k in range(i):
@@ -195,8 +195,8 @@ def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
     if keep_m:
         for i in range(K * K):
             ws[oMk + i] = ws[oM + i]
-    _chol(ws, oM, K)
-    _chol_solve(ws, oM, K, ws, ob, dst, odst + K)
+    _ldl(ws, oM, K)
+    _ldl_solve(ws, oM, K, ws, ob, dst, odst + K)
     _pressure_rates(src, osrc, uin, par, K, nch, dst, odst)
     if nch == 2:
         dst[odst + 2 * K + 2] = phi_rate(src, osrc, par, K)
@@ -234,9 +234,9 @@ def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """
     K, nch = plant_sizes(par)
     n = int(par[L.N])
-    # One copy of the body. Copies specialised on n = 3 (the sizes as compile-time constants, the
-    # small loops unrolled) made rhs about 1.8x faster but the cold compile several minutes long
-    # (every copy inlined into every stepper): kept out until kernels are specialised on first use.
+    # One copy of the body, sizes at run time. The paper's shapes get straight-line steps generated
+    # from these loops instead (softpneu.kernelgen): copies of rhs specialised by numba on the sizes
+    # made the cold compile several minutes long (every copy inlined into every stepper).
     _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n)
 
 
@@ -313,7 +313,7 @@ def _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv):
             ws[oW + i * K + j] = wij
         qd = x[K + i]
         ws[oW + i * K + i] += g * (par[L.D0] + 3.0 * par[L.D1] * qd * qd) + g * g * par[L.K]
-    _chol(ws, oW, K)
+    _ldl(ws, oW, K)
 
 
 @kernel(inline="always")
@@ -343,7 +343,7 @@ def _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, orv, oout):
         if i < n:
             ti += g * arh * s_r
         ws[otmp + i] = ti
-    _chol_solve(ws, oW, K, ws, otmp, ws, oout + K)
+    _ldl_solve(ws, oW, K, ws, otmp, ws, oout + K)
     gb = 0.0
     for i in range(n):
         gb += ws[oout + K + i]
