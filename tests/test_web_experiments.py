@@ -9,7 +9,7 @@ import httpx
 import numpy as np
 import pytest
 from livesupport import running_server
-from websupport import chromium, panel, pixels
+from websupport import add_plan_row, chromium, panel, pixels
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,7 @@ def browser():
 def _two_step_plan(page) -> None:
     page.fill("#plan-duration", "2")
     page.locator('#plan-steps tbody tr[data-step="0"] input[data-key="setpoint.theta"]').fill("0.3")
-    page.click("#plan-add")
-    row = page.locator('#plan-steps tbody tr[data-step="1"]')
+    row = add_plan_row(page)
     row.locator('input[data-key="at"]').fill("1")
     row.locator('input[data-key="setpoint.theta"]').fill("0.4")
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import httpx
 import pytest
 from livesupport import running_server
-from websupport import chromium, panel
+from websupport import add_plan_row, chromium, panel
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +35,7 @@ def _fill_two_steps(page, theta1: str) -> None:
     page.check("#use-plan")
     page.fill("#plan-duration", "3")
     _row(page, 0).locator('input[data-key="setpoint.theta"]').fill("0.3")
-    page.click("#plan-add")
-    row = _row(page, 1)
-    row.wait_for(timeout=5_000)
+    row = add_plan_row(page)
     row.locator('input[data-key="at"]').fill("1.5")
     row.locator('input[data-key="setpoint.theta"]').fill(theta1)
 

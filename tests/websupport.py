@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -63,6 +64,28 @@ def panel(browser: sync_api.Browser, url: str, width: int = 1280, height: int = 
     finally:
         ctx.close()
     assert not errors, errors
+
+
+def add_plan_row(page: sync_api.Page, timeout: float = 60.0) -> sync_api.Locator:
+    """Click the plan editor's add-step button; the new row once it is drawn.
+
+    A browser starved of CPU (CI's busy machine, with a hog on the other core) once lost the
+    click: the editor's state never grew, and the row never came. The click is repeated while
+    the state has not grown, never after, so a slow click cannot add two rows.
+    """
+    n = page.evaluate("window.softpneuPlan.rows.length")
+    deadline = time.monotonic() + timeout
+    while True:
+        page.click("#plan-add")
+        try:
+            page.wait_for_function(f"window.softpneuPlan.rows.length > {n}", timeout=10_000)
+            break
+        except sync_api.TimeoutError:
+            if time.monotonic() > deadline:
+                raise
+    row = page.locator(f'#plan-steps tbody tr[data-step="{n}"]')
+    row.wait_for(timeout=timeout * 1000)
+    return row
 
 
 def pixels(png: bytes) -> np.ndarray:
