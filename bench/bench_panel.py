@@ -1,6 +1,6 @@
 """Benchmark of the browser panel: its frame rate, the server's CPU for streaming and the 3D view, first load.
 
-Starts the server as its own process (``server.main.serve`` on a free 127.0.0.1 port, a temporary
+Starts the server as its own process (``softpneu.server.api.main.serve`` on a free 127.0.0.1 port, a temporary
 ``experiments.db``, what ``softpneu serve`` runs; ``bench_server.ServerProcess``) and Debian's Chromium
 headless through Playwright (``/usr/bin/chromium``, software WebGL: no GPU here). Then, one after the
 other in the same run, each over the same window of a real-time 1 kHz session (IDA-PBC, planar,

@@ -1,11 +1,11 @@
 """Benchmark of the hardware path: the control loop on the device emulator over a pty.
 
-Starts the server as its own process (``server.main.serve`` on a free 127.0.0.1 port, a temporary
+Starts the server as its own process (``softpneu.server.api.main.serve`` on a free 127.0.0.1 port, a temporary
 ``experiments.db``), then, one after the other in the same run, for each control rate (default
 200 and 500 Hz) and viewer count (default 0 and 20):
 
 1. starts a session on the ``emulator`` rig (the server's device emulator, ``python -m
-   hardware.emulator --pty``, in its own process; the loop in its own process, as for a real
+   softpneu.hardware.emulator --pty``, in its own process; the loop in its own process, as for a real
    rig), PID on the prototype preset at theta* = 0.05,
 2. connects that many ``websockets`` clients to its stream at 30 Hz,
 3. reads the tick lateness, skipped ticks and overruns from ``GET /api/sessions/{id}`` and the

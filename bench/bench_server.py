@@ -1,6 +1,6 @@
 """Benchmark of the experiment server's live side: stream latency and real-time tick lateness.
 
-Starts the server as its own process (``server.main.serve`` on a free 127.0.0.1 port, a
+Starts the server as its own process (``softpneu.server.api.main.serve`` on a free 127.0.0.1 port, a
 temporary ``experiments.db``: what ``softpneu serve`` runs), then, one after the other in the
 same run, for each viewer count (default 0, 1 and 20):
 
@@ -17,7 +17,7 @@ send (at most one control period old: the stream sends the newest sample), the e
 socket and the client's event loop. The clients run in this process, the server in its own
 (both on the same machine; on 2 cores they compete for the CPU).
 
-The machine's own floor, measured in the same run: the same loop (``server.loop.drive`` on
+The machine's own floor, measured in the same run: the same loop (``softpneu.server.loop.drive`` on
 the simulated rig, same law) in a bare process with no server, at normal and at real-time
 priority. On a virtual machine shared with other work, stalls of a millisecond or more happen
 to any process; the floor shows how many of the missed ticks the server is not responsible for.
@@ -67,7 +67,7 @@ class ServerProcess:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws = f"ws://127.0.0.1:{self.port}"
-        code = f"from server.main import serve; serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')"
+        code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')"
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT), os.environ.get("PYTHONPATH", "")]),
                **(extra_env or {})}
         self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(tree), env=env)
@@ -177,12 +177,12 @@ FLOOR_CODE = """
 import gc, json, select, sys
 from dataclasses import replace
 import numpy as np
-from server.config import ServerConfig
-from server.documents import Rows
-from server.bodies import RigPlanBody
-from server.loop import drive, set_fifo
-from server.rigs import SIM, default_rig_kinds
-from server.spec import build_spec
+from softpneu.server.config import ServerConfig
+from softpneu.server.documents import Rows
+from softpneu.server.bodies import RigPlanBody
+from softpneu.server.loop import drive, set_fifo
+from softpneu.server.rigs import SIM, default_rig_kinds
+from softpneu.server.spec import build_spec
 duration, prio = float(sys.argv[1]), int(sys.argv[2])
 spec = build_spec(dict(controller="idapbc", setpoint={"theta": 0.5}, duration=duration, rate=1000.0, realtime=True),
                   default_rig_kinds(ServerConfig()))

@@ -29,7 +29,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from server.sweeps import create_sweep, run_sweep  # noqa: E402
+from softpneu.server.sweeps import create_sweep, run_sweep  # noqa: E402
 
 
 def spec(points: int, duration: float, seed: int = 0) -> dict:

@@ -3,7 +3,7 @@
 ``simulate | reproduce | check`` (cli/science.py), ``serve`` (cli/serve.py), ``runs`` (cli/runs.py),
 ``sweep | identify`` (cli/sweep.py), ``rig check | clear`` (cli/rig.py), ``experiment``
 (cli/experiment.py). Bad input exits with
-code 2 and one line naming the flag (:class:`cli.errors.CliError`).
+code 2 and one line naming the flag (:class:`softpneu.cli.errors.CliError`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from server.errors import FieldError
+from softpneu.server.errors import FieldError
 
 from .errors import CliError, Parser
 from .experiment import add_experiment_parser

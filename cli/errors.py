@@ -25,7 +25,7 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-#: The flag that carries each kind of bad input (by the error's class name, as server.errors does for
+#: The flag that carries each kind of bad input (by the error's class name, as softpneu.server.errors does for
 #: the API): a gain comes from --gain, a parameter from --set, a setpoint from --setpoint...
 _GROUP_FLAGS = {"GainError": "--gain", "ParamError": "--set", "SensorError": "--set"}
 

@@ -1,7 +1,7 @@
 """``softpneu experiment PLAN``: a plan for one or more controllers over N trials, stored as runs.
 
 Runs in this process on the store file (``--db``, safe beside a running server) through the same
-session machinery as the server (:mod:`server.experiments`). A first Ctrl-C pauses the running
+session machinery as the server (:mod:`softpneu.server.experiments`). A first Ctrl-C pauses the running
 trial (commands to zero, the law frozen, the plan's clock stopped) and asks whether to resume or
 abort; a second Ctrl-C aborts (bluesky's way).
 """
@@ -50,12 +50,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
     from tqdm import tqdm
 
-    from server.config import ServerConfig
-    from server.errors import FieldError
-    from server.experiments import ExperimentIn, Experiments, build_experiment
-    from server.manager import SessionManager
-    from server.rigs import default_rig_kinds
-    from server.store import Store, StoreError
+    from softpneu.server.config import ServerConfig
+    from softpneu.server.errors import FieldError
+    from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
+    from softpneu.server.manager import SessionManager
+    from softpneu.server.rigs import default_rig_kinds
+    from softpneu.server.store import Store, StoreError
     from softpneu.plan import PlanError, load_plan
 
     try:

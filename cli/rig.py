@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from hardware.rig import RigError
-from hardware.rigconfig import RigConfigError
-from hardware.rigconfig import load as load_config
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.rigconfig import RigConfigError
+from softpneu.hardware.rigconfig import load as load_config
 
 from .errors import CliError
 
@@ -27,7 +27,7 @@ def _config(args: argparse.Namespace):
 
 
 def cmd_rig_check(args: argparse.Namespace) -> int:
-    from hardware.rigcheck import check_rig
+    from softpneu.hardware.rigcheck import check_rig
 
     items = check_rig(_config(args))
     if args.json:
@@ -39,7 +39,7 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
 
 
 def cmd_rig_clear(args: argparse.Namespace) -> int:
-    from hardware.rigcheck import clear_fault
+    from softpneu.hardware.rigcheck import clear_fault
 
     try:
         print(clear_fault(_config(args)))

@@ -11,11 +11,11 @@ Subcommands (each takes ``--db PATH``, default ``experiments.db``)::
     softpneu runs note ID TEXT [--append]
 
 :func:`add_runs_parser` registers them on an argparse subparsers object; each handler is
-``func(args) -> int``. Bad input raises :class:`server.errors.FieldError` (a ``ValueError``)
+``func(args) -> int``. Bad input raises :class:`softpneu.server.errors.FieldError` (a ``ValueError``)
 whose one-line message starts with the flag or argument it is about (``--status: ...``,
 ``ID: no run 42 in experiments.db``); the command line prints it and exits with 2.
 
-The store is opened with :meth:`server.store.Store.open_direct`: no writer thread, and runs
+The store is opened with :meth:`softpneu.server.store.Store.open_direct`: no writer thread, and runs
 left ``running`` stay as they are (a server may be running on the same file; WAL lets both
 work). ``delete`` refuses a run whose status is ``running`` unless ``--force``.
 
@@ -33,15 +33,15 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from server.compare import differing, metrics_side_by_side, samples_csv
-from server.contracts import RUN_STATUSES
-from server.store import jsonsafe
+from softpneu.server.compare import differing, metrics_side_by_side, samples_csv
+from softpneu.server.contracts import RUN_STATUSES
+from softpneu.server.store import jsonsafe
 
 from .errors import CliError
 
 if TYPE_CHECKING:  # the store (numpy, sqlite-utils) is imported when a command runs, not to build the parser
 
-    from server.store import Store
+    from softpneu.server.store import Store
 
 __all__ = ["add_runs_parser", "open_store",
            "cmd_list", "cmd_show", "cmd_export", "cmd_compare", "cmd_delete", "cmd_tag", "cmd_note"]
@@ -52,7 +52,7 @@ TAG_MAX_LEN = 64
 
 # -- argument checks --------------------------------------------------------------------------------
 def open_store(path: str) -> Store:
-    from server.store import Store, StoreError
+    from softpneu.server.store import Store, StoreError
 
     try:
         return Store.open_direct(path)
@@ -199,7 +199,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         chans = list(dict.fromkeys(["t", *want]))
     import numpy as np
 
-    from server.store import float_list
+    from softpneu.server.store import float_list
 
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
     if fmt == "csv":

@@ -92,7 +92,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from server.figures import FIGURES, reproduce
+    from softpneu.server.figures import FIGURES, reproduce
 
     figs = list(FIGURES) if not args.figures or "all" in args.figures else args.figures
     for f in figs:
@@ -184,7 +184,7 @@ def check_rig_args(rig: str, figures: list[str] | None, db: str | None, out_dir:
 
     Without figures the simulator reproduces every figure and the emulator the experiments.
     """
-    from server.figures import FIGURES, RIGS
+    from softpneu.server.figures import FIGURES, RIGS
     from softpneu.scenarios import EXPERIMENTS
 
     if rig not in RIGS:

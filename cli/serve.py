@@ -12,7 +12,7 @@ __all__ = ["add_serve_parser", "cmd_serve"]
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from server.main import InsecureBindError, serve
+    from softpneu.server.api.main import InsecureBindError, serve
 
     if not 0 < args.port < 65536:
         raise CliError("--port", f"must be between 1 and 65535, got {args.port}")
@@ -22,8 +22,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise CliError("--max-realtime", f"must be at least 1, got {args.max_realtime}")
     rig_config = None
     if args.rig_config is not None:
-        from hardware.rigconfig import RigConfigError
-        from hardware.rigconfig import load as load_rig_config
+        from softpneu.hardware.rigconfig import RigConfigError
+        from softpneu.hardware.rigconfig import load as load_rig_config
 
         try:
             load_rig_config(args.rig_config)  # refuse a bad file now, not at the first session

@@ -1,6 +1,6 @@
 """``softpneu sweep`` and ``softpneu identify``: the command-line side of sweeps and system identification.
 
-Bad input raises :class:`cli.errors.CliError` naming the flag
+Bad input raises :class:`softpneu.cli.errors.CliError` naming the flag
 (``--axis: axes.0.hi: reversed bounds ...``); the command line prints it and exits with 2.
 """
 
@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from server.errors import FieldError
+from softpneu.server.errors import FieldError
 
 from .args import pairs
 from .errors import CliError
@@ -129,8 +129,8 @@ def _stats(points: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]
 def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from server.presets import load_presets
-    from server.sweeps import SweepBusy, SweepDB, run_sweep
+    from softpneu.server.presets import load_presets
+    from softpneu.server.sweeps import SweepBusy, SweepDB, run_sweep
     from softpneu.design import DesignError, design_from_spec
 
     if args.threads is not None and args.threads < 1:
@@ -190,7 +190,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     plot_metric = args.plot_metric or _default_metric(row, points)
     written = []
     if args.heatmap or args.distribution:
-        from server.sweep_plots import PlotError, distribution_png, heatmap_png
+        from softpneu.server.sweep_plots import PlotError, distribution_png, heatmap_png
 
         try:
             if args.heatmap:
@@ -204,7 +204,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         except PlotError as exc:
             raise _bad({"x": "--x", "y": "--y", "metric": "--plot-metric"}[exc.field], exc.message) from None
     if args.json:
-        from server.store import jsonsafe
+        from softpneu.server.store import jsonsafe
 
         print(json.dumps(jsonsafe(dict(sweep=row, stats=stats, plots=written)), indent=2))
     else:
@@ -279,8 +279,8 @@ def add_sweep_parser(sub: Any) -> None:
 def cmd_identify(args: argparse.Namespace) -> int:
     import os
 
-    from server.identify_run import identify_stored_run
-    from server.presets import save_preset
+    from softpneu.server.identify_run import identify_stored_run
+    from softpneu.server.presets import save_preset
     from softpneu.identify import IdentifyError
 
     if not os.path.isfile(args.db):
@@ -308,7 +308,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out = {k: v for k, v in report.items() if k != "params_fitted"}
     out["saved_preset"] = saved
     if args.json:
-        from server.store import jsonsafe
+        from softpneu.server.store import jsonsafe
 
         print(json.dumps(jsonsafe(out), indent=2))
     else:

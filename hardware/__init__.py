@@ -2,7 +2,7 @@
 
 :data:`FIRMWARE` is the firmware's source tree (``core/``, ``src/``, ``test/``, build files), shipped
 as package data so that an installed wheel carries it, like ``rig.example.toml``
-(:data:`hardware.rigconfig.EXAMPLE`) and ``protocol_vectors.txt`` (:data:`hardware.protocol.VECTORS`).
+(:data:`softpneu.hardware.rigconfig.EXAMPLE`) and ``protocol_vectors.txt`` (:data:`softpneu.hardware.protocol.VECTORS`).
 """
 
 from importlib.resources import files

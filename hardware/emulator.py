@@ -1,6 +1,6 @@
 """A stand-in for the rig's microcontroller (and the tracker) that speaks the wire protocol.
 
-The emulator answers the exact protocol of :mod:`hardware.protocol` on a pty (``start_pty``, the
+The emulator answers the exact protocol of :mod:`softpneu.hardware.protocol` on a pty (``start_pty``, the
 slave path such as ``/dev/pts/5`` is what the host opens) or on a TCP port of 127.0.0.1
 (``start_tcp``, the host opens ``socket://127.0.0.1:PORT``). Behind it runs the softpneu plant on
 the wall clock: preset ``prototype`` by default (servo needle valves, orifice exhausts), planar (one
@@ -61,7 +61,7 @@ Faults for tests
 
 Command line::
 
-    python -m hardware.emulator [--pty | --tcp PORT] [--tracker-port PORT] [--preset NAME] [--spatial]
+    python -m softpneu.hardware.emulator [--pty | --tcp PORT] [--tracker-port PORT] [--preset NAME] [--spatial]
         [--watchdog-ms N] [--hard-limit BAR] [--corrupt P] [--seed N] [--set PARAM=VALUE ...]
 
 prints ``device <path or socket://127.0.0.1:PORT>`` and ``tracker tcp://127.0.0.1:PORT`` (the first
@@ -89,8 +89,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from cobs import cobs
 
-from hardware import protocol as P
-from hardware.tracker import mount_rotation
+from softpneu.hardware import protocol as P
+from softpneu.hardware.tracker import mount_rotation
 from softpneu import layout as L
 from softpneu.errors import InputError
 from softpneu.pairs import parse_pairs
@@ -334,7 +334,7 @@ class Emulator:
 
     ``stats``: ``rx_frames`` (valid frames), ``rx_errors`` (rejected frames by reason: cobs, crc,
     length, type, value, overflow), ``tx_frames``, ``tx_bytes``, ``tx_dropped`` (the host did not
-    read), ``nacks`` (by :class:`~hardware.protocol.Nack` name), ``watchdog_trips``,
+    read), ``nacks`` (by :class:`~softpneu.hardware.protocol.Nack` name), ``watchdog_trips``,
     ``overpressure_trips``, ``connections``, ``stalls`` / ``max_stall_ms`` (the emulator's own).
 
     ``servo_closed_us`` (default ``servo_min_us``) and ``hw_reset`` (report ``HW_RESET``) go beyond
@@ -976,7 +976,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="python -m hardware.emulator",
+    ap = _Parser(prog="python -m softpneu.hardware.emulator",
                  description="Emulate the rig's microcontroller (wire protocol) and tracker on a pty or TCP.")
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--pty", action="store_true", help="serve the device on a new pty (default)")
@@ -994,7 +994,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``python -m hardware.emulator`` command."""
+    """The ``python -m softpneu.hardware.emulator`` command."""
     ap = _parser()
     a = ap.parse_args(argv)
     for name, v in (("--tcp", a.tcp), ("--tracker-port", a.tracker_port)):
@@ -1023,7 +1023,7 @@ def main(argv: list[str] | None = None) -> int:
             device = emu.start_pty() if a.tcp is None else f"socket://127.0.0.1:{emu.start_tcp(a.tcp)}"
             tport = emu.start_tracker(a.tracker_port)
         except OSError as e:
-            print(f"python -m hardware.emulator: error: {e}", file=sys.stderr)
+            print(f"python -m softpneu.hardware.emulator: error: {e}", file=sys.stderr)
             return 1
         print(f"device {device}", flush=True)
         print(f"tracker tcp://127.0.0.1:{tport}", flush=True)

@@ -57,7 +57,7 @@ MAX_CHANNELS = 4
 #: Longest encoded frame (the largest payload, CRC, COBS overhead and the delimiter), bytes.
 MAX_FRAME = 64
 #: The shared test-vector file.
-VECTORS = Path(str(files("hardware") / "protocol_vectors.txt"))
+VECTORS = Path(str(files("softpneu.hardware") / "protocol_vectors.txt"))
 
 
 class MsgType(IntEnum):

@@ -20,7 +20,7 @@ from softpneu.errors import InputError
 __all__ = ["RigConfig", "RigConfigError", "load", "from_dict", "EXAMPLE", "TRACKER_KINDS"]
 
 #: The documented example (the paper's rig on the emulator's defaults).
-EXAMPLE = Path(str(files("hardware") / "rig.example.toml"))
+EXAMPLE = Path(str(files("softpneu.hardware") / "rig.example.toml"))
 TRACKER_KINDS = ("none", "stream", "aurora")
 
 

@@ -1,6 +1,6 @@
 """The real rig: the microcontroller on a serial line (hardware/protocol.py) and a tip tracker.
 
-:class:`SerialRig` implements :class:`hardware.rig.Rig` over pyserial's ``serial_for_url``, so
+:class:`SerialRig` implements :class:`softpneu.hardware.rig.Rig` over pyserial's ``serial_for_url``, so
 ``/dev/ttyACM0``, ``socket://127.0.0.1:5000`` (the emulator on TCP) and ``spy:///dev/ttyACM0?file=log``
 (a traffic log) all work. Per tick the loop reads the newest measurement (pressures from the last
 ``STATE``, angles from the tracker process) and writes one ``COMMAND`` whose ``STATE`` answer it
@@ -153,7 +153,7 @@ class DeviceLink:
 
 class SerialRig(Rig):
     """The rig of Section 5.2 on a serial line. ``params`` are the closed loop's (valve conductance,
-    supply, the servo's flow-to-position map); ``config`` the rig's TOML (:mod:`hardware.rigconfig`)."""
+    supply, the servo's flow-to-position map); ``config`` the rig's TOML (:mod:`softpneu.hardware.rigconfig`)."""
 
     kind = "serial"
 

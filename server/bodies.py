@@ -1,7 +1,7 @@
 """What one chunk of a session's ticks is: the plan run on the sim rig's compiled loop, or on any rig.
 
 Every session runs a plan (:mod:`softpneu.plan`): the one it was given, or a one-step plan of its
-setpoint and duration. Both bodies offer the same interface to :func:`server.loop.drive`:
+setpoint and duration. Both bodies offer the same interface to :func:`softpneu.server.loop.drive`:
 ``run(n) -> (rows, events)``, ``pause()`` / ``resume()`` (an event or None), ``set_setpoint(sp)``,
 and ``done``, ``status``, ``message``, ``paused``, ``inputs`` (the suspenders' input channels the
 loop sets: ``lateness_ms``, ``tracker_age_ms``).
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hardware.rig import Rig
+from softpneu.hardware.rig import Rig
 from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.plan import compile_plan

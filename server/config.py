@@ -1,4 +1,4 @@
-"""The server's settings, in one object given to :func:`server.app.create_app`."""
+"""The server's settings, in one object given to :func:`softpneu.server.api.app.create_app`."""
 
 from __future__ import annotations
 

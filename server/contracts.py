@@ -1,7 +1,7 @@
 """Names the API serves and the panel reads: run statuses (and the channels, from the core).
 
 One place for each, imported by the store, ``softpneu runs`` and ``GET /api/meta``
-(:mod:`server.routes.meta`); the panel (``web/app.js``) reads them from that route instead of
+(:mod:`softpneu.server.api.routes.meta`); the panel (``web/app.js``) reads them from that route instead of
 spelling them out. The module imports nothing heavy, so building the CLI's parser stays cheap.
 """
 

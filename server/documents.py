@@ -1,7 +1,7 @@
 """A run as a stream of documents: ``start``, ``rows``, ``event`` and ``stop`` (bluesky's model).
 
 A session's loop emits them in order; everything that consumes a run (the store, the live
-stream, the 3D view, the end-of-run metrics) subscribes to them (:class:`server.session.Session`).
+stream, the 3D view, the end-of-run metrics) subscribes to them (:class:`softpneu.server.session.Session`).
 The thread loop hands them over as objects; the process loop sends the same documents as frames
 (:func:`encode` / :class:`FrameReader`) through a pipe. One protocol for both.
 """

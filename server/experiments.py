@@ -4,7 +4,7 @@
 session spec: the plan against the model, every controller's gains; a 422 names the field, e.g.
 ``["body", "controllers", 1, "gains", "Kp"]``). :class:`Experiment` then runs the trials one after
 the other in a thread (sequentially per controller, or round by round in a seeded random order:
-:func:`softpneu.trials.trial_schedule`) through the server's :class:`~server.manager.SessionManager`;
+:func:`softpneu.trials.trial_schedule`) through the server's :class:`~softpneu.server.manager.SessionManager`;
 the ``experiments`` table groups the runs, and each run knows its ``experiment_id`` and ``trial``.
 
 Between trials on a hardware rig the valves stay closed until the chambers are back near

@@ -4,7 +4,7 @@ Figs. 2-5 are the simulations of Section 5.1; Figs. 6-9 the experiments of Secti
 twin of the rig (``prototype``), laid out like the paper's panels: tip angles, the control
 input (the servo position, as in the paper; the regulator's pressure command on Fig. 9) and
 the chamber pressures relative to atmosphere. With ``rig="emulator"`` the experiments run
-through the hardware path instead (:mod:`server.reproduce_rig`).
+through the hardware path instead (:mod:`softpneu.server.reproduce_rig`).
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def reproduce(figures: list[str], out_dir: str, progress: Callable[[int], None] 
     """Run every case of ``figures``; write ``<fig>.png``, ``metrics.csv`` and ``metrics.md``.
 
     ``rig="emulator"`` runs the experiments (Figs. 6-9) through the hardware path in real time,
-    each stored as a run in the store at ``store_path`` (:mod:`server.reproduce_rig`).
+    each stored as a run in the store at ``store_path`` (:mod:`softpneu.server.reproduce_rig`).
     Returns the paths written.
     """
     if rig not in RIGS:

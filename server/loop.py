@@ -1,7 +1,7 @@
 """A session's loop: one implementation for the thread and the process, emitting run documents.
 
 :func:`run_session` opens and arms the rig, runs :func:`drive`, disarms and closes it, and emits
-the run's documents (:mod:`server.documents`) to ``emit``: ``Start``, ``Rows``, ``Event``,
+the run's documents (:mod:`softpneu.server.documents`) to ``emit``: ``Start``, ``Rows``, ``Event``,
 ``Stop``. Commands come in through a :class:`Control` (stop, new setpoint).
 
 Pacing is the session's strategy (its :class:`Clock`), not the loop's:
@@ -18,10 +18,10 @@ Pacing is the session's strategy (its :class:`Clock`), not the loop's:
   A setpoint change or a stop takes effect at the next chunk boundary.
 
 Every session runs a plan (the one it was given, or a one-step plan of its setpoint and
-duration) on a body (:mod:`server.bodies`): the sim rig with ideal sensors runs the simulator's
-own compiled loop (:class:`~server.bodies.SimPlanBody`); every other rig runs
+duration) on a body (:mod:`softpneu.server.bodies`): the sim rig with ideal sensors runs the simulator's
+own compiled loop (:class:`~softpneu.server.bodies.SimPlanBody`); every other rig runs
 :class:`softpneu.simulate.ClosedLoop` one tick at a time on the rig
-(:class:`~server.bodies.RigPlanBody`). Pause and resume (the user's, or a suspender's) take
+(:class:`~softpneu.server.bodies.RigPlanBody`). Pause and resume (the user's, or a suspender's) take
 effect at the next chunk; a suspender acts at the very tick that trips it.
 """
 
@@ -38,8 +38,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hardware.rig import Rig, RigError
-from hardware.simrig import SimRig
+from softpneu.hardware.rig import Rig, RigError
+from softpneu.hardware.simrig import SimRig
 from softpneu.controllers import Controller
 from softpneu.simulate import ClosedLoop
 
@@ -83,7 +83,7 @@ def make_sim_rig(spec: SessionSpec) -> Rig:
 # -- the loop ------------------------------------------------------------------------------------------
 def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Document], None],
           counters: dict[str, Any]) -> tuple[str, str | None]:
-    """Run one session's plan on ``body`` (:mod:`server.bodies`) until it ends; ``(status, error)``.
+    """Run one session's plan on ``body`` (:mod:`softpneu.server.bodies`) until it ends; ``(status, error)``.
 
     ``completed`` (the plan's end), ``stopped``, ``aborted`` (a suspender), or ``failed`` on a
     non-finite sample. A rig fault or any other exception propagates. ``counters`` (ticks,

@@ -2,8 +2,8 @@
 
 The server starts ``python -c`` with two pipes; the loop's settings (the spec, pickled, with the
 server's ``sys.path`` so that a rig kind's module imports as in the server) come on its stdin.
-The child runs :func:`server.loop.run_session` with :class:`ChildEmitter` (documents framed by
-:func:`server.documents.encode`, sent at least every :data:`PUBLISH_INTERVAL` through a
+The child runs :func:`softpneu.server.loop.run_session` with :class:`ChildEmitter` (documents framed by
+:func:`softpneu.server.documents.encode`, sent at least every :data:`PUBLISH_INTERVAL` through a
 non-blocking pipe) and :class:`ChildControl` (stop and setpoint commands on the other pipe, which
 the loop waits on until each deadline). End of file on the command pipe, or a failed write, means
 the server has gone: the loop stops and disarms the rig by itself.
@@ -20,6 +20,8 @@ import sys
 import time
 from typing import Any
 
+import softpneu
+
 from .documents import Document, Rows, encode
 from .loop import run_session
 from .spec import SessionSpec
@@ -32,8 +34,8 @@ PUBLISH_INTERVAL = 0.002
 _HDR = struct.Struct("<cI")
 CMD_STOP, CMD_SETPOINT, CMD_PAUSE, CMD_RESUME = b"X", b"P", b"H", b"R"
 
-#: The checkout (or install) root that holds softpneu/, hardware/ and server/.
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: The directory that holds the ``softpneu`` package (a checkout, or site-packages): a child's path starts there.
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(softpneu.__file__)))
 
 
 def child_env() -> dict[str, str]:
@@ -64,7 +66,7 @@ def spawn(spec: SessionSpec, rt_priority: int | None) -> tuple[subprocess.Popen,
                            f"module-level functions ({exc})") from None
     data_r, data_w = os.pipe()
     cmd_r, cmd_w = os.pipe()
-    code = f"from server.loopproc import child_main as m; m({data_w}, {cmd_r})"
+    code = f"from softpneu.server.loopproc import child_main as m; m({data_w}, {cmd_r})"
     proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(data_w, cmd_r), env=child_env(),
                             stdin=subprocess.PIPE, close_fds=True)
     os.close(data_w)

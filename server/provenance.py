@@ -16,10 +16,12 @@ from functools import lru_cache
 from importlib import metadata
 from typing import Any
 
+import softpneu
+
 __all__ = ["provenance", "git_state", "package_versions", "ROOT"]
 
-#: The directory holding softpneu/, hardware/ and server/ (a checkout, or site-packages).
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: The directory holding the ``softpneu`` package: a checkout (whose git state a run records), or site-packages.
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(softpneu.__file__)))
 _GIT_TIMEOUT = 10.0
 
 

@@ -2,11 +2,11 @@
 
 Each case of Figs. 6-9 runs in real time on the device emulator (its firmware logic on the twin's
 plant, the wire protocol over a pty, the 40 Hz tracker with 0.2 deg RMS noise), driven by
-:class:`hardware.serialrig.SerialRig` and :class:`softpneu.simulate.ClosedLoop` at the emulator
+:class:`softpneu.hardware.serialrig.SerialRig` and :class:`softpneu.simulate.ClosedLoop` at the emulator
 rig's rate, paced on the wall clock with absolute deadlines. The rig's safety stays in force: the
 host's soft limit, the device's hard limit and watchdog, a disarm in every exit path. Every case is
 stored as a run (``rig = "emulator"``, ``scenario = "<fig>/<panel>/<case>"``) with its samples and
-its events, through :class:`server.store.Store`'s public methods.
+its events, through :class:`softpneu.server.store.Store`'s public methods.
 
 The regulator law of Fig. 9 needs the digital pressure regulator of [12], which the emulated rig
 (needle valves) does not have: that case is run on the simulator and marked ``rig = "sim"``.
@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from hardware.rig import RigError
-from hardware.rigconfig import RigConfig
-from hardware.serialrig import SerialRig
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.rigconfig import RigConfig
+from softpneu.hardware.serialrig import SerialRig
 from softpneu.scenarios import Case, run_case
 from softpneu.simulate import BASE_CHANNELS, SimResult
 
@@ -32,7 +32,7 @@ from .store import Store
 
 __all__ = ["EmulatorRunner", "step_test", "smoothed", "SMOOTH_S", "STEP_LEVELS"]
 
-#: The emulator rig's control rate (Hz), as :data:`server.rigs.EMULATOR_CONFIG`.
+#: The emulator rig's control rate (Hz), as :data:`softpneu.server.rigs.EMULATOR_CONFIG`.
 RATE = RigConfig().rate
 #: A tick later than this (s) fails the run: its commands were not held as recorded.
 MAX_LATE_S = 0.2

@@ -1,7 +1,7 @@
 """``softpneu/Rig-v0``: the environment of ``softpneu/Planar-v0`` on a rig, in real time, stored as runs.
 
 The same task (:class:`softpneu.envs.task.Task`: options, observation and action spaces, reward)
-driven through the rig path of a hardware session: :class:`hardware.serialrig.SerialRig` over the
+driven through the rig path of a hardware session: :class:`softpneu.hardware.serialrig.SerialRig` over the
 device's serial line (``rig="serial"``, the TOML of ``rig_config``) or over a pty to the device
 emulator (``rig="emulator"``, started here, with its tracker). Every safety mechanism stays in
 force: the host's soft pressure limit (the rig's ``soft_limit``, or a lower ``pressure_limit``),
@@ -31,10 +31,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from hardware.rig import RigError
-from hardware.rigconfig import RigConfig
-from hardware.rigconfig import load as load_rig_config
-from hardware.serialrig import SerialRig
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.rigconfig import RigConfig
+from softpneu.hardware.rigconfig import load as load_rig_config
+from softpneu.hardware.serialrig import SerialRig
 from softpneu import layout as L
 from softpneu.envs.task import OPTIONS, Task
 from softpneu.simulate import BASE_CHANNELS
@@ -73,7 +73,7 @@ class RigEnv(gym.Env):
     ``rate`` to the rig's),
     and ``rig`` (``emulator`` or ``serial``), ``rig_config`` (the serial rig's TOML path or a
     ``RigConfig``), ``db`` (the run store's SQLite file), ``emulator`` (keyword arguments of
-    :class:`hardware.emulator.Emulator`), ``settle_seconds`` (how long ``reset`` waits for the vented,
+    :class:`softpneu.hardware.emulator.Emulator`), ``settle_seconds`` (how long ``reset`` waits for the vented,
     straight manipulator).
     """
 
@@ -149,7 +149,7 @@ class RigEnv(gym.Env):
             return
         cfg = self.config
         if self.kind == "emulator":
-            from hardware.emulator import Emulator
+            from softpneu.hardware.emulator import Emulator
 
             kw = dict(watchdog_ms=EMULATOR_WATCHDOG_MS, hard_limit_bar=cfg.hard_limit)
             kw.update(self._emu_kwargs)

@@ -4,7 +4,7 @@ A :class:`RigKind` says how to make the rig for a session, how to check a reques
 (before admission: nothing is started), how to prepare it (after admission: may start a device
 emulator; its result goes into the spec's ``rig_options``), its default rate and preset, and
 how its loop runs. The table (:class:`RigKinds`) is filled explicitly
-(:func:`server.rigs.default_rig_kinds`); this module imports nothing from the sessions.
+(:func:`softpneu.server.rigs.default_rig_kinds`); this module imports nothing from the sessions.
 
 A kind's functions are module-level functions: a loop process receives the kind pickled, by
 reference, and imports their module itself.
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import FieldError
 
 if TYPE_CHECKING:
-    from hardware.rig import Rig
+    from softpneu.hardware.rig import Rig
 
     from .spec import SessionSpec
 

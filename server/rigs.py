@@ -1,13 +1,13 @@
 """The rig kinds a session can run on: ``sim``, ``serial`` and ``emulator`` (:func:`default_rig_kinds`).
 
 ``sim``
-    The simulated rig (:class:`hardware.simrig.SimRig`), on virtual time.
+    The simulated rig (:class:`softpneu.hardware.simrig.SimRig`), on virtual time.
 ``serial``
-    The real rig (:class:`hardware.serialrig.SerialRig`) described by the TOML file the server was
+    The real rig (:class:`softpneu.hardware.serialrig.SerialRig`) described by the TOML file the server was
     started with (``softpneu serve --rig-config FILE``: :attr:`ServerConfig.rig_config`).
 ``emulator``
     The same serial rig, talking over a real pty to the device emulator (``python -m
-    hardware.emulator``), which this server starts in a child process on first use (one per plant
+    softpneu.hardware.emulator``), which this server starts in a child process on first use (one per plant
     kind, after the session has been admitted) and stops when it exits. The whole hardware path
     runs without hardware.
 
@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from hardware.rigconfig import RigConfig, RigConfigError
-from hardware.rigconfig import load as load_config
-from hardware.serialrig import SerialRig
+from softpneu.hardware.rigconfig import RigConfig, RigConfigError
+from softpneu.hardware.rigconfig import load as load_config
+from softpneu.hardware.serialrig import SerialRig
 from softpneu.equilibrium import equilibrium
 
 from .config import ServerConfig
@@ -112,7 +112,7 @@ def _die_with_parent() -> None:
 
 
 class EmulatorProcess:
-    """``python -m hardware.emulator --pty`` in a child process: its device path and tracker address."""
+    """``python -m softpneu.hardware.emulator --pty`` in a child process: its device path and tracker address."""
 
     def __init__(self, spatial: bool, extra: list[str] | None = None, watchdog_ms: int = 250) -> None:
         self.spatial = spatial
@@ -131,7 +131,7 @@ class EmulatorProcess:
 
         ``timeout`` is generous: on a fresh install the emulator's first start compiles the plant's
         kernels (about a minute on a small machine) before it prints its addresses."""
-        cmd = [sys.executable, "-m", "hardware.emulator", "--pty", "--tracker-port", "0",
+        cmd = [sys.executable, "-m", "softpneu.hardware.emulator", "--pty", "--tracker-port", "0",
                "--watchdog-ms", str(self.watchdog_ms),
                *self.extra]
         if self.spatial:

@@ -1,7 +1,7 @@
 """A session: one closed loop on one rig, stored as a run; the subscribers of its documents.
 
-The loop (:func:`server.loop.run_session`) runs in a thread of the server or in its own process
-(:mod:`server.loopproc`); either way the session receives the same run documents
+The loop (:func:`softpneu.server.loop.run_session`) runs in a thread of the server or in its own process
+(:mod:`softpneu.server.loopproc`); either way the session receives the same run documents
 (:meth:`Session.receive`) and hands each to its subscribers, in order:
 
 - :class:`Live`: the newest sample (the websocket stream and the 3D view read it), the current
@@ -185,7 +185,7 @@ class Session:
     """One closed loop on one rig, stored as a run. Its id is its run id in the store.
 
     ``loop="thread"``: the loop runs in a thread of this process. ``loop="process"``: in its own
-    Python process (:mod:`server.loopproc`); a thread here receives its documents.
+    Python process (:mod:`softpneu.server.loopproc`); a thread here receives its documents.
     """
 
     def __init__(self, sid: int, spec: SessionSpec, store: Store, loop: str = "thread",

@@ -5,7 +5,7 @@ end as one :class:`SessionSpec`, which renders its own run row (:meth:`SessionSp
 and the settings part of a session snapshot (:meth:`SessionSpec.describe`). Pydantic checks
 types and ranges; :func:`build_spec` checks what needs the science (the preset, the gains, the
 setpoint's equilibrium) and the rig kind's own limits. Every problem is a
-:class:`~server.errors.FieldError` whose ``loc`` names the field.
+:class:`~softpneu.server.errors.FieldError` whose ``loc`` names the field.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
-from hardware.simrig import SensorModel
+from softpneu.hardware.simrig import SensorModel
 from softpneu.controllers import Controller
 from softpneu.equilibrium import check_setpoint
 from softpneu.errors import InputError
@@ -199,7 +199,7 @@ def build_spec(body: SessionIn | dict[str, Any], rigs: RigKinds) -> SessionSpec:
     """The one validation of a session request (API body or a script's dict) into a SessionSpec.
 
     Nothing is started here: a rig kind's ``prepare`` (which may start the emulator) runs only
-    after the session has been admitted (:meth:`server.manager.SessionManager.start`).
+    after the session has been admitted (:meth:`softpneu.server.manager.SessionManager.start`).
     """
     req = _request(body)
     kind = rigs.get(req.rig)

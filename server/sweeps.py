@@ -28,7 +28,7 @@ each worker needs softpneu installed; one thread per worker process, since the c
 the GIL). A chunk whose worker died is rescheduled by Dask; when Dask gives up (``KilledWorker``) it is
 submitted again, up to ``MAX_LOST`` times, before its points are recorded as failed.
 
-``python -m server.sweeps --db PATH --id N`` runs (or resumes) one sweep: what the server starts
+``python -m softpneu.server.sweeps --db PATH --id N`` runs (or resumes) one sweep: what the server starts
 for ``POST /api/sweeps``, in its own process so that the compiled loops never hold the server's GIL.
 """
 
@@ -489,7 +489,7 @@ def _run_dask(sdb: SweepDB, design: Design, sweep_id: int, todo: list, scheduler
 
 # -- the process the server starts ---------------------------------------------------------------
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m server.sweeps", description="run or resume one stored sweep")
+    ap = argparse.ArgumentParser(prog="python -m softpneu.server.sweeps", description="run or resume one stored sweep")
     ap.add_argument("--db", required=True)
     ap.add_argument("--id", type=int, required=True)
     ap.add_argument("--scheduler", default=None)

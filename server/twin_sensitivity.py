@@ -156,7 +156,7 @@ def _span(v: tuple[float, float, float], nominal: float) -> float:
     return max(d) if len(d) == 2 else math.inf
 
 
-def main() -> None:  # pragma: no cover - the docs' figure: python -m server.twin_sensitivity docs/twin_tornado.png
+def main() -> None:  # pragma: no cover - the docs' figure: python -m softpneu.server.twin_sensitivity docs/twin_tornado.png
     import sys
 
     table = sensitivity()

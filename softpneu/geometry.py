@@ -6,7 +6,7 @@ turned about ``z`` by ``phi``; docs/model.md, "Geometry"); :func:`centreline` is
 length exactly ``l_T`` that hugs the chain (each joint's rotation spread over a short zone around
 it, a drawing choice the paper does not make: its model is the chain); :func:`tube_mesh` sweeps a
 circle along it; :func:`chamber_angles` places the chambers as the orientation (1) reads them.
-The 3D view (``server/view3d.py``) draws these; ``tests/test_geometry.py`` pins them to the model.
+The 3D view (``server/api/view3d.py``) draws these; ``tests/test_geometry.py`` pins them to the model.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``NAME=VALUE`` items of a command line (``--set k=1.2``, ``--gain kp=2``), parsed in one place.
 
 Used by ``softpneu simulate``/``check`` (``--set``, ``--gain``), ``softpneu sweep`` (``--set``,
-``--gain``, ``--uncertainty``) and ``python -m hardware.emulator`` (``--set``). It imports nothing
+``--gain``, ``--uncertainty``) and ``python -m softpneu.hardware.emulator`` (``--set``). It imports nothing
 but :mod:`softpneu.errors`, so the server's CLI and the hardware package can both use it.
 """
 

@@ -18,7 +18,7 @@ def rng():
 def app_config(db, **settings):
     """The settings of an app under test: TestClient's requests name the host ``testserver``; tests that
     run several real-time sessions at once get room for 8 (the admission cap is tested on its own)."""
-    from server.config import ServerConfig
+    from softpneu.server.config import ServerConfig
 
     settings.setdefault("max_realtime", 8)
     return ServerConfig(db=str(db), allowed_hosts=("testserver",), **settings)

@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Iterator
 
-from server.main import make_server
+from softpneu.server.api.main import make_server
 
 
 def wait_for(pred, timeout: float = 30.0, poll: float = 0.02) -> bool:
@@ -32,7 +32,7 @@ def running_server(db_path: str, token: str | None = None, **settings: object) -
     """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit.
 
     ``token``: the server's API token (default: none, or ``SOFTPNEU_TOKEN`` from the environment).
-    ``settings``: further :class:`server.config.ServerConfig` settings (default: room for 8 real-time
+    ``settings``: further :class:`softpneu.server.config.ServerConfig` settings (default: room for 8 real-time
     sessions at once; the admission cap is tested on its own).
     """
     settings.setdefault("max_realtime", 8)

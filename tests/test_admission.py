@@ -8,9 +8,9 @@ from pathlib import Path
 from conftest import app_config
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from server.config import ServerConfig
-from server.rigs import emulators
+from softpneu.server.api.app import create_app
+from softpneu.server.config import ServerConfig
+from softpneu.server.rigs import emulators
 
 SP = {"theta": 0.05}
 
@@ -63,14 +63,14 @@ def test_the_default_cap_is_the_number_of_cores():
 
 
 def _prepare_broken_emulator(spec):
-    from server.rigs import EmulatorProcess
+    from softpneu.server.rigs import EmulatorProcess
 
     EmulatorProcess(spec.spatial, extra=["--set", "no_such_parameter=1"]).start()  # exits at once: 422
 
 
 def test_a_failed_start_leaves_no_child_process_and_no_run(tmp_path):
-    from server.rigkinds import RigKind
-    from server.rigs import SIM
+    from softpneu.server.rigkinds import RigKind
+    from softpneu.server.rigs import SIM
 
     with TestClient(create_app(app_config(tmp_path / "x.db"))) as c:
         c.app.state.rigs.register(RigKind("broken", make=SIM.make, defaults=SIM.defaults,

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from cli import main
+from softpneu.cli import main
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.simulate import BASE_CHANNELS, simulate
@@ -95,7 +95,7 @@ def test_reproduce_writes_figures_and_a_metrics_table(capsys, tmp_path):
 
 
 def test_console_script_runs_as_a_process():
-    out = subprocess.run([sys.executable, "-m", "cli", "simulate", "--controller", "idapbc",
+    out = subprocess.run([sys.executable, "-m", "softpneu.cli", "simulate", "--controller", "idapbc",
                           "--duration", "0.5", "--json"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["status"] == "completed"

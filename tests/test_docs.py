@@ -3,7 +3,7 @@
 import re
 from pathlib import Path
 
-from cli import build_parser
+from softpneu.cli import build_parser
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
@@ -51,8 +51,8 @@ _ROUTE_IN_DOCS = re.compile(r"\b(GET|POST|PUT|PATCH|DELETE|WS) (/[^\s`?,)]*)")
 
 
 def _app(tmp_path):
-    from server.app import create_app
-    from server.config import ServerConfig
+    from softpneu.server.api.app import create_app
+    from softpneu.server.config import ServerConfig
 
     return create_app(ServerConfig(db=str(tmp_path / "experiments.db")))
 

@@ -1,7 +1,7 @@
 """The device emulator (hardware/emulator.py) over a real pty and over TCP, with hardware/protocol.py.
 
 Every test talks to the emulator the way the host does: pyserial's ``serial_for_url`` on the pty
-slave path or on ``socket://127.0.0.1:PORT``, frames from :mod:`hardware.protocol`.
+slave path or on ``socket://127.0.0.1:PORT``, frames from :mod:`softpneu.hardware.protocol`.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import pytest
 import serial
 from livesupport import wait_for
 
-from hardware import protocol as P
-from hardware.emulator import DeviceLogic, Emulator, EmulatorError
+from softpneu.hardware import protocol as P
+from softpneu.hardware.emulator import DeviceLogic, Emulator, EmulatorError
 
 ROOT = Path(__file__).resolve().parents[1]
 OPEN_US, CLOSED_US = 2250, 750
@@ -346,7 +346,7 @@ def test_tracker_follows_the_bending_in_the_mount_frame():
 
 
 def test_cli_prints_the_path_and_answers_a_hello():
-    proc = subprocess.Popen([sys.executable, "-m", "hardware.emulator", "--pty", "--seed", "1"], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "softpneu.hardware.emulator", "--pty", "--seed", "1"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         dev = proc.stdout.readline().split()
@@ -371,7 +371,7 @@ def test_cli_prints_the_path_and_answers_a_hello():
     (["--hard-limit", "x"], "--hard-limit"), (["--bogus"], "--bogus"), (["--tcp", "70000"], "--tcp"),
     (["--set", "k=-1"], "--set"), (["--set", "k"], "--set"), (["--set", "=1"], "--set")])
 def test_cli_bad_flags_exit_2_with_one_line_naming_the_flag(args, flag, capsys):
-    from hardware.emulator import main
+    from softpneu.hardware.emulator import main
     with pytest.raises(SystemExit) as e:
         main(args)
     assert e.value.code == 2

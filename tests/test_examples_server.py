@@ -9,7 +9,7 @@ from pathlib import Path
 
 from livesupport import running_server
 
-from server.store import Store
+from softpneu.server.store import Store
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "02_server"
 

@@ -11,8 +11,8 @@ import time
 
 from livesupport import wait_for
 
-from cli import main
-from server.store import Store, StoreError
+from softpneu.cli import main
+from softpneu.server.store import Store, StoreError
 
 PLAN = {"duration": 2, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 1, "setpoint": {"theta": 0.4}}]}
 
@@ -49,7 +49,7 @@ def test_a_first_ctrl_c_pauses_and_asks_a_second_aborts(tmp_path):
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"duration": 60, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}]}))
     db = tmp_path / "x.db"
-    proc = subprocess.Popen([sys.executable, "-m", "cli", "experiment", str(plan), "--controller", "idapbc",
+    proc = subprocess.Popen([sys.executable, "-m", "softpneu.cli", "experiment", str(plan), "--controller", "idapbc",
                              "--realtime", "--db", str(db), "--quiet"], stdin=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:

@@ -7,7 +7,7 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import wait_for
 
-from server.app import create_app
+from softpneu.server.api.app import create_app
 
 PLAN = {"duration": 4, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 2, "setpoint": {"theta": 0.4}}]}
 

@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from server.store import Store, metric_summary
+from softpneu.server.store import Store, metric_summary
 
 PLAN = {"duration": 6, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 3, "setpoint": {"theta": 0.4}}]}
 ARMS = [{"controller": "idapbc", "gains": {"kp": 0.5}}, {"controller": "pid", "gains": {"Kp": 50.0}}]

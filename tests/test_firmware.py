@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from cobs import cobs
 
-import hardware
-from hardware import protocol as P
+from softpneu import hardware
+from softpneu.hardware import protocol as P
 
 FIRMWARE = hardware.FIRMWARE
 FLAGS = ["-std=c++17", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-Wshadow"]
@@ -197,7 +197,7 @@ def _script(rng: random.Random, steps: int) -> list[str]:
 
 
 def _replay_in_python(lines: list[str]) -> list[str]:
-    from hardware.emulator import DeviceLogic
+    from softpneu.hardware.emulator import DeviceLogic
 
     _, t0, c0, c1 = lines[0].split()
     d = DeviceLogic(2, hard_limit_counts=40000)

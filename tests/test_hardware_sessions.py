@@ -13,9 +13,9 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import free_port, wait_for
 
-from hardware.emulator import Emulator
-from server.app import create_app
-from server.rigs import emulators
+from softpneu.hardware.emulator import Emulator
+from softpneu.server.api.app import create_app
+from softpneu.server.rigs import emulators
 
 CONFIG_ENV = "SOFTPNEU_RIG_CONFIG"
 
@@ -210,7 +210,7 @@ def test_a_server_that_dies_has_its_loop_disarm_the_rig(rig, tmp_path):
 
     emu, cfg = rig
     port = free_port()
-    code = f"from server.main import serve; serve('127.0.0.1', {port}, {str(tmp_path / 'x.db')!r}, log_level='warning')"
+    code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {port}, {str(tmp_path / 'x.db')!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, CONFIG_ENV: str(cfg)})
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from cli import main
-from server.presets import stored_presets
-from server.store import Store
+from softpneu.cli import main
+from softpneu.server.presets import stored_presets
+from softpneu.server.store import Store
 from softpneu.controllers import Controller
 from softpneu.identify import IdentifyError, fit, noise_level, replay
 from softpneu.params import preset

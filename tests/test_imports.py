@@ -6,14 +6,25 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("softpneu", "hardware", "server")
+#: The repository's folders and the import package each one is (pyproject.toml's package-dir).
+FOLDERS = {"softpneu": "softpneu", "hardware": "softpneu.hardware", "server": "softpneu.server", "cli": "softpneu.cli"}
+#: The floors, lowest first: a module may import its own floor and the ones below it only.
+FLOORS = ("science", "hardware", "lab", "api", "cli")
 
 
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
-    return ".".join(parts)
+    return ".".join([FOLDERS[parts[0]], *parts[1:]])
+
+
+def floor(module: str) -> str:
+    for prefix, name in (("softpneu.server.api", "api"), ("softpneu.server", "lab"), ("softpneu.hardware", "hardware"),
+                         ("softpneu.cli", "cli"), ("softpneu.web", "web")):
+        if module == prefix or module.startswith(prefix + "."):
+            return name
+    return "science"
 
 
 def _runtime_nodes(tree: ast.AST):
@@ -50,11 +61,11 @@ def imports_of(path: Path, name: str, modules: set[str]) -> set[str]:
             out.update(subs)
             if not (name.startswith(mod + ".") or len(subs) == len(node.names)):
                 out.add(mod)
-    return {m for m in out if m.split(".")[0] in PACKAGES}
+    return {m for m in out if m.split(".")[0] == "softpneu"}
 
 
 def graph() -> dict[str, set[str]]:
-    files = {module_name(p): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+    files = {module_name(p): p for folder in FOLDERS for p in (ROOT / folder).rglob("*.py")}
     mods = set(files)
     return {name: {m for m in imports_of(p, name, mods) if m in files and m != name} for name, p in files.items()}
 
@@ -85,6 +96,5 @@ def test_no_import_cycles():
 def test_imports_go_downwards():
     g = graph()
     bad = [(a, b) for a, deps in g.items() for b in deps
-           if (a.startswith("softpneu") and not b.startswith("softpneu"))
-           or (a.startswith("hardware") and b.startswith("server"))]
+           if b != "softpneu" and FLOORS.index(floor(b)) > FLOORS.index(floor(a))]
     assert not bad, bad

@@ -9,7 +9,7 @@ import control  # the `control` extra (part of the test install)
 import numpy as np
 import pytest
 
-from cli import main
+from softpneu.cli import main
 from softpneu.controllers import Controller
 from softpneu.errors import InputError
 from softpneu.linear import INPUTS, OUTPUTS, linear_loop, linearize, loop_at_command, margins

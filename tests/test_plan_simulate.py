@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from cli import main
+from softpneu.cli import main
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.plan import PlanError, compile_plan, parse_plan

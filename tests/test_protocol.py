@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from hardware import protocol as p
+from softpneu.hardware import protocol as p
 
 
 def _parse_expected(text: str) -> tuple[str, dict[str, str]]:

@@ -8,7 +8,7 @@ import subprocess
 import numba
 import numpy
 
-from server.provenance import ROOT, git_state, provenance
+from softpneu.server.provenance import ROOT, git_state, provenance
 
 
 def _git(cwd, *args):

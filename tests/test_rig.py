@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hardware.rig import RigError
-from hardware.simrig import SensorError, SensorModel, SimRig
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.simrig import SensorError, SensorModel, SimRig
 from softpneu.params import preset
 from softpneu.plant import Plant
 

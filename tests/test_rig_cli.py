@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from cli import main
-from hardware import protocol as proto
-from hardware.emulator import Emulator
+from softpneu.cli import main
+from softpneu.hardware import protocol as proto
+from softpneu.hardware.emulator import Emulator
 
 
 @pytest.fixture
@@ -56,7 +56,7 @@ def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(low_limit_
     out = capsys.readouterr().out
     assert "FAIL  hard limit       device trips at 2.500 bar, configuration 2.4 bar" in out
     # trip the device: arm, open the valve fully until it latches
-    from hardware.serialrig import DeviceLink
+    from softpneu.hardware.serialrig import DeviceLink
 
     link = DeviceLink(emu.device_path, 921600)
     emu.exhaust_blocked = True  # the trip's pressure then stays above the limit however long the CLI takes

@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 
-from hardware import rigconfig as rc
+from softpneu.hardware import rigconfig as rc
 
 
 def _example() -> dict:

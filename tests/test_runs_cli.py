@@ -15,9 +15,9 @@ import sys
 import numpy as np
 import pytest
 
-from cli.errors import CliError
-from cli.runs import add_runs_parser
-from server.store import Store
+from softpneu.cli.errors import CliError
+from softpneu.cli.runs import add_runs_parser
+from softpneu.server.store import Store
 
 CH = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2", "zeta")
 
@@ -231,8 +231,8 @@ def test_beside_a_running_server_store(capsys, db):
 
 
 def test_the_parser_builds_without_the_store_and_knows_its_statuses():
-    import cli.runs as runs_mod
-    from server.store import RUN_STATUSES
+    import softpneu.cli.runs as runs_mod
+    from softpneu.server.store import RUN_STATUSES
 
     assert runs_mod.RUN_STATUSES == RUN_STATUSES
     sub = next(a for a in make_parser()._actions if a.dest == "runs_command")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from livesupport import wait_for
 
-from hardware import protocol as proto
-from hardware.emulator import Emulator
-from hardware.rig import RigError
-from hardware.rigconfig import RigConfig
-from hardware.serialrig import DeviceLink, SerialRig
+from softpneu.hardware import protocol as proto
+from softpneu.hardware.emulator import Emulator
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.rigconfig import RigConfig
+from softpneu.hardware.serialrig import DeviceLink, SerialRig
 from softpneu import layout as L
 from softpneu.params import preset
 

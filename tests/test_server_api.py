@@ -11,13 +11,13 @@ import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
 
-from hardware.rig import RigError
-from hardware.simrig import SimRig
-from server.app import create_app
-from server.main import InsecureBindError, is_loopback, make_server
-from server.rigkinds import RigKind
-from server.rigs import SIM
-from server.store import jsonsafe
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.simrig import SimRig
+from softpneu.server.api.app import create_app
+from softpneu.server.api.main import InsecureBindError, is_loopback, make_server
+from softpneu.server.rigkinds import RigKind
+from softpneu.server.rigs import SIM
+from softpneu.server.store import jsonsafe
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.simulate import simulate
@@ -372,7 +372,7 @@ def test_scenarios_give_runnable_sessions(client):
 
 
 def test_the_kernel_warm_up_loads_the_loop_and_a_failure_is_only_logged(monkeypatch, caplog):
-    import server.main as main
+    import softpneu.server.api.main as main
     import softpneu.simulate as sim
 
     main.warm_kernels()  # compiles or loads the planar and 3D loops; raises nothing

@@ -15,7 +15,7 @@ from conftest import app_config  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-from server.app import create_app  # noqa: E402
+from softpneu.server.api.app import create_app  # noqa: E402
 
 _DIR = Path(tempfile.mkdtemp(prefix="softpneu-fuzz-"))
 app = create_app(app_config(_DIR / "fuzz.db"))

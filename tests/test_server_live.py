@@ -140,11 +140,11 @@ def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, lo
     import subprocess
     import sys
 
-    from server.store import Store
+    from softpneu.server.store import Store
 
     db = str(tmp_path / "killed.db")
     port = free_port()
-    code = f"from server.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
+    code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "SOFTPNEU_LOOP": loop})
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:

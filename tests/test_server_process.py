@@ -14,12 +14,12 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import wait_for
 
-from hardware.rig import RigError
-from hardware.simrig import SimRig
-from server.app import create_app
-from server.loop import CHUNK_SECONDS
-from server.rigkinds import RigKind
-from server.rigs import SIM
+from softpneu.hardware.rig import RigError
+from softpneu.hardware.simrig import SimRig
+from softpneu.server.api.app import create_app
+from softpneu.server.loop import CHUNK_SECONDS
+from softpneu.server.rigkinds import RigKind
+from softpneu.server.rigs import SIM
 
 SP = {"theta": 0.5, "gamma": 0.0}
 

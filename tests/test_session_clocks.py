@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 from livesupport import running_server, wait_for
 from test_server_live import Viewer
 
-from cli import main
-from server.app import create_app
+from softpneu.cli import main
+from softpneu.server.api.app import create_app
 from softpneu.controllers import Controller
 from softpneu.params import preset
 from softpneu.simulate import simulate

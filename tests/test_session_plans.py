@@ -11,8 +11,8 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import wait_for
 
-from cli import main
-from server.app import create_app
+from softpneu.cli import main
+from softpneu.server.api.app import create_app
 
 TWO_STEP = {"duration": 35, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
                                       {"at": 12, "setpoint": {"theta": 0.5}},

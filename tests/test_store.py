@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from livesupport import wait_for
 
-from server.store import Store, StoreError, float_list, sample_rowid
+from softpneu.server.store import Store, StoreError, float_list, sample_rowid
 
 CH = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2", "zeta")
 

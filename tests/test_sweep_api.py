@@ -8,7 +8,7 @@ import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
 
-from server.app import create_app
+from softpneu.server.api.app import create_app
 
 GRID = dict(controller=["idapbc", "backstepping"], preset="paper-sim-clipped", params={"f0": 2.0}, duration=0.5,
             axes=[{"name": "D0", "lo": 0.005, "hi": 0.05, "num": 3, "log": True}, {"name": "alpha", "values": [2, 8]}],

@@ -9,7 +9,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from server.sweeps import SweepDB, create_sweep, run_sweep  # noqa: E402
+from softpneu.server.sweeps import SweepDB, create_sweep, run_sweep  # noqa: E402
 
 SPEC = dict(controller=["idapbc", "backstepping"], preset="paper-sim-clipped", params={"f0": 2.0}, duration=1.0,
             axes=[{"name": "D0", "lo": 0.01, "hi": 0.05, "num": 3}], metrics=["theta_vibration", "theta_iae"])

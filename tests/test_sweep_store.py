@@ -9,10 +9,10 @@ import sqlite3
 import numpy as np
 import pytest
 
-import server.sweeps as sweeps_mod
-from cli import main
-from server.store import Store
-from server.sweeps import SweepBusy, SweepDB, create_sweep, run_sweep
+import softpneu.server.sweeps as sweeps_mod
+from softpneu.cli import main
+from softpneu.server.store import Store
+from softpneu.server.sweeps import SweepBusy, SweepDB, create_sweep, run_sweep
 
 SPEC = dict(controller="idapbc", preset="paper-sim-clipped", params={"f0": 2.0}, duration=0.5,
             axes=[{"name": "D0", "lo": 0.01, "hi": 0.05, "num": 3}, {"name": "theta", "values": [0.5, 2.0]}],

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from livesupport import wait_for
 
-from hardware.tracker import PolledTracker, PoseEstimator, TrackerSample, mount_rotation
+from softpneu.hardware.tracker import PolledTracker, PoseEstimator, TrackerSample, mount_rotation
 
 
 def _direction(theta: float, gamma: float) -> np.ndarray:
@@ -99,7 +99,7 @@ def test_the_polling_process_never_blocks_the_reader_when_the_tracker_stalls():
 
 
 def test_a_tracker_that_cannot_connect_fails_open_with_a_message():
-    from hardware.rig import RigError
+    from softpneu.hardware.rig import RigError
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cli import main
+from softpneu.cli import main
 from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.metrics import step_metrics

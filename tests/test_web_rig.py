@@ -9,9 +9,9 @@ import pytest
 from livesupport import running_server, wait_for
 from websupport import chromium, panel
 
-from hardware import protocol as proto
-from hardware.serialrig import DeviceLink
-from server.rigs import emulators
+from softpneu.hardware import protocol as proto
+from softpneu.hardware.serialrig import DeviceLink
+from softpneu.server.rigs import emulators
 
 
 @pytest.fixture(scope="module")

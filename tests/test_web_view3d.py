@@ -1,4 +1,4 @@
-"""The 3D view (server/view3d.py, server/proxy.py): its colours, the viser proxy and
+"""The 3D view (server/api/view3d.py, server/api/proxy.py): its colours, the viser proxy and
 its token rule, and the view in the panel (real uvicorn, real viser, Debian's Chromium headless)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from websupport import chromium, panel, pixels
 
-from server.view3d import Body, pressure_colour
+from softpneu.server.api.view3d import Body, pressure_colour
 from softpneu.geometry import centreline, pose_from_sample
 from softpneu.params import preset
 

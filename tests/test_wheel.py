@@ -75,9 +75,19 @@ def installed(tmp_path_factory):
     # the dependencies: the test venv's site-packages after the fresh one's (a path, so its .pth files, the
     # checkout's editable install among them, are not run)
     (Path(site) / "softpneu-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    before = {p.name for p in Path(site).iterdir()}
     _run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheels[0])], tmp, 600)
+    added = {p.name for p in Path(site).iterdir()} - before
     _warm_the_kernels(py, tmp)
-    return py, Path(site)
+    return py, Path(site), added
+
+
+def test_the_wheel_installs_one_top_level_package(installed):
+    *_, added = installed
+    assert {a for a in added if not a.endswith(".dist-info")} == {"softpneu"}, added
+    assert [a for a in added if a.endswith(".dist-info")] == ["softpneu-0.1.0.dist-info"], added
+    *_, site, _ = installed
+    assert {"server", "hardware", "web", "cli"} <= {p.name for p in (site / "softpneu").iterdir()}
 
 
 def _warm_the_kernels(py: Path, cwd: Path) -> None:
@@ -87,7 +97,7 @@ def _warm_the_kernels(py: Path, cwd: Path) -> None:
     measured on this 2-core machine with the suite running), longer than the 30 s the server gives it
     (``server/rigs.py: EmulatorProcess.start``). Reported; until that is fixed the cache is filled here.
     """
-    proc = subprocess.Popen([str(py), "-u", "-m", "hardware.emulator", "--pty"], cwd=cwd, env=_clean_env(),
+    proc = subprocess.Popen([str(py), "-u", "-m", "softpneu.hardware.emulator", "--pty"], cwd=cwd, env=_clean_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -99,11 +109,12 @@ def _warm_the_kernels(py: Path, cwd: Path) -> None:
 
 
 def test_the_installed_package_finds_its_files(installed, tmp_path):
-    py, site = installed
+    py, site, _ = installed
     probe = (
-        "import json, hardware, server, softpneu, web\n"
-        "from hardware import protocol, rigconfig\n"
-        "from server.web import WEB_DIR\n"
+        "import json, softpneu\n"
+        "from softpneu import hardware, server, web\n"
+        "from softpneu.hardware import protocol, rigconfig\n"
+        "from softpneu.server.api.web import WEB_DIR\n"
         "cfg = rigconfig.load(rigconfig.EXAMPLE)\n"
         "print(json.dumps(dict(modules=[m.__file__ for m in (hardware, server, softpneu, web)], web=str(WEB_DIR),\n"
         "    example=str(rigconfig.EXAMPLE), preset=cfg.preset, vectors=str(protocol.VECTORS),\n"
@@ -118,12 +129,12 @@ def test_the_installed_package_finds_its_files(installed, tmp_path):
 
 
 def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_rig(installed, tmp_path):
-    py, site = installed
+    py, site, _ = installed
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     port = free_port()
     cmd = [str(py.parent / "softpneu"), "serve", "--port", str(port), "--db", str(tmp_path / "experiments.db"),
-           "--log-level", "warning", "--rig-config", str(site / "hardware" / "rig.example.toml")]
+           "--log-level", "warning", "--rig-config", str(site / "softpneu" / "hardware" / "rig.example.toml")]
     log = (tmp_path / "serve.log").open("w")
     proc = subprocess.Popen(cmd, cwd=elsewhere, env=_clean_env(), stdout=log, stderr=subprocess.STDOUT)
     venv = str(py.parent.parent)
@@ -159,7 +170,7 @@ def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_ri
         assert run["status"] == "completed", run.get("error")
         info = http.get(f"/api/runs/{run['id']}").json()["rig_info"]
         assert info["config"] == "emulator" and info["port"].startswith("/dev/pts/")
-        assert any("hardware.emulator" in c for c in _processes_under(venv))  # the server's emulator child
+        assert any("softpneu.hardware.emulator" in c for c in _processes_under(venv))  # the server's emulator child
     finally:
         http.close()
         proc.send_signal(signal.SIGINT)
@@ -194,11 +205,11 @@ def test_the_wheel_declares_what_its_code_imports():
     declared = {n for r in project["dependencies"] for n in _dist_names(r)}
     optional = {n for extra in project.get("optional-dependencies", {}).values() for r in extra
                 for n in _dist_names(r)}
-    own = {"softpneu", "server", "hardware", "cli", "web"}
+    own = {"softpneu", "server", "hardware", "cli", "web"}  # the folders package-dir maps into softpneu
     dists = packages_distributions()
     missing = {}
     for mod, where in _imported_top_modules([ROOT / p for p in sorted(own)]).items():
-        if mod in own or mod in sys.stdlib_module_names or mod == "__future__":
+        if mod == "softpneu" or mod in sys.stdlib_module_names or mod == "__future__":
             continue
         names = {_dist_name(d) for d in dists.get(mod, [_NOT_INSTALLED.get(mod, mod)])}
         if not names & (declared | optional):

@@ -1,6 +1,6 @@
 """A small gain sweep through the experiment server's API, then the comparison of the runs.
 
-Start the server first (``softpneu serve``, or ``python -c "from server.main import serve; serve()"``),
+Start the server first (``softpneu serve``, or ``python -c "from softpneu.server.api.main import serve; serve()"``),
 then ``python examples/02_server/01_gain_sweep.py [--url http://127.0.0.1:8000] [--token TOKEN]``.
 """
 

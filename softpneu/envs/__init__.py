@@ -26,7 +26,7 @@ def register_envs() -> None:
     entries = {
         "softpneu/Planar-v0": ("softpneu.envs.simenv:PneuEnv", {"plant": "planar"}),
         "softpneu/Spatial-v0": ("softpneu.envs.simenv:PneuEnv", {"plant": "spatial"}),
-        "softpneu/Rig-v0": ("server.rigenv:RigEnv", {}),
+        "softpneu/Rig-v0": ("softpneu.server.rigenv:RigEnv", {}),
     }
     for env_id, (entry, kwargs) in entries.items():
         if env_id not in gym.registry:

@@ -23,8 +23,8 @@ from urllib.parse import urlsplit
 from fastapi import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from .config import ServerConfig
-from .errors import FieldError, detail
+from softpneu.server.config import ServerConfig
+from softpneu.server.errors import FieldError, detail
 
 __all__ = ["token_ok", "require_token", "AuthError", "HostOriginGuard", "allowed_host"]
 

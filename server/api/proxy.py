@@ -1,6 +1,6 @@
 """Reverse proxy of the 3D view's viser server under ``/viser/``, so that the page needs one address.
 
-The viser server (``server/view3d.py``) listens on 127.0.0.1 only, on its own port; the page reaches
+The viser server (``server/api/view3d.py``) listens on 127.0.0.1 only, on its own port; the page reaches
 it through the app, so the app's token rules apply to it too:
 
 - ``GET /viser/{path}``: viser's static client (one ``index.html`` with everything inlined), passed
@@ -31,7 +31,7 @@ from fastapi import FastAPI, Request, WebSocket
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from websockets.asyncio.client import connect
 
-from .errors import detail
+from softpneu.server.errors import detail
 
 __all__ = ["mount_viser_proxy"]
 
@@ -44,7 +44,7 @@ _PASS = ("content-type", "content-encoding", "content-length")
 def mount_viser_proxy(app: FastAPI, view: Callable[[Any], Any], token_ok: Callable[..., bool]) -> FastAPI:
     """Add ``/viser``, ``/viser/{path}`` and ``WS /viser/ws`` to ``app`` (not in the OpenAPI schema).
 
-    ``view(request_or_websocket)`` gives the :class:`server.view3d.View3D` whose server to reach;
+    ``view(request_or_websocket)`` gives the :class:`softpneu.server.api.view3d.View3D` whose server to reach;
     ``token_ok(expected, headers, query)`` is the app's token check.
     """
 

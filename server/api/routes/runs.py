@@ -9,11 +9,11 @@ from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from ..compare import MAX_ID, build_comparison, samples_csv
-from ..errors import Conflict, FieldError, NotFound
-from ..spec import Tag
-from ..store import RUN_STATUSES, float_list, jsonsafe
-from .deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
+from softpneu.server.compare import MAX_ID, build_comparison, samples_csv
+from softpneu.server.errors import Conflict, FieldError, NotFound
+from softpneu.server.spec import Tag
+from softpneu.server.store import RUN_STATUSES, float_list, jsonsafe
+from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 
 __all__ = ["router"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from ..contracts import BASE_CHANNELS, FINAL_STATUSES, RUN_STATUSES
+from softpneu.server.contracts import BASE_CHANNELS, FINAL_STATUSES, RUN_STATUSES
 
 __all__ = ["router", "Meta"]
 

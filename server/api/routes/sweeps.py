@@ -1,9 +1,9 @@
-"""REST routes of sweeps and system identification (included by ``server.app.create_app``).
+"""REST routes of sweeps and system identification (included by ``softpneu.server.api.app.create_app``).
 
 ``sweeps_router(db_path)`` builds the router with its own lifespan: at start-up, sweeps left
 ``running`` by a process that died become ``interrupted`` and stored presets are registered; at
 shutdown, sweeps still running are stopped (``interrupted``: resume them later). Each sweep runs in
-a process of its own (``python -m server.sweeps``, at a lower CPU priority) so that its compiled
+a process of its own (``python -m softpneu.server.sweeps``, at a lower CPU priority) so that its compiled
 loops never hold the server's GIL; its progress is read from the database.
 """
 
@@ -27,11 +27,11 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from softpneu.design import DesignError, design_from_spec
 
-from ..auth import require_token
-from ..errors import Conflict, FieldError, NotFound
-from ..loopproc import ROOT, child_env
-from ..spec import build_spec
-from ..store import jsonsafe
+from softpneu.server.api.auth import require_token
+from softpneu.server.errors import Conflict, FieldError, NotFound
+from softpneu.server.loopproc import ROOT, child_env
+from softpneu.server.spec import build_spec
+from softpneu.server.store import jsonsafe
 
 __all__ = ["sweeps_router", "SweepIn", "IdentifyIn", "SweepProcesses", "MAX_API_SIM_SECONDS"]
 
@@ -130,7 +130,7 @@ class SweepProcesses:
             p = self.procs.get(sid)
             if p is not None and p.poll() is None:
                 raise Conflict(("path", "id"), f"sweep {sid} is running")
-            cmd = [sys.executable, "-m", "server.sweeps", "--db", self.db_path, "--id", str(sid)]
+            cmd = [sys.executable, "-m", "softpneu.server.sweeps", "--db", self.db_path, "--id", str(sid)]
             if scheduler:
                 cmd += ["--scheduler", scheduler]
             if threads:
@@ -161,7 +161,7 @@ class SweepProcesses:
 
     def stop_all(self) -> list[int]:
         stopped = [sid for sid in list(self.procs) if self.stop(sid)]
-        from ..sweeps import SweepDB
+        from softpneu.server.sweeps import SweepDB
 
         if stopped and os.path.isfile(self.db_path):
             with SweepDB(self.db_path) as sdb:
@@ -171,7 +171,7 @@ class SweepProcesses:
 
 
 def _sdb(request: Request) -> Any:
-    from ..sweeps import SweepDB
+    from softpneu.server.sweeps import SweepDB
 
     return SweepDB(request.app.state.sweep_db_path)
 
@@ -194,8 +194,8 @@ def sweeps_router(db_path: str) -> APIRouter:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from ..presets import load_presets
-        from ..sweeps import SweepDB
+        from softpneu.server.presets import load_presets
+        from softpneu.server.sweeps import SweepDB
 
         app.state.sweep_db_path = db_path
         app.state.sweep_procs = SweepProcesses(db_path)
@@ -217,7 +217,7 @@ def sweeps_router(db_path: str) -> APIRouter:
 
         Answers 202 with the sweep (``status`` ``pending`` until its process starts; with ``wait``,
         once it has ended). Progress: ``GET /api/sweeps/{id}``."""
-        from ..sweeps import SweepDB
+        from softpneu.server.sweeps import SweepDB
 
         spec = body.spec()
         try:
@@ -297,7 +297,7 @@ def sweeps_router(db_path: str) -> APIRouter:
                 y: Annotated[str, Query(max_length=100)],
                 metric: Annotated[str, Query(max_length=100)] = "theta_vibration") -> Response:
         """Heat map (PNG) of ``metric`` over axes ``x`` and ``y``, one panel per controller."""
-        from ..sweep_plots import PlotError, heatmap_png
+        from softpneu.server.sweep_plots import PlotError, heatmap_png
 
         with _sdb(request) as sdb:
             row = _sweep_or_404(sdb, id)
@@ -313,7 +313,7 @@ def sweeps_router(db_path: str) -> APIRouter:
     def distribution(id: SweepId, request: Request,
                      metric: Annotated[str, Query(max_length=100)] = "theta_settling_time") -> Response:
         """Distribution (PNG: histogram and box plot) of ``metric`` per controller."""
-        from ..sweep_plots import PlotError, distribution_png
+        from softpneu.server.sweep_plots import PlotError, distribution_png
 
         with _sdb(request) as sdb:
             row = _sweep_or_404(sdb, id)
@@ -327,7 +327,7 @@ def sweeps_router(db_path: str) -> APIRouter:
     @router.get("/sweeps/{id}/points/{index}/samples", tags=["sweeps"])
     def point_samples(id: SweepId, index: Annotated[int, Path(ge=0, le=MAX_ID)], request: Request) -> dict[str, Any]:
         """The samples kept for one point (a sweep created with ``samples_every``)."""
-        from ..store import float_list
+        from softpneu.server.store import float_list
 
         with _sdb(request) as sdb:
             _sweep_or_404(sdb, id)
@@ -345,8 +345,8 @@ def sweeps_router(db_path: str) -> APIRouter:
         result as a preset and re-run the closed loop with it (a new run, for ``GET /api/compare``)."""
         from softpneu.identify import IdentifyError
 
-        from ..identify_run import identify_stored_run
-        from ..presets import BUILTIN_PRESETS, NAME, save_preset
+        from softpneu.server.identify_run import identify_stored_run
+        from softpneu.server.presets import BUILTIN_PRESETS, NAME, save_preset
 
         if body.save_preset is not None and (not NAME.match(body.save_preset) or body.save_preset in BUILTIN_PRESETS):
             raise FieldError(("body", "save_preset"), f"must be a new preset name (letters, digits, _ . -; not "

@@ -10,8 +10,8 @@ from dataclasses import replace
 
 import uvicorn
 
-from .app import create_app
-from .config import ServerConfig
+from softpneu.server.api.app import create_app
+from softpneu.server.config import ServerConfig
 
 __all__ = ["serve", "make_server", "warm_kernels", "is_loopback", "TOKEN_ENV", "InsecureBindError"]
 

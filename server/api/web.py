@@ -20,7 +20,7 @@ from fastapi.staticfiles import StaticFiles
 __all__ = ["WEB_DIR", "mount_web"]
 
 #: The panel's static files (no build step): index.html, api.js, app.js, sweeps.js, style.css, vendor/.
-WEB_DIR = Path(str(files("web")))
+WEB_DIR = Path(str(files("softpneu.web")))
 
 _NO_CACHE = {"Cache-Control": "no-cache"}
 log = logging.getLogger(__name__)

@@ -9,10 +9,10 @@ import anyio
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict
 
-from ..errors import Conflict
-from ..spec import SessionIn, SetpointIn, build_spec
-from ..store import jsonsafe
-from .deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
+from softpneu.server.errors import Conflict
+from softpneu.server.spec import SessionIn, SetpointIn, build_spec
+from softpneu.server.store import jsonsafe
+from softpneu.server.api.routes.deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
 
 __all__ = ["router", "run_as_session"]
 

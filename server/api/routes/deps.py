@@ -6,14 +6,14 @@ from typing import Annotated
 
 from fastapi import Depends, Path, Request
 
-from ..auth import require_token
-from ..compare import MAX_ID
-from ..config import ServerConfig
-from ..errors import NotFound
-from ..manager import SessionManager
-from ..rigkinds import RigKinds
-from ..session import Session
-from ..store import Store
+from softpneu.server.api.auth import require_token
+from softpneu.server.compare import MAX_ID
+from softpneu.server.config import ServerConfig
+from softpneu.server.errors import NotFound
+from softpneu.server.manager import SessionManager
+from softpneu.server.rigkinds import RigKinds
+from softpneu.server.session import Session
+from softpneu.server.store import Store
 
 __all__ = ["StoreDep", "SessionsDep", "RigsDep", "ConfigDep", "RunId", "Auth", "run_or_404", "session_or_404"]
 

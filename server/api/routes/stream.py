@@ -15,10 +15,10 @@ import re
 import anyio
 from fastapi import APIRouter, WebSocket
 
-from ..auth import token_ok
-from ..compare import MAX_ID
-from ..errors import detail
-from ..store import jsonsafe
+from softpneu.server.api.auth import token_ok
+from softpneu.server.compare import MAX_ID
+from softpneu.server.errors import detail
+from softpneu.server.store import jsonsafe
 
 __all__ = ["router"]
 

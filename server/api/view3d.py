@@ -13,7 +13,7 @@ Three layers, each usable alone:
   samples at a chosen time (replay). Nothing is drawn while no viewer is connected.
 
 ``mount_view3d(app)`` adds ``GET``/``PUT /api/view3d`` and the reverse proxy of viser under
-``/viser/`` (``server/proxy.py``) to the app; the page embeds ``/viser/`` in an iframe.
+``/viser/`` (``server/api/proxy.py``) to the app; the page embeds ``/viser/`` in an iframe.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from softpneu.geometry import (
 )
 from softpneu.params import Params, preset
 
-from .errors import Conflict, FieldError, NotFound
+from softpneu.server.errors import Conflict, FieldError, NotFound
 
 __all__ = ["Body", "PORT_ENV", "RATE", "Scene", "View3D", "mount_view3d", "pressure_colour", "rest_sample"]
 
@@ -425,7 +425,7 @@ def _view(request: Request) -> View3D:
 
 def mount_view3d(app: FastAPI, require_token: Callable[..., None], token_ok: Callable[..., bool]) -> FastAPI:
     """Add the 3D view to ``app``: the service in its lifespan, ``/api/view3d`` and the ``/viser/`` proxy."""
-    from .proxy import mount_viser_proxy
+    from softpneu.server.api.proxy import mount_viser_proxy
 
     inner = app.router.lifespan_context
 

@@ -1,9 +1,9 @@
 """The experiment server: REST API under ``/api``, the live stream, the 3D view and the panel.
 
-``create_app(config)`` assembles the app from :class:`~server.config.ServerConfig`: its lifespan
+``create_app(config)`` assembles the app from :class:`~softpneu.server.config.ServerConfig`: its lifespan
 starts the run store's writer (marking runs left ``running`` by a dead server as
 ``interrupted``) and, at shutdown, stops every session and flushes the store. The routes live in
-``server/routes/<resource>.py``. Every invalid input gets a 4xx whose body names the field:
+``server/api/routes/<resource>.py``. Every invalid input gets a 4xx whose body names the field:
 ``{"detail": [{"loc": ["body", "gains", "kp"], "msg": "...", "type": "..."}]}``.
 """
 
@@ -18,18 +18,18 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .auth import HostOriginGuard, require_token, token_ok
-from .config import ServerConfig
-from .errors import FieldError, detail
-from .experiments import Experiments
-from .manager import SessionManager
-from .rigkinds import RigKinds
-from .rigs import default_rig_kinds
-from .routes import catalogue, experiments, meta, runs, sessions, stream
-from .routes.sweeps import sweeps_router
-from .store import Store, jsonsafe
-from .view3d import mount_view3d
-from .web import mount_web
+from softpneu.server.api.auth import HostOriginGuard, require_token, token_ok
+from softpneu.server.config import ServerConfig
+from softpneu.server.errors import FieldError, detail
+from softpneu.server.experiments import Experiments
+from softpneu.server.manager import SessionManager
+from softpneu.server.rigkinds import RigKinds
+from softpneu.server.rigs import default_rig_kinds
+from softpneu.server.api.routes import catalogue, experiments, meta, runs, sessions, stream
+from softpneu.server.api.routes.sweeps import sweeps_router
+from softpneu.server.store import Store, jsonsafe
+from softpneu.server.api.view3d import mount_view3d
+from softpneu.server.api.web import mount_web
 
 __all__ = ["create_app"]
 
@@ -39,7 +39,7 @@ log = logging.getLogger("softpneu.server")
 def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = None) -> FastAPI:
     """The FastAPI app of a server started with ``config`` (default: ``ServerConfig()``).
 
-    ``rigs``: the rig kinds it offers (default: :func:`server.rigs.default_rig_kinds`); tests and
+    ``rigs``: the rig kinds it offers (default: :func:`softpneu.server.rigs.default_rig_kinds`); tests and
     plug-ins register their own kinds on ``app.state.rigs``.
     """
     config = config or ServerConfig()
@@ -87,7 +87,7 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
 
     for module in (catalogue, meta, sessions, runs, experiments, stream):
         app.include_router(module.router)
-    mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/view3d.py)
-    app.include_router(sweeps_router(config.db))  # sweeps and identification (server/routes/sweeps.py)
-    mount_web(app)  # the panel (web/) at / (server/web.py)
+    mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/api/view3d.py)
+    app.include_router(sweeps_router(config.db))  # sweeps and identification (server/api/routes/sweeps.py)
+    mount_web(app)  # the panel (web/) at / (server/api/web.py)
     return app
