@@ -50,7 +50,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
     from tqdm import tqdm
 
-    from softpneu.server.config import ServerConfig
+    from softpneu.server.config import LabConfig
     from softpneu.server.errors import FieldError
     from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
     from softpneu.server.manager import SessionManager
@@ -72,8 +72,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         err = e.errors()[0]
         loc = err.get("loc", ())
         raise CliError(_FLAGS.get(str(loc[0]) if loc else "", "PLAN"), str(err.get("msg"))) from None
-    config = ServerConfig.from_env(db=args.db, rig_config=os.path.abspath(args.rig_config) if args.rig_config else None,
-                                   max_realtime=max(1, os.cpu_count() or 1))
+    config = LabConfig.from_env(db=args.db, rig_config=os.path.abspath(args.rig_config) if args.rig_config else None,
+                                max_realtime=max(1, os.cpu_count() or 1))
     rigs = default_rig_kinds(config)
     try:
         exp = build_experiment(req, rigs)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import threading
 import time
 
-from .config import ServerConfig
+from .config import LabConfig
 from .errors import Conflict
 from .provenance import provenance
 from .session import Session
@@ -29,10 +29,10 @@ __all__ = ["SessionManager"]
 class SessionManager:
     """The sessions of one server process."""
 
-    def __init__(self, store: Store, config: ServerConfig | None = None, max_active: int = 32,
+    def __init__(self, store: Store, config: LabConfig | None = None, max_active: int = 32,
                  keep: int = 200) -> None:
         self.store = store
-        self.config = config or ServerConfig()
+        self.config = config or LabConfig()
         self.max_active = max_active
         self.keep = keep
         self._sessions: dict[int, Session] = {}

@@ -14,16 +14,29 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
+
+from softpneu.hardware.rig import Rig
+
+from softpneu.params import Params
 
 from .errors import FieldError
 
-if TYPE_CHECKING:
-    from softpneu.hardware.rig import Rig
+__all__ = ["RigKind", "RigKinds", "SessionSpecLike"]
 
-    from .spec import SessionSpec
 
-__all__ = ["RigKind", "RigKinds"]
+class SessionSpecLike(Protocol):
+    """What a kind's functions read of a session's spec (:class:`softpneu.server.spec.SessionSpec` is one;
+    a Protocol, so that the table imports nothing of the sessions, not even for its annotations)."""
+
+    rig: str
+    plant: str
+    rate: float
+    params: Params
+    rig_options: dict[str, Any]
+
+    @property
+    def spatial(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -55,11 +68,11 @@ class RigKind:
     """
 
     name: str
-    make: Callable[[SessionSpec], Rig]
+    make: Callable[[SessionSpecLike], Rig]
     defaults: Callable[[], tuple[float, str]]
-    check: Callable[[SessionSpec], None] | None = None
-    prepare: Callable[[SessionSpec], dict[str, Any]] | None = None
-    release: Callable[[SessionSpec], None] | None = None
+    check: Callable[[SessionSpecLike], None] | None = None
+    prepare: Callable[[SessionSpecLike], dict[str, Any]] | None = None
+    release: Callable[[SessionSpecLike], None] | None = None
     own_process: bool = False
     realtime_only: bool = False
     virtual_time: bool = False

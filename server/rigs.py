@@ -4,7 +4,7 @@
     The simulated rig (:class:`softpneu.hardware.simrig.SimRig`), on virtual time.
 ``serial``
     The real rig (:class:`softpneu.hardware.serialrig.SerialRig`) described by the TOML file the server was
-    started with (``softpneu serve --rig-config FILE``: :attr:`ServerConfig.rig_config`).
+    started with (``softpneu serve --rig-config FILE``: :attr:`LabConfig.rig_config`).
 ``emulator``
     The same serial rig, talking over a real pty to the device emulator (``python -m
     softpneu.hardware.emulator``), which this server starts in a child process on first use (one per plant
@@ -36,7 +36,7 @@ from softpneu.hardware.rigconfig import load as load_config
 from softpneu.hardware.serialrig import SerialRig
 from softpneu.equilibrium import equilibrium
 
-from .config import ServerConfig
+from .config import LabConfig
 from .errors import FieldError
 from .loop import make_sim_rig
 from .loopproc import child_env
@@ -227,7 +227,7 @@ SIM = RigKind("sim", make=make_sim_rig, defaults=_sim_defaults, virtual_time=Tru
               description="the simulated rig (the plant with sensor models), on virtual time")
 
 
-def default_rig_kinds(config: ServerConfig) -> RigKinds:
+def default_rig_kinds(config: LabConfig) -> RigKinds:
     """The rig kinds of a server started with ``config``: sim, serial (its --rig-config) and emulator."""
     path = os.path.abspath(config.rig_config) if config.rig_config else None
     return RigKinds([

@@ -1,4 +1,5 @@
-"""The layout: imports go downwards only, and no module imports itself back through others."""
+"""The layout: imports go downwards only, no module imports itself back through others (type-only imports
+included), and HTTP (fastapi, starlette, uvicorn, the viser server) is imported in the server's face only."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ ROOT = Path(__file__).resolve().parent.parent
 FOLDERS = {"softpneu": "softpneu", "hardware": "softpneu.hardware", "server": "softpneu.server", "cli": "softpneu.cli"}
 #: The floors, lowest first: a module may import its own floor and the ones below it only.
 FLOORS = ("science", "hardware", "lab", "api", "cli")
+#: The HTTP face's own libraries: only modules of ``softpneu.server.api`` import them.
+HTTP = ("fastapi", "starlette", "uvicorn", "viser")
 
 
 def module_name(path: Path) -> str:
@@ -27,28 +30,16 @@ def floor(module: str) -> str:
     return "science"
 
 
-def _runtime_nodes(tree: ast.AST):
-    """Every node but those under ``if TYPE_CHECKING:`` (annotations only: not imported at run time)."""
-    todo = [tree]
-    while todo:
-        node = todo.pop()
-        yield node
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
-                todo.extend(child.orelse)
-            else:
-                todo.append(child)
-
-
-def imports_of(path: Path, name: str, modules: set[str]) -> set[str]:
-    """Every project module ``path`` imports at run time (at any depth in the file: lazy imports count too).
+def imported(path: Path, name: str, modules: set[str]) -> set[str]:
+    """Every module ``path`` imports, at any depth in the file: lazy imports count, and so do the type-only
+    ones under ``if TYPE_CHECKING:`` (a circle of annotations is a circle all the same).
 
     ``from pkg import sub`` imports the module ``pkg.sub``; a module inside ``pkg`` importing from ``pkg``
     is not a cycle (the package is initialised before its modules)."""
     tree = ast.parse(path.read_text())
     pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
-    for node in _runtime_nodes(tree):
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -61,13 +52,22 @@ def imports_of(path: Path, name: str, modules: set[str]) -> set[str]:
             out.update(subs)
             if not (name.startswith(mod + ".") or len(subs) == len(node.names)):
                 out.add(mod)
-    return {m for m in out if m.split(".")[0] == "softpneu"}
+    return out
+
+
+def imports_of(path: Path, name: str, modules: set[str]) -> set[str]:
+    """The project modules among :func:`imported`."""
+    return {m for m in imported(path, name, modules) if m.split(".")[0] == "softpneu"}
+
+
+def files() -> dict[str, Path]:
+    return {module_name(p): p for folder in FOLDERS for p in (ROOT / folder).rglob("*.py")}
 
 
 def graph() -> dict[str, set[str]]:
-    files = {module_name(p): p for folder in FOLDERS for p in (ROOT / folder).rglob("*.py")}
-    mods = set(files)
-    return {name: {m for m in imports_of(p, name, mods) if m in files and m != name} for name, p in files.items()}
+    found = files()
+    mods = set(found)
+    return {name: {m for m in imports_of(p, name, mods) if m in found and m != name} for name, p in found.items()}
 
 
 def test_no_import_cycles():
@@ -98,3 +98,30 @@ def test_imports_go_downwards():
     bad = [(a, b) for a, deps in g.items() for b in deps
            if b != "softpneu" and FLOORS.index(floor(b)) > FLOORS.index(floor(a))]
     assert not bad, bad
+
+
+def test_http_is_imported_in_the_api_only():
+    """The lab (and the science, the hardware, the CLI) imports no fastapi, starlette, uvicorn or viser: every
+    module that does is in ``softpneu.server.api``."""
+    found = files()
+    mods = set(found)
+    bad = sorted((name, m) for name, p in found.items() for m in imported(p, name, mods)
+                 if m.split(".")[0] in HTTP and floor(name) != "api")
+    assert not bad, bad
+
+
+def test_the_lab_library_needs_no_api():
+    """No module below the API (the lab, the hardware, the science) imports ``softpneu.server.api``; the CLI
+    reaches it from ``softpneu serve`` only."""
+    g = graph()
+    bad = sorted((a, b) for a, deps in g.items() for b in deps if floor(b) == "api" and floor(a) not in ("api", "cli"))
+    assert not bad, bad
+    cli = sorted(a for a, deps in g.items() for b in deps if floor(b) == "api" and floor(a) == "cli")
+    assert cli == ["softpneu.cli.serve"], cli
+
+
+def test_the_import_rules_see_type_only_imports(tmp_path):
+    """A circle made of ``if TYPE_CHECKING:`` imports is found like any other."""
+    src = tmp_path / "m.py"
+    src.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from softpneu.spec import X\n")
+    assert imports_of(src, "softpneu.m", {"softpneu.spec"}) == {"softpneu.spec"}
