@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from softpneu.server.errors import FieldError
 
+from .args import load_laws
 from .errors import CliError, Parser
 from .experiment import add_experiment_parser
 from .rig import add_rig_parser
@@ -44,6 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     where = f"softpneu {args.command} {getattr(args, 'runs_command', '')}".rstrip()
     try:
+        if hasattr(args, "law_file"):
+            load_laws(args)
         return int(args.func(args))
     except CliError as e:
         print(f"{where}: error: {e}", file=sys.stderr)

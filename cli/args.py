@@ -12,7 +12,8 @@ from softpneu.pairs import parse_pairs
 
 from .errors import CliError
 
-__all__ = ["pairs", "gains", "finite", "params_from", "controller_from", "json_default", "clean", "add_common"]
+__all__ = ["pairs", "gains", "finite", "params_from", "controller_from", "json_default", "clean", "add_common",
+           "add_law_file", "load_laws"]
 
 
 def pairs(flag: str, items: Sequence[str] | None, numeric: bool = False) -> dict[str, Any]:
@@ -85,3 +86,20 @@ def add_common(p: argparse.ArgumentParser, setpoint_default: float | None = 0.5,
     p.add_argument("--set", action="append", metavar="PARAM=VALUE", help="a model parameter override (repeatable)")
     p.add_argument("--setpoint", type=float, default=setpoint_default, metavar="THETA", help="theta* (rad)")
     p.add_argument("--setpoint-gamma", type=float, default=gamma_default, metavar="GAMMA", help="gamma* (rad, spatial)")
+
+
+def add_law_file(p: argparse.ArgumentParser) -> None:
+    """``--law-file PATH`` (repeatable): a Python file whose module-level ``softpneu.laws.Law`` are registered."""
+    p.add_argument("--law-file", action="append", default=[], metavar="PATH",
+                   help="a file defining control laws (softpneu.laws.Law; repeatable; docs/laws.md)")
+
+
+def load_laws(args: argparse.Namespace) -> None:
+    """Register the laws of installed packages and of ``--law-file`` (exit 2 naming the file and field)."""
+    from softpneu import laws
+
+    try:
+        laws.load_entry_points()
+        laws.load_files(getattr(args, "law_file", None) or [])
+    except laws.LawError as e:
+        raise CliError("--law-file", str(e)) from None

@@ -16,7 +16,7 @@ import sys
 import threading
 from typing import Any
 
-from .args import pairs
+from .args import add_law_file, pairs
 from .errors import CliError
 
 __all__ = ["add_experiment_parser", "cmd_experiment"]
@@ -48,14 +48,14 @@ _FLAGS = {"plan": "PLAN", "controllers": "--controller", "trials": "--trials", "
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
-    from tqdm import tqdm
-
     from softpneu.server.config import ServerConfig
     from softpneu.server.errors import FieldError
     from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
     from softpneu.server.manager import SessionManager
     from softpneu.server.rigs import default_rig_kinds
     from softpneu.server.store import Store, StoreError
+    from tqdm import tqdm
+
     from softpneu.plan import PlanError, load_plan
 
     try:
@@ -158,6 +158,7 @@ def _summary(exp: dict[str, Any] | None) -> None:
 
 def add_experiment_parser(sub: Any) -> None:
     e = sub.add_parser("experiment", help="a plan for one or more controllers over N trials, stored as runs")
+    add_law_file(e)
     e.add_argument("plan", metavar="PLAN", help="the plan (.json or .toml; docs/plans.md)")
     e.add_argument("--controller", required=True, metavar="NAME[,NAME...]", help="the controllers to compare")
     e.add_argument("--gain", action="append", metavar="[CONTROLLER:]NAME=VALUE",

@@ -8,7 +8,7 @@ import os
 import sys
 from typing import Any
 
-from .args import add_common, clean, controller_from, finite, json_default, params_from
+from .args import add_common, add_law_file, clean, controller_from, finite, json_default, params_from
 from .errors import CliError
 
 __all__ = ["add_science_parsers", "cmd_simulate", "cmd_reproduce", "cmd_check"]
@@ -90,9 +90,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from softpneu.server.figures import FIGURES, reproduce
+    from tqdm import tqdm
 
     figs = list(FIGURES) if not args.figures or "all" in args.figures else args.figures
     for f in figs:
@@ -146,6 +145,7 @@ def add_science_parsers(sub: Any) -> None:
     """``simulate``, ``reproduce`` and ``check``: the science core from the command line."""
     s = sub.add_parser("simulate", help="run one closed loop and print its metrics")
     add_common(s, setpoint_default=None, gamma_default=None)  # None: not given (0.5, 0); --plan replaces them
+    add_law_file(s)
     s.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds (default 10)")
     s.add_argument("--plan", default=None, metavar="FILE",
                    help="an experiment plan (.json or .toml: steps, ramps, sines, disturbances) instead of "
@@ -168,6 +168,7 @@ def add_science_parsers(sub: Any) -> None:
 
     c = sub.add_parser("check", help="stability conditions for a controller and gains (exit 1 if violated)")
     add_common(c)
+    add_law_file(c)
     c.add_argument("--sigma0", type=float, default=0.0, help="bound of the time-varying disturbance")
     c.add_argument("--c1", type=float, default=None, help="bound constant c1 (default: from the model)")
     c.add_argument("--c2", type=float, default=None, help="bound constant c2 (default: from the model)")
@@ -185,6 +186,7 @@ def check_rig_args(rig: str, figures: list[str] | None, db: str | None, out_dir:
     Without figures the simulator reproduces every figure and the emulator the experiments.
     """
     from softpneu.server.figures import FIGURES, RIGS
+
     from softpneu.scenarios import EXPERIMENTS
 
     if rig not in RIGS:

@@ -6,6 +6,7 @@ import argparse
 import os
 from typing import Any
 
+from .args import add_law_file
 from .errors import CliError
 
 __all__ = ["add_serve_parser", "cmd_serve"]
@@ -30,12 +31,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
         except RigConfigError as e:
             raise CliError("--rig-config", f"{e.field}: {e.message}" if e.field != "config" else e.message) from None
         rig_config = os.path.abspath(args.rig_config)
+    from softpneu import laws
+
+    if args.law_file:  # the server's processes (loop processes, workers) load the same files
+        files = laws.env_paths() + [os.path.abspath(f) for f in args.law_file]
+        os.environ[laws.ENV_VAR] = ":".join(dict.fromkeys(files))
     try:
         serve(args.host, args.port, args.db, log_level=args.log_level, loop=args.loop, rt_priority=args.rt_priority,
               rig_config=rig_config, max_realtime=args.max_realtime,
               allowed_hosts=tuple(args.allowed_host) if args.allowed_host else None)
     except InsecureBindError as e:
         raise CliError("--host", str(e)) from None
+    except laws.LawError as e:  # a law of SOFTPNEU_LAW_FILES or of an installed package: the server does not start
+        raise CliError(laws.ENV_VAR if not args.law_file else "--law-file", str(e)) from None
     except ValueError as e:  # a setting from the environment (SOFTPNEU_*) that does not parse
         raise CliError("serve", str(e)) from None
     return 0
@@ -44,6 +52,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def add_serve_parser(sub: Any) -> None:
     """``serve``: the experiment server."""
     v = sub.add_parser("serve", help="the experiment server: REST API, live stream, run store")
+    add_law_file(v)
     v.add_argument("--host", default="127.0.0.1", help="address to bind (loopback unless SOFTPNEU_TOKEN is set)")
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default="experiments.db", metavar="PATH", help="SQLite file of the run store")

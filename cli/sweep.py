@@ -15,7 +15,7 @@ from typing import Any
 
 from softpneu.server.errors import FieldError
 
-from .args import pairs
+from .args import add_law_file, pairs
 from .errors import CliError
 
 __all__ = ["add_sweep_parser", "add_identify_parser", "parse_axis", "cmd_sweep", "cmd_identify"]
@@ -127,10 +127,10 @@ def _stats(points: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from softpneu.server.presets import load_presets
     from softpneu.server.sweeps import SweepBusy, SweepDB, run_sweep
+    from tqdm import tqdm
+
     from softpneu.design import DesignError, design_from_spec
 
     if args.threads is not None and args.threads < 1:
@@ -234,6 +234,7 @@ def _default_metric(row: dict[str, Any], points: list[dict[str, Any]]) -> str:
 
 def add_sweep_parser(sub: Any) -> None:
     s = sub.add_parser("sweep", help="a design of closed-loop runs (grid, random, Latin hypercube, Monte Carlo)")
+    add_law_file(s)
     s.add_argument("--controller", default="idapbc", metavar="NAME[,NAME...]",
                    help="one law, or several separated by commas (a controller axis)")
     s.add_argument("--plant", choices=("planar", "spatial"), default="planar")
@@ -281,6 +282,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     from softpneu.server.identify_run import identify_stored_run
     from softpneu.server.presets import save_preset
+
     from softpneu.identify import IdentifyError
 
     if not os.path.isfile(args.db):
@@ -340,6 +342,7 @@ def _fmt(v: Any) -> str:
 
 def add_identify_parser(sub: Any) -> None:
     s = sub.add_parser("identify", help="fit model parameters to a stored run (least squares)")
+    add_law_file(s)
     s.add_argument("run", type=int, metavar="RUN", help="run id in --db")
     s.add_argument("--fit", default=None, metavar="P,P,...",
                    help="parameters to fit: k, D0, D1, V0, delta_e (exhaust outflow), exhaust_C, valve_C0")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,14 +28,17 @@ from numba import njit, prange
 
 from . import layout as L
 from .controllers import Controller
-from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
 from .simulate import _NB, _NCOL, BASE_CHANNELS, EXTRA_CHANNELS, SimResult, SimulationError, prepare
-from .tick import run_chunk
+from .specialise import clone, shape_of
+from .tick import ctrl_init, run_chunk  # the templates call them; bound per law in the copies
 
 __all__ = ["BatchResult", "simulate_batch", "parallel_backend"]
+
+#: The templates :mod:`softpneu.specialise` copies per law and shape (``ctrl_init`` and ``run_chunk`` bound there).
+__specialised__ = ("_run_one", "_batch_parallel", "_batch_serial")
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +47,7 @@ _OK, _NONFINITE = 0, 1
 
 
 @njit(cache=True)
-def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
+def _run_one(r, X, NX, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     """Run ``r`` of the batch: :func:`~softpneu.tick.run_chunk` over all ticks, every ``dec``-th recorded."""
     par = PAR[r]
     nx = NX[r]
@@ -64,8 +68,8 @@ def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, o
     K, _ = plant_sizes(par)
     sc = make_scratch(K, nx)
     measure(0.0, x, uin, par, y)
-    ctrl_init(cid, y, G[r], par, cs)
-    ticks, code = run_chunk(0, nticks, x, uin, servo, cs, y, sp, u, est, uoff, False, cid, native, G[r], par, dt,
+    ctrl_init(y, G[r], par, cs)
+    ticks, code = run_chunk(0, nticks, x, uin, servo, cs, y, sp, u, est, uoff, False, native, G[r], par, dt,
                             NSUB[r], method, sc, noref, noref, False, out[r], out[r], nest, _NCOL, _NB, dec)
     for i in range(nx):
         X[r, i] = x[i]
@@ -74,15 +78,15 @@ def _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, o
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
+def _batch_parallel(X, NX, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     for r in prange(X.shape[0]):
-        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
+        _run_one(r, X, NX, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
 
 
 @njit(cache=True)
-def _batch_serial(X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
+def _batch_serial(X, NX, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE):
     for r in range(X.shape[0]):
-        _run_one(r, X, NX, cid, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
+        _run_one(r, X, NX, native, G, PAR, SP, dt, nticks, NSUB, method, dec, out, nest, NREC, CODE)
 
 
 @njit(cache=True, parallel=True)
@@ -341,14 +345,31 @@ def simulate_batch(
     NREC = np.zeros(R, dtype=np.int64)
     CODE = np.zeros(R, dtype=np.int64)
     method = INTEGRATORS.index(integrator)
-    cid = ctrls[0].spec.cid
     use_par = parallel_backend() is not None if parallel is None else bool(parallel)
     native = ctrls[0].spec.command == "native"
-    args = (X, NX, cid, native, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, nest, NREC, CODE)
+    # the loop compiled for the law and each plant shape of the batch (:mod:`softpneu.specialise`)
+    groups: dict[tuple[bool, int], list[int]] = {}
+    for i in range(R):
+        groups.setdefault(shape_of(PAR[i]), []).append(i)
+    here = sys.modules[__name__]
+
+    def run(serial: bool) -> None:
+        for shape, idx in groups.items():
+            kb = clone(here, ctrls[0].law, *shape, method)
+            fn = kb._batch_serial if serial else kb._batch_parallel
+            if len(groups) == 1:
+                fn(X, NX, native, G, PAR, sp, dt, nticks, NSUB, method, decimate, out, nest, NREC, CODE)
+                continue
+            ix = np.array(idx)
+            Xg, outg, NRg, COg = X[ix], out[ix], NREC[ix], CODE[ix]
+            fn(Xg, NX[ix], native, G[ix], PAR[ix], sp[ix], dt, nticks, NSUB[ix], method, decimate, outg, nest,
+               NRg, COg)
+            X[ix], out[ix], NREC[ix], CODE[ix] = Xg, outg, NRg, COg
+
     t0 = time.perf_counter()
     if use_par:
         try:
-            _batch_parallel(*args)
+            run(False)
         except Exception as exc:  # noqa: BLE001 - a threading layer that fails at run time
             if parallel:
                 raise
@@ -359,9 +380,9 @@ def simulate_batch(
                 X[i, : len(x)] = x
             out[:] = np.nan
             t0 = time.perf_counter()
-            _batch_serial(*args)
+            run(True)
     else:
-        _batch_serial(*args)
+        run(True)
     wall = time.perf_counter() - t0
     import numba
 

@@ -12,6 +12,7 @@ This is what vector environments (one run per sub-environment, reset individuall
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -21,18 +22,21 @@ from numba import njit, prange
 from . import layout as L
 from .batch import parallel_backend
 from .controllers import Controller
-from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
 from .simulate import _NB, BASE_CHANNELS, EXTRA_CHANNELS, SimulationError, _check_settings, prepare
-from .tick import run_chunk
+from .specialise import clone, shape_of
+from .tick import run_chunk  # the templates call it; bound per law in the copies
 
 __all__ = ["BatchStepper"]
 
+#: The templates :mod:`softpneu.specialise` copies per law and shape (``run_chunk`` bound there).
+__specialised__ = ("_one", "_advance_parallel", "_advance_serial")
+
 
 @njit(cache=True)
-def _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
+def _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, native, G, PAR, dt, NSUB, method,
          THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     DONE[r] = 0
     CODE[r] = 0
@@ -41,25 +45,25 @@ def _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native,
     K, _ = plant_sizes(PAR[r])
     sc = make_scratch(K, X.shape[1])
     done, code = run_chunk(TICKS[r], n, X[r], UIN[r], SERVO[r], CS[r], Y[r], SP[r], U[r], EST[r], UOFF[r],
-                           HOLD[r], cid, native, G[r], PAR[r], dt, NSUB[r], method, sc, THREF[r], GAREF[r],
+                           HOLD[r], native, G[r], PAR[r], dt, NSUB[r], method, sc, THREF[r], GAREF[r],
                            useref, out[r], xout[r], nest, _NB, 0, 1)
     DONE[r] = done
     CODE[r] = code
 
 
 @njit(cache=True, parallel=True)
-def _advance_parallel(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB,
+def _advance_parallel(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, native, G, PAR, dt, NSUB,
                       method, THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     for r in prange(X.shape[0]):
-        _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
+        _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, native, G, PAR, dt, NSUB, method,
              THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE)
 
 
 @njit(cache=True)
-def _advance_serial(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB,
+def _advance_serial(TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, native, G, PAR, dt, NSUB,
                     method, THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE):
     for r in range(X.shape[0]):
-        _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, cid, native, G, PAR, dt, NSUB, method,
+        _one(r, TICKS, n, X, UIN, SERVO, CS, Y, SP, U, EST, UOFF, HOLD, native, G, PAR, dt, NSUB, method,
              THREF, GAREF, useref, out, xout, nest, ACTIVE, DONE, CODE)
 
 
@@ -111,7 +115,6 @@ class BatchStepper:
         self.integrator = integrator
         self.check = check
         self._method = INTEGRATORS.index(integrator)
-        self._cid = first.spec.cid
         self._native = first.spec.command == "native"
         self._nest = len(first.estimate_names)
         self.channels: tuple[str, ...] = BASE_CHANNELS + tuple(first.estimate_names)
@@ -123,6 +126,8 @@ class BatchStepper:
         if len({p.n for p in self.params}) != 1:
             raise SimulationError("n", "every run of a BatchStepper needs the same number of links n")
         self._PAR = np.stack([p.to_array(self.spatial) for p in self.params])
+        #: The loop compiled for this law and shape (:mod:`softpneu.specialise`).
+        self._k = clone(sys.modules[__name__], first.law, *shape_of(self._PAR[0]), self._method)
         if substeps is not None and (isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer))
                                      or substeps < 1):
             raise SimulationError("substeps", f"must be a positive integer, got {substeps!r}")
@@ -178,7 +183,7 @@ class BatchStepper:
         measure(0.0, self._X[i], self._UIN[i], self._PAR[i], y)
         self._Y[i] = y
         cs = np.zeros(L.NCS)
-        ctrl_init(self._cid, y, self._G[i], self._PAR[i], cs)
+        self._k.ctrl_init(y, self._G[i], self._PAR[i], cs)
         self._CS[i] = cs
         self._ACTIVE[i] = True
         self.status[i] = "running"
@@ -325,12 +330,12 @@ class BatchStepper:
         xout = np.full((M, n, len(EXTRA_CHANNELS)), np.nan)
         CODE = np.zeros(M, dtype=np.int64)
         args = (self._TICKS, n, self._X, self._UIN, self._SERVO, self._CS, self._Y, self._SP, self._U, self._EST,
-                UOFF, HOLD, self._cid, self._native, self._G, self._PAR, self.dt, self._NSUB, self._method,
+                UOFF, HOLD, self._native, self._G, self._PAR, self.dt, self._NSUB, self._method,
                 thref, garef, useref, out, xout, self._nest, self._ACTIVE, self.done, CODE)
         if self.parallel:
-            _advance_parallel(*args)
+            self._k._advance_parallel(*args)
         else:
-            _advance_serial(*args)
+            self._k._advance_serial(*args)
         self._TICKS += self.done
         for i in np.flatnonzero(CODE):
             self._ACTIVE[i] = False

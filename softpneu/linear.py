@@ -34,7 +34,7 @@ from . import layout as L
 from .controllers import Controller
 from .errors import InputError
 from .params import Params, preset
-from .plant import actuate, advance
+from .plant import actuate
 from .simulate import prepare
 from .stability import LocalAnalysis, StabilityError, _Loop, linearise
 
@@ -250,7 +250,7 @@ def loop_at_command(controller: str = "idapbc", plant: str = "planar", setpoint:
         law = float(u[ch])
         u[ch] = v
         actuate(u, x, np.zeros(2), par, loop.dt, uin)
-        advance(0.0, x, uin, par, loop.dt / loop.nsub, loop.nsub, loop.sc, loop.method)
+        loop.kern.advance(0.0, x, uin, par, loop.dt / loop.nsub, loop.nsub, loop.sc, loop.method)
         return np.concatenate([x, cs, uin]), law
 
     with np.errstate(all="ignore"):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -202,8 +203,10 @@ def _rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m, K, nch, n):
         dst[odst + 2 * K + 2] = phi_rate(src, osrc, par, K)
 
 
-# One explicit signature: called with literal offsets and flags, numba would compile a copy per literal.
-@kernel("void(float64, float64[::1], int64, float64[::1], float64[::1], float64[::1], int64, float64[::1], boolean)")
+# One compiled copy: its callers pass the offset 0 and the flags as run-time values (``of - of``,
+# ``K < 0``), not literals, for which numba would compile a copy each. It was an explicit signature,
+# which compiled it at import in every process, also in those that run only the generated steps.
+@kernel
 def rhs(t, src, osrc, uin, par, dst, odst, ws, keep_m):
     """Time derivative of the plant state: (4) planar, (48) spatial.
 
@@ -264,18 +267,19 @@ def rk4_advance(t, x, uin, par, h, nsub, ws):
     N = x.shape[0]
     K, _ = plant_sizes(par)
     _, _, _, _, _, _, _, ok1, ok2, _, oxt, ok3, ok4, _, _ = _offsets(K, N)
+    zero, no = ok1 - ok1, K < 0  # run-time values: one compiled rhs (see rhs)
     for s in range(nsub):
         ts = t + s * h
-        rhs(ts, x, 0, uin, par, ws, ok1, ws, False)
+        rhs(ts, x, zero, uin, par, ws, ok1, ws, no)
         for i in range(N):
             ws[oxt + i] = x[i] + 0.5 * h * ws[ok1 + i]
-        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok2, ws, False)
+        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok2, ws, no)
         for i in range(N):
             ws[oxt + i] = x[i] + 0.5 * h * ws[ok2 + i]
-        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok3, ws, False)
+        rhs(ts + 0.5 * h, ws, oxt, uin, par, ws, ok3, ws, no)
         for i in range(N):
             ws[oxt + i] = x[i] + h * ws[ok3 + i]
-        rhs(ts + h, ws, oxt, uin, par, ws, ok4, ws, False)
+        rhs(ts + h, ws, oxt, uin, par, ws, ok4, ws, no)
         for i in range(N):
             x[i] += h / 6.0 * (ws[ok1 + i] + 2.0 * ws[ok2 + i] + 2.0 * ws[ok3 + i] + ws[ok4 + i])
 
@@ -372,14 +376,15 @@ def ros2_advance(t, x, uin, par, h, nsub, ws):
 def _ros2(t, x, uin, par, h, nsub, ws, K, nch):
     N = 2 * K + nch + (1 if nch == 2 else 0)
     _, oMk, oW, _, _, otmp, _, ok1, ok2, of, oxt, _, _, owv, _ = _offsets(K, N)
+    zero, yes, no = of - of, K >= 0, K < 0  # run-time values: one compiled rhs (see rhs)
     for s in range(nsub):
         ts = t + s * h
-        rhs(ts, x, 0, uin, par, ws, of, ws, True)
+        rhs(ts, x, zero, uin, par, ws, of, ws, yes)
         _w_factor(x, uin, par, h, ws, K, nch, oMk, oW, owv)
         _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, of, ok1)
         for i in range(N):
             ws[oxt + i] = x[i] + h * ws[ok1 + i]
-        rhs(ts + h, ws, oxt, uin, par, ws, of, ws, False)
+        rhs(ts + h, ws, oxt, uin, par, ws, of, ws, no)
         for i in range(N):
             ws[of + i] -= 2.0 * ws[ok1 + i]
         _w_solve(N, par, h, ws, K, nch, oMk, oW, owv, otmp, of, ok2)
@@ -593,6 +598,7 @@ class Plant:
         self.servo = np.zeros(2)
         self.sc = make_scratch(self.K, self.x.shape[0])
         self.method = INTEGRATORS.index(self.integrator)
+        self._advance: Any = None  # advance compiled for this shape only, on the first write
 
     def initial_state(self) -> np.ndarray:
         """At rest, straight, chambers at atmospheric pressure (Section 5.1)."""
@@ -614,5 +620,9 @@ class Plant:
         """Apply command ``u`` through the actuator and integrate one period ``dt``."""
         actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin, self.native)
         nsub = self.nsub(dt)
-        advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
+        if self._advance is None:
+            from .specialise import advance_for, shape_of
+
+            self._advance = advance_for(*shape_of(self.par), self.method)
+        self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
         self.t += dt

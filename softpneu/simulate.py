@@ -19,12 +19,11 @@ import numpy as np
 from . import layout as L
 from .channels import BASE_CHANNELS, EXTRA_CHANNELS
 from .controllers import Controller
-from .controllers._dispatch import ctrl_init
 from .equilibrium import check_setpoint
 from .errors import InputError
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
-from .tick import run_chunk
+from .specialise import kernels, shape_of
 
 if TYPE_CHECKING:
     from .plan import Plan
@@ -275,12 +274,13 @@ class Stepper:
         self.integrator = integrator
         self.check = check
         self._method = INTEGRATORS.index(integrator)
-        self._cid = controller.spec.cid
         self._native = controller.spec.command == "native"
         self._g = controller.g.copy()
         self._nest = len(controller.estimate_names)
         self.channels: tuple[str, ...] = BASE_CHANNELS + tuple(controller.estimate_names)
         self._set_params(params)
+        #: The tick compiled for this law and shape (:mod:`softpneu.specialise`).
+        self._k = kernels(controller.law, *shape_of(self._par), self._method)
         if substeps is None:
             substeps = 1 if integrator == "ros2" else substeps_for(self._par, self.dt)
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
@@ -300,7 +300,7 @@ class Stepper:
         self._zero = np.zeros(2)
         self._noref = np.zeros(0)
         measure(0.0, self._x, self._uin, self._par, self._y)
-        ctrl_init(self._cid, self._y, self._g, self._par, self._cs)
+        self._k.ctrl_init(self._y, self._g, self._par, self._cs)
         self.ticks = 0
         self.status = "running"
         self.message = ""
@@ -401,10 +401,10 @@ class Stepper:
         # the rows are written where they are returned: no copy, and half the fresh memory to fault in
         data = np.empty((n, _NB + self._nest))
         extra = np.empty((n, len(EXTRA_CHANNELS)))
-        done, code = run_chunk(self.ticks, n, self._x, self._uin, self._servo, self._cs, self._y, self._sp, self._u,
-                               self._est, uoff, bool(hold), self._cid, self._native, self._g, self._par, self.dt,
-                               self.substeps, self._method, self._sc, thref, garef, useref, data, extra,
-                               self._nest, _NB, 0, 1)
+        done, code = self._k.run_chunk(self.ticks, n, self._x, self._uin, self._servo, self._cs, self._y, self._sp,
+                                       self._u, self._est, uoff, bool(hold), self._native, self._g, self._par, self.dt,
+                                       self.substeps, self._method, self._sc, thref, garef, useref, data, extra,
+                                       self._nest, _NB, 0, 1)
         self.ticks += done
         if code == 1:
             self.status = "failed"

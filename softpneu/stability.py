@@ -35,15 +35,13 @@ from scipy.optimize import least_squares, minimize
 
 from . import layout as L
 from .controllers import Controller, controller_spec
-from .controllers import _dispatch as D
-from .controllers._dispatch import ctrl_init, ctrl_step
 from .equilibrium import THETA_MAX, SetpointError, check_setpoint
 from .errors import InputError
 from .model import h_of_theta, mass_matrix, orientation
 from .params import Params, preset
 from .plant import INTEGRATORS, Plant, actuate, make_scratch, measure, plant_sizes, substeps_for
 from .simulate import prepare
-from .tick import tick
+from .specialise import kernels, shape_of
 
 __all__ = [
     "StabilityError",
@@ -795,13 +793,16 @@ def _bound_constants(n: int, m_T: float, l_T: float, tip_mass: float, spatial: b
 # Local stability of the discrete closed loop
 # --------------------------------------------------------------------------------------------
 
+#: The paper's laws' state slots by (law, plant); any other law's are ``cs[i]``.
 _CS_NAMES = {
-    D.IDAPBC: ("mean_delta0_hat", "delta_hat"),
-    D.BACKSTEPPING: ("mean_delta0_hat", "delta_hat"),
-    D.PID: ("integral_theta", "integral_gamma"),
-    D.SMC: ("integral_theta", "integral_gamma"),
-    D.REGULATOR: ("mean_delta0_hat",),
-    D.IDAPBC3D: ("mean_delta0_hat", "delta_hat1", "delta_hat2", "eta_hat"),
+    ("idapbc", "planar"): ("mean_delta0_hat", "delta_hat"),
+    ("backstepping", "planar"): ("mean_delta0_hat", "delta_hat"),
+    ("pid", "planar"): ("integral_theta", "integral_gamma"),
+    ("pid", "spatial"): ("integral_theta", "integral_gamma"),
+    ("smc", "planar"): ("integral_theta", "integral_gamma"),
+    ("smc", "spatial"): ("integral_theta", "integral_gamma"),
+    ("regulator", "planar"): ("mean_delta0_hat",),
+    ("idapbc", "spatial"): ("mean_delta0_hat", "delta_hat1", "delta_hat2", "eta_hat"),
 }
 
 
@@ -834,6 +835,8 @@ class _Loop:
             substeps = 1 if integrator == "ros2" else substeps_for(self.par, self.dt)
         self.nsub = substeps
         self.method = INTEGRATORS.index(integrator)
+        #: the tick compiled for this law and shape (:mod:`softpneu.specialise`)
+        self.kern = kernels(controller.law, *shape_of(self.par), self.method)
         self.sc = make_scratch(self.K, self.nx)
         self.sp = np.array(setpoint, dtype=float)
         self.y = np.empty(L.NY)
@@ -850,7 +853,7 @@ class _Loop:
         lab = [f"q{i + 1}" for i in range(K)] + [f"qd{i + 1}" for i in range(K)] + [f"P{c + 1}" for c in range(nch)]
         extra = self.nx - len(lab)
         lab += ["phi"] if (self.spatial and extra == 1) else [f"x[{2 * K + nch + i}]" for i in range(extra)]
-        names = _CS_NAMES.get(self.controller.spec.cid, ())
+        names = _CS_NAMES.get((self.controller.name, self.controller.spec.plant), ())
         lab += [names[i] if i < len(names) else f"cs[{i}]" for i in range(L.NCS)]
         lab += ["uin1", "uin2"]
         return tuple(lab)
@@ -868,14 +871,14 @@ class _Loop:
         cs = X[self.nx:self.nx + L.NCS].copy()
         uin = X[self.nx + L.NCS:].copy()
         # the closed loop's one tick (softpneu.tick), at t = 0: the map is autonomous
-        tick(0, self.dt, x, uin, self.servo, cs, self.y, self.sp, self.u, self.est, self.uoff, False,
-             self.controller.spec.cid, self.native, self.controller.g, par, self.nsub, self.method, self.sc)
+        self.kern.tick(0, self.dt, x, uin, self.servo, cs, self.y, self.sp, self.u, self.est, self.uoff, False,
+                       self.native, self.controller.g, par, self.nsub, self.method, self.sc)
         return np.concatenate([x, cs, uin])
 
     def command(self, x: np.ndarray, cs: np.ndarray, uin: np.ndarray, par: np.ndarray) -> np.ndarray:
         """Measure and step the law (``cs`` in place); returns the command ``u``."""
         measure(0.0, x, uin, par, self.y)
-        ctrl_step(self.controller.spec.cid, self.y, self.sp, self.controller.g, par, cs, self.dt, self.u, self.est)
+        self.controller.law.step(self.y, self.sp, self.controller.g, par, cs, self.dt, self.u, self.est)
         return self.u
 
     def rest(self) -> np.ndarray:
@@ -884,7 +887,7 @@ class _Loop:
         cs = np.zeros(L.NCS)
         uin = np.zeros(2)
         measure(0.0, x, uin, self.par, self.y)
-        ctrl_init(self.controller.spec.cid, self.y, self.controller.g, self.par, cs)
+        self.kern.ctrl_init(self.y, self.controller.g, self.par, cs)
         return np.concatenate([x, cs, uin])
 
     def static_guess(self, q: np.ndarray, P: np.ndarray, ticks: int = 2000) -> np.ndarray:
@@ -899,7 +902,7 @@ class _Loop:
         cs = np.zeros(L.NCS)
         uin = np.zeros(2)
         measure(0.0, x, uin, self.par_lin, self.y)
-        ctrl_init(self.controller.spec.cid, self.y, self.controller.g, self.par_lin, cs)
+        self.kern.ctrl_init(self.y, self.controller.g, self.par_lin, cs)
         for _ in range(ticks):
             self.command(x, cs, uin, self.par_lin)
             actuate(self.u, x, self.servo, self.par_lin, self.dt, uin)

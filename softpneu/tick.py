@@ -1,5 +1,9 @@
 """The closed-loop tick, once: measure, step the law, limit and actuate, integrate the plant.
 
+The functions of ``__specialised__`` are templates: ``law_init``, ``law_step`` and ``advance``
+are bound per law and plant shape by :func:`softpneu.specialise.kernels`, which compiles a copy
+of them for each law and shape a process runs (there is no dispatch over the laws here).
+
 Every closed loop of the package runs this compiled tick: :func:`softpneu.simulate.simulate`
 and :class:`~softpneu.simulate.Stepper` (through :func:`run_chunk`), the batch kernels of
 :mod:`softpneu.batch` (one :func:`run_chunk` per run) and the linearisation of
@@ -12,15 +16,28 @@ from __future__ import annotations
 import math
 
 from . import layout as L
-from .controllers._dispatch import ctrl_step
 from .jit import kernel
 from .plant import actuate, advance, measure
 
-__all__ = ["tick", "run_chunk", "record"]
+__all__ = ["ctrl_init", "tick", "run_chunk", "record"]
+
+#: The templates :mod:`softpneu.specialise` copies per law and shape.
+__specialised__ = ("ctrl_init", "tick", "run_chunk")
+
+#: Bound in each specialised copy to the law's kernels (:class:`softpneu.laws.Law` ``init``, ``step``).
+law_init = law_step = None
 
 
 @kernel
-def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, nsub, method, sc):
+def ctrl_init(y, g, par, cs):
+    """The law's state slots from the first measurement: all zeroed, then the law's ``init``."""
+    for i in range(cs.shape[0]):
+        cs[i] = 0.0
+    law_init(y, g, par, cs)
+
+
+@kernel
+def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, native, g, par, nsub, method, sc):
     """Control tick ``k`` (at ``t = k dt``): the plant state ``x`` is advanced in place by ``dt``.
 
     ``y``, ``u``, ``uin`` and ``est`` are left holding this tick's measurement, command,
@@ -55,12 +72,10 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
         Added to the law's command before the actuator (a residual policy).
     hold : bool
         A pause: the law is not stepped and the valves are closed.
-    cid : int
-        The law's id (``softpneu.controllers._dispatch``).
     native : bool
         The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     nsub : int
@@ -77,7 +92,7 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, pa
         u[0] = off
         u[1] = off
     else:
-        ctrl_step(cid, y, sp, g, par, cs, dt, u, est)
+        law_step(y, sp, g, par, cs, dt, u, est)
         # skipped when zero so that a plain run stays bit for bit the same (-0.0 + 0.0 is +0.0)
         if uoff[0] != 0.0:
             u[0] += uoff[0]
@@ -135,7 +150,7 @@ def record(out, xout, row, y, sp, u, uin, est, nest, eo, xo):
 
 
 @kernel
-def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, dt, nsub, method, sc,
+def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, native, g, par, dt, nsub, method, sc,
               thref, garef, useref, out, xout, nest, eo, xo, dec):
     """Ticks ``k0 .. k0 + n - 1``, recording every ``dec``-th (row ``i // dec`` of ``out``, ``xout``: :func:`record`).
 
@@ -169,12 +184,10 @@ def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, 
         Added to the law's command before the actuator (a residual policy).
     hold : bool
         A pause: the law is not stepped and the valves are closed.
-    cid : int
-        The law's id (``softpneu.controllers._dispatch``).
     native : bool
         The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     dt : float
@@ -205,7 +218,7 @@ def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, 
         if useref:
             sp[0] = thref[i]
             sp[1] = garef[i]
-        tick(k0 + i, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, cid, native, g, par, nsub, method, sc)
+        tick(k0 + i, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, native, g, par, nsub, method, sc)
         if i % dec == 0:
             record(out, xout, i // dec, y, sp, u, uin, est, nest, eo, xo)
         for j in range(nx):

@@ -18,6 +18,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from softpneu import laws
 from softpneu.server.api.auth import HostOriginGuard, require_token, token_ok
 from softpneu.server.config import ServerConfig
 from softpneu.server.errors import FieldError, detail
@@ -43,6 +44,9 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
     plug-ins register their own kinds on ``app.state.rigs``.
     """
     config = config or ServerConfig()
+    # the laws of installed packages and of SOFTPNEU_LAW_FILES: a bad one refuses the start (LawError)
+    laws.load_entry_points()
+    laws.load_env()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
+from . import gains as G
 from . import idapbc
 
 KP, KM, KI, ALPHA, ALPHA_P = range(5)
@@ -30,7 +32,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -70,3 +72,10 @@ def step(y, sp, g, par, cs, dt, u, est):
     est[2] = Pstar
     cs[0] = disturbance_update(mean_hat, target, alpha, dt)
     cs[1] = outflow_update(cs[1], ua, d_tilde, alpha_p, dt)
+
+
+LAW = Law(
+    "backstepping", plants=("planar",), equation="(40)", init=init, step=step, state=2,
+    doc="backstepping law (40) with the virtual pressure (34) and the observers (17), (22)",
+    gains=(G.KP, G.KM, G.g("ki", 5.0, "rate of the pressure error P - P*"), G.ALPHA, G.ALPHA_P),
+    estimates=("delta0_hat", "delta_e_hat", "P_star"))

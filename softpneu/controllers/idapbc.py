@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
+from . import gains as G
 
 # gains: kp, km, ki, alpha, alpha_p
 KP, KM, KI, ALPHA, ALPHA_P = range(5)
@@ -22,7 +24,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -49,7 +51,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -87,3 +89,10 @@ def step(y, sp, g, par, cs, dt, u, est):
     est[2] = zeta
     cs[0] = disturbance_update(mean_hat, disturbance_target(th, thd, P - Patm, par), alpha, dt)
     cs[1] = outflow_update(cs[1], ua, d_tilde, alpha_p, dt)
+
+
+LAW = Law(
+    "idapbc", plants=("planar",), equation="(16)", init=init, step=step, state=2,
+    doc="IDA-PBC law (16) with the adaptive observers (17) and (22)",
+    gains=(G.KP, G.KM, G.g("ki", 30.0, "rate of the pressure error zeta (S33 = k_i/(A r h))"), G.ALPHA, G.ALPHA_P),
+    estimates=("delta0_hat", "delta_e_hat", "zeta"))

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update, outflow_beta, outflow_update
 from ..pneumatics import clip_flow
+from . import gains as G
 
 KP, KM, KI, KII, ALPHA, ALPHA_P = range(6)  # KII is k_I of (49)
 
@@ -21,7 +23,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -56,7 +58,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -106,3 +108,11 @@ def step(y, sp, g, par, cs, dt, u, est):
     cs[1] = outflow_update(cs[1], u1, dt1, alpha_p, dt)
     cs[2] = outflow_update(cs[2], u2, dt2, alpha_p, dt)
     cs[3] += kI * (sp[L.SP_GAMMA] - ga) * dt
+
+
+LAW = Law(
+    "idapbc", plants=("spatial",), equation="(63)", init=init, step=step, state=4,
+    doc="3D IDA-PBC law (63) with the observers (17), (22) per chamber and (49)",
+    gains=(G.KP, G.KM, G.g("ki", 20.0, "rate of the pressure error varsigma (k_i = k_i')"),
+           G.g("kI", 20.0, "rate of the bending-plane observer (49), k_I"), G.ALPHA, G.ALPHA_P),
+    estimates=("delta0_hat", "delta_e1_hat", "delta_e2_hat", "varsigma", "eta_hat"))

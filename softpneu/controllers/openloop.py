@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
+from . import gains as G
 
 U1, U2 = range(2)
 
@@ -27,7 +29,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -48,7 +50,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -62,3 +64,12 @@ def step(y, sp, g, par, cs, dt, u, est):
     """
     u[0] = g[U1]
     u[1] = g[U2] if par[L.SPATIAL] > 0.5 else 0.0
+
+
+_OPEN = ("constant command of chamber {i} in the actuator's own unit: servo position 0..1 (servo needle valve), "
+         "flow (ideal actuator, clipped to [u_min, u_max]) or absolute pressure (regulator, within [Patm, P0])")
+_DOC = "open loop: a constant command per chamber in the actuator's own unit; ignores the setpoint"
+LAW = Law("openloop", plants=("planar",), init=init, step=step, command="native", uses_setpoint=False, doc=_DOC,
+          gains=(G.g("u1", 0.0, _OPEN.format(i=1), hi=1e6, lo_open=False),))
+LAW_SPATIAL = Law("openloop", plants=("spatial",), init=init, step=step, command="native", uses_setpoint=False,
+                  doc=_DOC, gains=tuple(G.g(f"u{i}", 0.0, _OPEN.format(i=i), hi=1e6, lo_open=False) for i in (1, 2)))

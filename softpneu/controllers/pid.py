@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..pneumatics import clip_flow
+from . import gains as G
 
 KP, KD, KI = range(3)
 
@@ -19,7 +21,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -48,7 +50,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -67,3 +69,15 @@ def step(y, sp, g, par, cs, dt, u, est):
         u[1], cs[1] = _axis(sp[L.SP_GAMMA] - y[L.Y_GAMMA], y[L.Y_GAMMA_DOT], cs[1], g, par, dt)
     else:
         u[1] = 0.0
+
+
+_GAINS = (
+    G.g("Kp", 50.0, "proportional gain of (44)", hi=1e6, lo_open=False),
+    G.g("Kd", 10.0, "derivative gain of (44)", hi=1e6, lo_open=False),
+    G.g("Ki", 10.0, "integral gain of (44)", hi=1e6, lo_open=False),
+)
+LAW = Law("pid", plants=("planar",), equation="(44)", init=init, step=step, state=1, doc="PID (44) on theta",
+          gains=_GAINS, estimates=("integral_theta",))
+LAW_SPATIAL = Law("pid", plants=("spatial",), equation="(44)", init=init, step=step, state=2,
+                  doc="PID (44) on theta and, for u2, on gamma", gains=_GAINS,
+                  estimates=("integral_theta", "integral_gamma"))

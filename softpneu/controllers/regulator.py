@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..model import h_of_theta
 from ..observers import disturbance_target, disturbance_update
+from . import gains as G
 
 KP, KM, KV, ALPHA = range(4)
 
@@ -20,7 +22,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -44,7 +46,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -70,3 +72,12 @@ def step(y, sp, g, par, cs, dt, u, est):
     est[0] = cs[0]
     est[1] = Pc
     cs[0] = disturbance_update(cs[0], disturbance_target(th, thd, y[L.Y_P1] - Patm, par), g[ALPHA], dt)
+
+
+LAW = Law(
+    "regulator", plants=("planar",), equation="Fig. 9", init=init, step=step, state=1, command="pressure",
+    doc="law of [12] for a digital pressure regulator (Fig. 9); its command is a pressure",
+    gains=(G.g("kp", 0.3, "proportional gain", hi=100), G.g("km", 20.0, "inertia scaling", hi=1e3),
+           G.g("kv", 1.0, "velocity gain (k_v/k_m theta')", hi=1e4, lo_open=False),
+           G.g("alpha", 10.0, "rate of the disturbance observer (17)")),
+    estimates=("delta0_hat", "P_cmd"))

@@ -6,7 +6,9 @@ import math
 
 from .. import layout as L
 from ..jit import kernel
+from ..laws import Law
 from ..pneumatics import clip_flow
+from . import gains as G
 
 KE, KI, MU, BETA0 = range(4)
 
@@ -21,7 +23,7 @@ def init(y, g, par, cs):
         The measurement of this tick (``softpneu.layout`` ``Y_*`` slots: ``t, theta, gamma, theta', gamma', P1,
         P2, P3``, pressures absolute).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -55,7 +57,7 @@ def step(y, sp, g, par, cs, dt, u, est):
     sp : ndarray (2,)
         The setpoint ``theta*, gamma*`` (rad).
     g : ndarray
-        The law's gains, in its spec's order (``softpneu.controllers.base.CONTROLLERS``).
+        The law's gains, in its spec's order (its ``Law``'s ``gains``).
     par : ndarray
         Packed parameters (:meth:`softpneu.params.Params.to_array`).
     cs : ndarray
@@ -74,3 +76,16 @@ def step(y, sp, g, par, cs, dt, u, est):
         cs[1] += (sp[L.SP_GAMMA] - y[L.Y_GAMMA]) * dt
     else:
         u[1] = 0.0
+
+
+_GAINS = (
+    G.g("Ke", 5.0, "error gain of the sliding variable", hi=1e6, lo_open=False),
+    G.g("Ki", 30.0, "integral gain of the sliding variable", hi=1e6, lo_open=False),
+    G.g("mu", 10.0, "boundary-layer width of tanh(S/mu)", hi=1e6),
+    G.g("beta0", 5.0, "constant switching gain", hi=1e6, lo_open=False),
+)
+LAW = Law("smc", plants=("planar",), equation="Fig. 5", init=init, step=step, state=1,
+          doc="sliding-mode law of Fig. 5 with tanh switching", gains=_GAINS, estimates=("S_theta",))
+LAW_SPATIAL = Law("smc", plants=("spatial",), equation="Fig. 5", init=init, step=step, state=2,
+                  doc="sliding-mode law of Fig. 5 with tanh switching, per axis", gains=_GAINS,
+                  estimates=("S_theta", "S_gamma"))

@@ -16,12 +16,14 @@ import numpy as np
 from numba import njit, prange
 
 from .. import layout as L
-from ..controllers._dispatch import ctrl_init
 from ..plant import make_scratch, measure, plant_sizes
-from ..tick import tick
+from ..tick import ctrl_init, tick
 
 __all__ = ["OK", "NONFINITE", "OVERPRESSURE", "ACC", "init_one", "init_batch", "step_batch", "step_batch_parallel",
            "new_arrays"]
+
+#: The templates :mod:`softpneu.specialise` copies per law and shape (``ctrl_init`` and ``tick`` bound there).
+__specialised__ = ("init_one", "_step_one", "init_batch", "step_batch", "step_batch_parallel")
 
 #: Status of a loop after a call.
 OK, NONFINITE, OVERPRESSURE = 0, 1, 2
@@ -31,7 +33,7 @@ ACC = 5
 
 
 @njit(cache=True, error_model="numpy")
-def init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid):
+def init_one(m, X, UIN, SERVO, CS, Y, PAR, G):
     """Measure loop ``m`` at rest and initialise its law (as the Stepper before its first tick).
 
     Parameters
@@ -43,25 +45,23 @@ def init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid):
     UIN, SERVO : ndarray (M, 2)
         Held actuator inputs and servo positions; row ``m`` is zeroed.
     CS : ndarray (M, NCS)
-        The laws' state slots; row ``m`` is initialised (:func:`softpneu.controllers._dispatch.ctrl_init`).
+        The laws' state slots; row ``m`` is initialised (:func:`softpneu.tick.ctrl_init`).
     Y : ndarray (M, NY)
         Out: row ``m`` gets the loop's measurement at rest (``softpneu.layout`` ``Y_*`` slots).
     PAR : ndarray (M, npar)
         Packed parameters per loop (:meth:`softpneu.params.Params.to_array`).
     G : ndarray (M, ngains)
         The law's gains per loop, in its spec's order.
-    cid : int
-        The law's id (``softpneu.controllers._dispatch``).
     """
     for i in range(2):
         UIN[m, i] = 0.0
         SERVO[m, i] = 0.0
     measure(0.0, X[m], UIN[m], PAR[m], Y[m])
-    ctrl_init(cid, Y[m], G[m], PAR[m], CS[m])
+    ctrl_init(Y[m], G[m], PAR[m], CS[m])
 
 
 @njit(cache=True, error_model="numpy")
-def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
+def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
               OUT, STATUS):
     par = PAR[m]
     x = X[m]
@@ -81,7 +81,7 @@ def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, US
     status = OK
     for k in range(n):
         # the closed loop's tick (measure, law or open loop, actuator, plant): y is its measurement
-        tick(K0[m] + k, dt, x, uin, servo, CS[m], y, sp, u, EST[m], UOFF[m], False, cid, native, G[m], par, nsub,
+        tick(K0[m] + k, dt, x, uin, servo, CS[m], y, sp, u, EST[m], UOFF[m], False, native, G[m], par, nsub,
              method, sc)
         ran += 1
         eth = y[L.Y_THETA] - sp[0]
@@ -117,23 +117,23 @@ def _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, US
 
 
 @njit(cache=True, error_model="numpy")
-def init_batch(X, UIN, SERVO, CS, Y, PAR, G, cid, MASK):
+def init_batch(X, UIN, SERVO, CS, Y, PAR, G, MASK):
     """Initialise every loop with ``MASK[m]`` (its state ``X[m]`` set by the caller).
 
     Parameters
     ----------
-    X, UIN, SERVO, CS, Y, PAR, G, cid
+    X, UIN, SERVO, CS, Y, PAR, G
         As for :func:`init_one`, for every loop.
     MASK : ndarray (M,) of bool
         The loops to initialise; the others are left alone.
     """
     for m in range(X.shape[0]):
         if MASK[m]:
-            init_one(m, X, UIN, SERVO, CS, Y, PAR, G, cid)
+            init_one(m, X, UIN, SERVO, CS, Y, PAR, G)
 
 
 @njit(cache=True, error_model="numpy")
-def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
+def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method,
                OUT, STATUS):
     """Advance loop ``m`` by ``NT[m]`` ticks (serially); ``Y`` is left at each loop's newest measurement.
 
@@ -160,8 +160,6 @@ def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCA
         The law's gains per loop; for the ``openloop`` law the agent's action (the constant command).
     UOFF : ndarray (M, 2)
         Added to the law's command before the actuator (the residual agent's action).
-    cid : int
-        The law's id (``softpneu.controllers._dispatch``).
     native : bool
         The command is in the actuator's own unit (the ``openloop`` law; :func:`softpneu.plant.actuate`).
     SP : ndarray (M, 2)
@@ -187,22 +185,22 @@ def step_batch(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCA
         Out: ``OK``, ``NONFINITE`` or ``OVERPRESSURE`` per loop.
     """
     for m in range(X.shape[0]):
-        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                   method, OUT, STATUS)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def step_batch_parallel(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+def step_batch_parallel(X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                         method, OUT, STATUS):
     """:func:`step_batch` with the loops spread over numba's threads.
 
     Parameters
     ----------
-    X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method, OUT, STATUS
+    X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub, method, OUT, STATUS
         As for :func:`step_batch`.
     """
     for m in prange(X.shape[0]):
-        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, cid, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
+        _step_one(m, X, UIN, SERVO, CS, EST, Y, U, PAR, G, UOFF, native, SP, USCALE, PLIM, dt, K0, NT, nsub,
                   method, OUT, STATUS)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import layout as L
 from ..plant import INTEGRATORS
+from ..specialise import clone, shape_of
 from . import kernel as K
 from .task import Task
 
@@ -48,9 +49,10 @@ class PneuEnv(gym.Env):
         law = task.law
         self._g = law.g[None, :].copy()  # openloop: the action is its gain (the constant command)
         self._uoff = np.zeros((1, 2))  # residual: the action is added to the law's command
-        self._cid = law.spec.cid
         self._nsub = task.substeps()
         self._method = INTEGRATORS.index(task.integrator)
+        #: the loop compiled for this law and shape (:mod:`softpneu.specialise`)
+        self._K = clone(K, law.law, *shape_of(self._par[0]), self._method)
         self._sp = np.zeros((1, 2))
         self._uscale = np.array([task.command_scale()])
         self._plim = np.array([task.pressure_limit])
@@ -97,8 +99,8 @@ class PneuEnv(gym.Env):
         self.ticks = 0
         self.episode += 1
         self._done = False
-        K.init_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["Y"], self._par, self._g, self._cid,
-                     np.ones(1, dtype=np.bool_))
+        self._K.init_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["Y"], self._par, self._g,
+                           np.ones(1, dtype=np.bool_))
         a["EST"][:] = 0.0
         obs = self._obs()
         info = self._info()
@@ -118,9 +120,9 @@ class PneuEnv(gym.Env):
         a = self._a
         self._k0[0] = self.ticks
         self._nt[0] = n
-        K.step_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["EST"], a["Y"], a["U"], self._par, self._g, self._uoff,
-                     self._cid, task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
-                     self._nsub, self._method, self._out, self._status)
+        self._K.step_batch(a["X"], a["UIN"], a["SERVO"], a["CS"], a["EST"], a["Y"], a["U"], self._par, self._g,
+                           self._uoff, task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
+                           self._nsub, self._method, self._out, self._status)
         self.ticks += int(self._out[0, 4])
         status = int(self._status[0])
         reward = float(task.reward.of(self._out[0]))

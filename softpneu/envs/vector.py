@@ -21,6 +21,7 @@ from gymnasium.vector.utils import batch_space
 from .. import layout as L
 from ..batch import parallel_backend
 from ..plant import INTEGRATORS
+from ..specialise import clone, shape_of
 from . import kernel as K
 from .simenv import REASONS
 from .task import Task
@@ -50,9 +51,10 @@ class PneuVectorEnv(VectorEnv):
         law = task.law
         self._g = np.tile(law.g, (M, 1))  # openloop: the action is its gain (the constant command)
         self._uoff = np.zeros((M, 2))  # residual: the action is added to the law's command
-        self._cid = law.spec.cid
         self._nsub = task.substeps()
         self._method = INTEGRATORS.index(task.integrator)
+        #: the loop compiled for this law and shape (:mod:`softpneu.specialise`)
+        self._K = clone(K, law.law, *shape_of(self._par[0]), self._method)
         self._sp = np.zeros((M, 2))
         self._uscale = np.full(M, task.command_scale())
         self._plim = np.full(M, task.pressure_limit)
@@ -66,7 +68,7 @@ class PneuVectorEnv(VectorEnv):
         # threads over the copies only when asked: on the shared 2-core machine one thread was faster at
         # every size measured (bench/bench_envs.py)
         self.parallel = bool(parallel) and parallel_backend() is not None
-        self._step = K.step_batch_parallel if self.parallel else K.step_batch
+        self._step = self._K.step_batch_parallel if self.parallel else self._K.step_batch
 
     # -- gymnasium API --------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None,
@@ -110,7 +112,7 @@ class PneuVectorEnv(VectorEnv):
         self._nt[:] = np.where(run, np.minimum(task.ticks_per_step, task.max_ticks - self._k0), 0)
         A = self._a
         self._step(A["X"], A["UIN"], A["SERVO"], A["CS"], A["EST"], A["Y"], A["U"], self._par, self._g, self._uoff,
-                   self._cid, task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
+                   task.native, self._sp, self._uscale, self._plim, task.dt, self._k0, self._nt,
                    self._nsub, self._method, self._out, self._status)
         self._k0 += self._out[:, 4].astype(np.int64)
         rewards = np.where(run, task.reward.of(self._out), 0.0)
@@ -137,7 +139,7 @@ class PneuVectorEnv(VectorEnv):
         self._k0[mask] = 0
         A["EST"][mask] = 0.0
         A["U"][mask] = 0.0
-        K.init_batch(A["X"], A["UIN"], A["SERVO"], A["CS"], A["Y"], self._par, self._g, self._cid, mask)
+        self._K.init_batch(A["X"], A["UIN"], A["SERVO"], A["CS"], A["Y"], self._par, self._g, mask)
 
     def _observe(self) -> np.ndarray:
         A, task = self._a, self.task
