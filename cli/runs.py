@@ -198,6 +198,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                 raise CliError("--channels", f"run {rid} has no channel {c!r} (channels: {', '.join(have)})")
         chans = list(dict.fromkeys(["t", *want]))
     import numpy as np
+
     from softpneu.server.store import float_list
 
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
