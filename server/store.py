@@ -13,22 +13,33 @@ Tables (plain SQLite, readable in Datasette or the ``sqlite3`` shell):
     one row per experiment: ``id, name, plan (JSON), controllers (JSON list of {controller, gains}),
     rig, trials`` (per controller), ``order`` (``sequential`` or ``random``), ``seed, rest`` (s),
     ``status, error, notes, created, ended``. Its runs are ``runs WHERE experiment_id = id``.
+``sample_blocks``
+    a run's samples: one row per block of consecutive ticks, ``id, run_id, k0`` (the index of its
+    first sample, from 0), ``n`` (its samples), ``t0, t1`` (its first and last ``t``), ``codec``,
+    ``channels`` (JSON list: the run's own channels, so a new law's estimates need no schema
+    change), ``sizes`` (JSON list: each channel's encoded bytes) and ``data`` (BLOB: the channels'
+    encoded arrays one after the other, :mod:`softpneu.server.chunks`: float64 bit for bit, NaN and
+    +-inf included). Unique index on ``(run_id, k0)``.
+``samples_every100``
+    every 100th sample of every run (``k`` = 0, 100, 200, ...) as a plain row any SQLite client
+    reads without softpneu: ``run_id, k, t`` and one REAL column per base channel (``theta, gamma,
+    theta_ref, gamma_ref, P1, P2, u1, u2``; non-finite values as NULL) and ``extra`` (JSON object of
+    the run's other channels, the controllers' estimates). Its rowid is ``run_id * 2**32 + k``
+    (:func:`sample_rowid`); index on ``(run_id, t)``.
 ``samples``
-    one row per control tick: ``run_id, t`` and one REAL column per channel (``theta, gamma,
-    theta_ref, gamma_ref, P1, P2, u1, u2`` and the controllers' estimates, added as new
-    controllers appear); index on ``(run_id, t)``. A non-finite value is stored as NULL.
-    The k-th sample (from 0) of run r has the rowid ``r * 2**32 + k`` (:func:`sample_rowid`):
-    a run's samples are one contiguous range of the table's own b-tree, in time order, so a
-    run is read by a rowid range scan and "every N-th sample" is exact and cheap
-    (``(rowid - r * 2**32) % N = 0``, or point lookups for a large N). Any SQLite client can
-    ignore this and query ``WHERE run_id = ? ORDER BY t`` (the index serves it).
+    a view of ``samples_every100`` without ``extra`` (the name a plain client of an older file
+    knows; an older file's one-row-per-tick ``samples`` table is converted on first open:
+    :mod:`softpneu.server.migrate`).
 ``events``
     ``id, run_id, t`` (run time, s), ``kind`` (``start, setpoint, overrun, stop, fault, end``),
     ``data`` (JSON), ``at`` (wall time).
 
 Every write goes through one writer thread fed by a queue. Samples are queued in chunks and
-written in batches (one ``executemany`` per run and one transaction per batch), at the latest
-``flush_interval`` (0.25 s) after they were queued, so a crash loses at most that much. Any
+written in batches (per run one block or more and its every-100th rows, one transaction per
+batch), at the latest ``flush_interval`` (0.25 s) after they were queued, so a crash loses at most
+that much; a block is written in the transaction that commits it, so a crash never leaves half a
+block. When a run ends, its small blocks (a real-time run writes one every 0.25 s) are rewritten
+as blocks of up to :data:`~softpneu.server.chunks.BLOCK_ROWS` samples, in one transaction. Any
 other write (create, finish, tag, delete) first flushes the pending samples, so the order of
 operations is kept. Reads open their own connection: WAL lets them run while the writer writes.
 
@@ -39,17 +50,15 @@ marked interrupted (a server may be running on the same file).
 
 from __future__ import annotations
 
-import itertools
 import json
 import logging
 import math
 import os
 import queue
-import re
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -58,10 +67,27 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
+from . import chunks
 from .contracts import BASE_CHANNELS, FINAL_STATUSES, RUN_STATUSES
+from .migrate import migrate_samples
+from .sampleblocks import (
+    _RUN_SPAN,
+    DECIMATE,
+    MAX_RUN_ID,
+    SAMPLE_ROWID_BITS,
+    StoreError,
+    _q,
+    compact_blocks,
+    ensure_sample_tables,
+    float_list,
+    read_blocks,
+    sample_rowid,
+    stored_count,
+    write_blocks,
+)
 
 __all__ = ["Store", "StoreError", "now_iso", "jsonsafe", "float_list", "sample_rowid", "metric_summary",
-           "BASE_SAMPLE_COLUMNS",
+           "BASE_SAMPLE_COLUMNS", "DECIMATE",
            "RUN_STATUSES", "FINAL_STATUSES", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
 
 log = logging.getLogger("softpneu.store")
@@ -72,17 +98,8 @@ JSON_COLUMNS = ("gains", "setpoint", "parameters", "sensors", "metrics", "tags",
                 "plan", "provenance", "step_metrics")
 EXPERIMENT_JSON_COLUMNS = ("plan", "controllers")
 
-#: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).
-SAMPLE_ROWID_BITS = 32
-_RUN_SPAN = 1 << SAMPLE_ROWID_BITS
-#: The largest run id whose samples fit the layout (rowids are signed 64-bit).
-MAX_RUN_ID = (1 << (63 - SAMPLE_ROWID_BITS)) - 1
-#: ``every`` at and above which a decimated read looks rows up by rowid instead of scanning the range.
-_LOOKUP_EVERY = 8
 #: Readers memory-map up to this much of the file (SQLite's ``mmap_size``).
 MMAP_BYTES = 1 << 30
-
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 
 RUNS_SCHEMA: dict[str, Any] = {
     "id": int, "rig": str, "plant": str, "controller": str, "gains": str, "setpoint": str,
@@ -97,10 +114,6 @@ EXPERIMENTS_SCHEMA: dict[str, Any] = {
     "seed": int, "rest": float, "status": str, "error": str, "notes": str, "created": str, "ended": str,
 }
 EVENTS_SCHEMA: dict[str, Any] = {"id": int, "run_id": int, "t": float, "kind": str, "data": str, "at": str}
-
-
-class StoreError(RuntimeError):
-    """The store is not running, or a write failed."""
 
 
 def now_iso() -> str:
@@ -127,28 +140,6 @@ def jsonsafe(obj: Any) -> Any:
             return "inf" if v > 0 else "-inf"
         return v
     return obj
-
-
-def float_list(values: Any) -> list:
-    """A float array as a JSON-ready list: non-finite values become None (fast for large arrays)."""
-    a = np.asarray(values, dtype=float)
-    out = a.tolist()
-    bad = ~np.isfinite(a)
-    if bad.any():
-        if a.ndim == 1:
-            for i in np.flatnonzero(bad).tolist():
-                out[i] = None
-        else:
-            for i, j in zip(*np.nonzero(bad), strict=True):
-                out[int(i)][int(j)] = None
-    return out
-
-
-def sample_rowid(run_id: int, k: int = 0) -> int:
-    """The rowid of sample ``k`` (from 0) of run ``run_id`` in the ``samples`` table."""
-    if not 0 <= int(run_id) <= MAX_RUN_ID:
-        raise StoreError(f"run id {run_id} is outside 0..{MAX_RUN_ID}")
-    return (int(run_id) << SAMPLE_ROWID_BITS) + int(k)
 
 
 def _flat_numbers(obj: Any, prefix: str = "") -> dict[str, float]:
@@ -200,12 +191,6 @@ def _dumps(obj: Any) -> str:
     return json.dumps(jsonsafe(obj), allow_nan=False)
 
 
-def _q(name: str) -> str:
-    if not _IDENT.match(name):
-        raise StoreError(f"invalid channel name {name!r}")
-    return f'"{name}"'
-
-
 class Store:
     """The run store of one SQLite file. ``start()`` before use, ``stop()`` to flush and close."""
 
@@ -216,7 +201,6 @@ class Store:
         self._q: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
         self._direct = False
-        self._columns: set[str] = set()
         self._next: dict[int, int] = {}  # writer thread only: index of the next sample of each run
         self.interrupted: list[int] = []  # runs found 'running' at start-up
         self.rows_written = 0
@@ -230,8 +214,9 @@ class Store:
         db = sqlite_utils.Database(self.path)
         try:
             db.enable_wal()
+            chunks.codec_lib()  # imported here, not at the first write (it takes a second or more)
             self._ensure_schema(db)
-            self._migrate_rowids(db)
+            migrate_samples(db.conn)
             rows = db.execute("SELECT id FROM runs WHERE status = 'running'").fetchall()
             self.interrupted = [r[0] for r in rows]
             if self.interrupted:
@@ -244,7 +229,6 @@ class Store:
                 db.execute("UPDATE experiments SET status = 'interrupted', ended = COALESCE(ended, ?), "
                            "error = COALESCE(error, 'the server stopped during the experiment') "
                            "WHERE status = 'running'", [now_iso()])
-            self._columns = set(db["samples"].columns_dict)
         finally:
             db.close()
         self._thread = threading.Thread(target=self._writer, name="softpneu-store-writer", daemon=True)
@@ -266,14 +250,12 @@ class Store:
                 tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{path} is not an SQLite file ({exc})") from None
-        missing = {"runs", "samples", "events"} - tables
+        if "samples_v1" in tables or "samples" in tables:  # a table, not the view: an older file
+            raise StoreError(f"{path} has the sample layout of an older server: start the server once "
+                             "(softpneu serve) to convert it")
+        missing = {"runs", "sample_blocks", "events"} - tables
         if missing:
             raise StoreError(f"{path} is not a softpneu run store (no table {', '.join(sorted(missing))})")
-        with store._read() as conn:
-            if conn.execute("SELECT 1 FROM samples WHERE rowid < ? LIMIT 1", [_RUN_SPAN]).fetchone():
-                raise StoreError(f"{path} has the sample layout of an older server: start the server once "
-                                 "(softpneu serve) to convert it")
-            store._columns = {r[1] for r in conn.execute("PRAGMA table_info(samples)")}
         store._direct = True
         return store
 
@@ -312,36 +294,12 @@ class Store:
             for name, kind in EXPERIMENTS_SCHEMA.items():
                 if name not in have:
                     experiments.add_column(name, kind)
-        samples = db["samples"]
-        if not samples.exists():
-            cols: dict[str, Any] = {"run_id": int}
-            cols.update({c: float for c in BASE_SAMPLE_COLUMNS})
-            samples.create(cols, not_null=["run_id", "t"], foreign_keys=[("run_id", "runs", "id")])
-        samples.create_index(["run_id", "t"], if_not_exists=True)
+        ensure_sample_tables(db.conn)
         events = db["events"]
         if not events.exists():
             events.create(EVENTS_SCHEMA, pk="id", not_null=["run_id", "kind"],
                           foreign_keys=[("run_id", "runs", "id")])
         events.create_index(["run_id", "t"], if_not_exists=True)
-
-    @staticmethod
-    def _migrate_rowids(db: sqlite_utils.Database) -> None:
-        """Give samples of a file written before the rowid layout their rowids ``run_id * 2**32 + k``."""
-        conn = db.conn
-        if conn.execute("SELECT 1 FROM samples WHERE rowid < ? LIMIT 1", [_RUN_SPAN]).fetchone() is None:
-            return
-        t0 = time.perf_counter()
-        try:
-            with conn:
-                cur = conn.execute(
-                    f"UPDATE samples SET rowid = m.new FROM (SELECT rowid AS old, (run_id << {SAMPLE_ROWID_BITS}) "
-                    "+ ROW_NUMBER() OVER (PARTITION BY run_id ORDER BY t, rowid) - 1 AS new FROM samples "
-                    "WHERE rowid < ?) AS m WHERE samples.rowid = m.old", [_RUN_SPAN])
-        except sqlite3.IntegrityError as exc:  # a run with samples in both layouts: leave the file as it is
-            log.error("could not convert the samples to the rowid layout: %s", exc)
-            return
-        log.warning("gave %d samples the rowid layout run_id * 2**32 + k in %.1f s", cur.rowcount,
-                    time.perf_counter() - t0)
 
     # -- the writer ---------------------------------------------------------------------------
     def _writer(self) -> None:
@@ -392,51 +350,41 @@ class Store:
     def _next_index(self, conn: sqlite3.Connection, run_id: int) -> int:
         k = self._next.get(run_id)
         if k is None:
-            lo = sample_rowid(run_id)
-            top = conn.execute("SELECT MAX(rowid) FROM samples WHERE rowid BETWEEN ? AND ?",
-                               [lo, lo + _RUN_SPAN - 1]).fetchone()[0]
-            k = 0 if top is None else top - lo + 1
+            k = stored_count(conn, run_id)
         return k
 
     def _flush(self, db: sqlite_utils.Database, pending: list) -> None:
-        """Write queued sample chunks: one executemany per chunk, one transaction for all of them."""
+        """Write queued sample chunks: per run its consecutive chunks as blocks, one transaction for all."""
         if not pending:
             return
         conn = db.conn
+        groups: dict[int, list[tuple[tuple[str, ...], list[np.ndarray]]]] = {}
+        for run_id, cols, data in pending:  # a run's chunks in order; a change of channels starts a new block
+            runs = groups.setdefault(run_id, [])
+            if runs and runs[-1][0] == cols:
+                runs[-1][1].append(data)
+            else:
+                runs.append((cols, [data]))
         written = 0
         try:
-            for run_id, cols, data in pending:
-                self._ensure_columns(db, cols)
-                n = data.shape[0]
-                k = self._next_index(conn, run_id)
-                lo = sample_rowid(run_id, k)
-                sql = (f"INSERT INTO samples (rowid, run_id, {', '.join(_q(c) for c in cols)}) "
-                       f"VALUES ({', '.join('?' * (len(cols) + 2))})")
-                # column lists zipped into row tuples in C; NaN binds as NULL
-                params = zip(range(lo, lo + n), itertools.repeat(run_id, n), *data.T.tolist(), strict=True)
-                conn.executemany(sql, params)
-                self._next[run_id] = k + n
-                written += n
+            for run_id, parts in groups.items():
+                for cols, arrays in parts:
+                    data = arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+                    k = self._next_index(conn, run_id)
+                    write_blocks(conn, run_id, k, cols, data)
+                    self._next[run_id] = k + data.shape[0]
+                    written += data.shape[0]
             conn.commit()
             self.rows_written += written
         except Exception:
             self.write_errors += 1
             log.exception("writing samples failed")
-            for run_id, _, _ in pending:  # recount from the file: the indices stay contiguous
+            for run_id in groups:  # recount from the file: the indices stay contiguous
                 self._next.pop(run_id, None)
             try:
                 conn.rollback()
             except sqlite3.Error:
                 pass
-
-    def _ensure_columns(self, db: sqlite_utils.Database, cols: Iterable[str]) -> None:
-        for c in cols:
-            if c not in self._columns:
-                _q(c)
-                if db.conn.in_transaction:
-                    db.conn.commit()
-                db["samples"].add_column(c, float)
-                self._columns.add(c)
 
     def _submit(self, fn: Callable[[sqlite_utils.Database], Any], wait: bool = True) -> Any:
         if self._direct:
@@ -495,11 +443,14 @@ class Store:
             raise ValueError(f"status must be one of {FINAL_STATUSES}, got {status!r}")
         fields.setdefault("ended", now_iso())
         self.update_run(run_id, status=status, error=error, **fields)
+        if not self._direct:
+            self._submit(lambda db: compact_blocks(db.conn, run_id), wait=False)
 
     def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list) -> None:
         """Queue sample rows (one per tick, columns in ``channels`` order); written in batches.
 
-        Non-finite values are stored as NULL. The rows are copied: the caller may reuse its array.
+        Values are stored bit for bit (NaN and +-inf as they are). The rows are copied: the caller may
+        reuse its array.
         """
         if self._direct:
             raise StoreError("samples are written by the server's store, not a direct one")
@@ -510,7 +461,6 @@ class Store:
             raise StoreError(f"{data.shape[1]} values per row for {len(channels)} channels")
         for c in channels:
             _q(c)
-        data[~np.isfinite(data)] = np.nan
         if not self.running:
             raise StoreError("the store is not running")
         self._q.put(("samples", (int(run_id), tuple(channels), data), None))
@@ -550,8 +500,8 @@ class Store:
         def op(db: sqlite_utils.Database) -> bool:
             lo = sample_rowid(run_id)
             with db.conn:
-                db.conn.execute("DELETE FROM samples WHERE rowid BETWEEN ? AND ?", [lo, lo + _RUN_SPAN - 1])
-                db.conn.execute("DELETE FROM samples WHERE run_id = ?", [run_id])  # rows another client added
+                db.conn.execute("DELETE FROM sample_blocks WHERE run_id = ?", [run_id])
+                db.conn.execute("DELETE FROM samples_every100 WHERE rowid BETWEEN ? AND ?", [lo, lo + _RUN_SPAN - 1])
                 db.conn.execute("DELETE FROM events WHERE run_id = ?", [run_id])
                 cur = db.conn.execute("DELETE FROM runs WHERE id = ?", [run_id])
             self._next.pop(run_id, None)
@@ -641,13 +591,10 @@ class Store:
 
     @staticmethod
     def _count(conn: sqlite3.Connection, run_id: int) -> int:
-        """Samples stored for a run: its rowids are contiguous from ``run_id * 2**32`` (one b-tree seek)."""
+        """Samples stored for a run (one index seek: the end of its last block)."""
         if not 0 <= run_id <= MAX_RUN_ID:
             return 0
-        lo = sample_rowid(run_id)
-        top = conn.execute("SELECT MAX(rowid) FROM samples WHERE rowid BETWEEN ? AND ?",
-                           [lo, lo + _RUN_SPAN - 1]).fetchone()[0]
-        return 0 if top is None else int(top - lo + 1)
+        return stored_count(conn, run_id)
 
     def get_run(self, run_id: int) -> dict[str, Any] | None:
         if not 0 <= run_id <= MAX_RUN_ID:
@@ -711,31 +658,19 @@ class Store:
                 stop: int | None = None) -> np.ndarray:
         """Samples ``start, start + every, ...`` (below ``stop``) of a run as float64 ``(rows, channels)``.
 
-        NULL reads as NaN. A rowid range scan straight into numpy (no per-row Python objects but
-        the cursor's tuples); for ``every >= 8`` the rows are looked up by rowid instead.
+        Values as they were written (bit for bit); a channel a block lacks reads as NaN. Only the
+        blocks that overlap the range and only the channels asked for are decoded. The array is in
+        column-major (Fortran) order: each channel is one contiguous column.
         """
         every, start = max(1, int(every)), max(0, int(start))
-        cols = ", ".join(_q(c) for c in channels)
+        for c in channels:
+            _q(c)
         if not 0 <= run_id <= MAX_RUN_ID or start >= _RUN_SPAN:
             return np.zeros((0, len(channels)))
-        lo = sample_rowid(run_id)
-        hi = lo + _RUN_SPAN - 1 if stop is None else lo + max(0, min(int(stop), _RUN_SPAN)) - 1
+        stop = _RUN_SPAN if stop is None else max(0, min(int(stop), _RUN_SPAN))
         with self._read() as conn:
-            conn.row_factory = None  # plain tuples
-            if every == 1:
-                cur = conn.execute(f"SELECT {cols} FROM samples WHERE rowid BETWEEN ? AND ? ORDER BY rowid",
-                                   [lo + start, hi])
-            elif every < _LOOKUP_EVERY:
-                cur = conn.execute(f"SELECT {cols} FROM samples WHERE rowid BETWEEN ? AND ? "
-                                   f"AND (rowid - ?) % ? = 0 ORDER BY rowid", [lo + start, hi, lo + start, every])
-            else:
-                hi = min(hi, lo + self._count(conn, run_id) - 1)
-                cur = conn.execute(
-                    f"WITH RECURSIVE k(r) AS (SELECT ? WHERE ? <= ? UNION ALL SELECT r + ? FROM k WHERE r + ? <= ?) "
-                    f"SELECT {cols} FROM k JOIN samples ON samples.rowid = k.r ORDER BY k.r",
-                    [lo + start, lo + start, hi, every, every, hi])
-            flat = np.fromiter(itertools.chain.from_iterable(cur), dtype=float)
-        return flat.reshape(-1, len(channels))
+            conn.row_factory = None
+            return read_blocks(conn, run_id, channels, every, start, stop)
 
     def sample_count(self, run_id: int) -> int:
         with self._read() as conn:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from livesupport import wait_for
 
+from softpneu.server import store as store_module
 from softpneu.server.store import Store, StoreError, float_list, sample_rowid
 
 CH = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2", "zeta")
@@ -30,7 +31,8 @@ def test_batches_reach_disk_within_half_a_second(tmp_path):
         store.add_samples(rid, CH, _rows(100))
         def seen() -> int:
             with contextlib.closing(sqlite3.connect(path)) as conn:  # any SQLite client sees them, no barrier
-                return conn.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", [rid]).fetchone()[0]
+                return conn.execute("SELECT COALESCE(SUM(n), 0) FROM sample_blocks WHERE run_id = ?",
+                                    [rid]).fetchone()[0]
 
         # flushed by the writer on its own (every flush_interval), not by a barrier; no window asked of it
         assert wait_for(lambda: seen() == 100, 60.0), seen()
@@ -45,7 +47,7 @@ def test_plain_sqlite_and_interrupted_runs(tmp_path):
     rid = store.create_run(controller="pid", plant="planar", channels=list(CH), gains={"Kp": 50.0})
     done = store.create_run(controller="pid", plant="planar", channels=list(CH))
     rows = _rows(1000)
-    rows[5, 2] = np.nan
+    rows[100, 2] = np.nan
     store.add_samples(rid, CH, rows)
     store.add_event(rid, 0.2, "setpoint", {"theta": 0.3, "gamma": 0.0})
     store.finish_run(done, "completed")
@@ -54,12 +56,16 @@ def test_plain_sqlite_and_interrupted_runs(tmp_path):
     conn = sqlite3.connect(path)
     try:
         assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        # every 100th sample in plain rows: the base channels as columns, the others as JSON
         cols = [r[1] for r in conn.execute("PRAGMA table_info(samples)")]
-        assert cols[:2] == ["run_id", "t"] and "theta" in cols and "zeta" in cols
-        idx = [r[1] for r in conn.execute("PRAGMA index_list(samples)")]
+        assert cols[:3] == ["run_id", "k", "t"] and "theta" in cols and "zeta" not in cols
+        idx = [r[1] for r in conn.execute("PRAGMA index_list(samples_every100)")]
         assert any("run_id" in name and "t" in name for name in idx)
-        assert conn.execute("SELECT gamma FROM samples WHERE run_id = ? ORDER BY t LIMIT 1 OFFSET 5",
+        assert conn.execute("SELECT gamma FROM samples WHERE run_id = ? ORDER BY t LIMIT 1 OFFSET 1",
                             [rid]).fetchone()[0] is None
+        assert conn.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", [rid]).fetchone()[0] == 10
+        assert conn.execute("SELECT json_extract(extra, '$.zeta') FROM samples_every100 WHERE run_id = ? AND k = 0",
+                            [rid]).fetchone()[0] == 0.0
     finally:
         conn.close()
 
@@ -92,7 +98,7 @@ def _interleaved(store, n=1000, chunk=70):
     return (a, ra), (b, rb)
 
 
-def test_rowid_layout_gives_exact_decimation_of_interleaved_runs(tmp_path):
+def test_blocks_give_exact_decimation_of_interleaved_runs(tmp_path):
     path = str(tmp_path / "e.db")
     store = Store(path)
     store.start()
@@ -100,12 +106,14 @@ def test_rowid_layout_gives_exact_decimation_of_interleaved_runs(tmp_path):
         (a, ra), (b, rb) = _interleaved(store)
         conn = sqlite3.connect(path)
         try:
-            ids = [r[0] for r in conn.execute("SELECT rowid FROM samples WHERE run_id = ? ORDER BY t", [a])]
-            assert ids == [sample_rowid(a, k) for k in range(1000)] and sample_rowid(a, 3) == (a << 32) + 3
+            ids = [r[0] for r in conn.execute("SELECT rowid FROM samples_every100 WHERE run_id = ? ORDER BY t", [a])]
+            assert ids == [sample_rowid(a, k) for k in range(0, 1000, 100)] and sample_rowid(a, 3) == (a << 32) + 3
             # an SQLite client's natural query is served by the (run_id, t) index
             plan = conn.execute("EXPLAIN QUERY PLAN SELECT theta FROM samples WHERE run_id = ? ORDER BY t",
                                 [a]).fetchall()
-            assert "USING INDEX idx_samples_run_id_t" in plan[0][-1]
+            assert "USING INDEX idx_samples_every100_run_id_t" in plan[0][-1]
+            theta = [r[0] for r in conn.execute("SELECT theta FROM samples WHERE run_id = ? ORDER BY t", [b])]
+            np.testing.assert_array_equal(theta, rb[::100, 1])
         finally:
             conn.close()
         for run, rows in ((a, ra), (b, rb)):
@@ -133,16 +141,16 @@ def test_a_failed_batch_keeps_sample_indices_contiguous(tmp_path, monkeypatch, c
         rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
         store.add_samples(rid, CH, _rows(10))
         store.barrier()
-        real = store._ensure_columns
+        real = store_module.write_blocks
         calls = {"n": 0}
 
-        def fail_once(db, cols):
+        def fail_once(*args):
             calls["n"] += 1
             if calls["n"] == 1:
                 raise sqlite3.OperationalError("disk I/O error (injected)")
-            return real(db, cols)
+            return real(*args)
 
-        monkeypatch.setattr(store, "_ensure_columns", fail_once)
+        monkeypatch.setattr(store_module, "write_blocks", fail_once)
         with caplog.at_level("ERROR", logger="softpneu.store"):
             store.add_samples(rid, CH, _rows(5, t0=1.0))  # lost with its batch
             store.barrier()
@@ -233,10 +241,11 @@ def test_float_list_and_bad_rows(tmp_path):
         with pytest.raises(StoreError, match="invalid channel"):
             store.add_samples(rid, ("t", "x; DROP TABLE runs"), np.zeros((1, 2)))
         rows = _rows(3)
-        rows[1, 3] = np.inf
+        rows[1, 3], rows[2, 4], rows[0, 5] = np.inf, -np.inf, np.nan
         store.add_samples(rid, CH, rows)
         store.barrier()
         got = store.samples(rid, CH)
-        assert np.isnan(got[1, 3]) and got[2, 3] == rows[2, 3]
+        assert got[1, 3] == np.inf and got[2, 4] == -np.inf and np.isnan(got[0, 5])  # kept as they were
+        np.testing.assert_array_equal(got.view(np.uint64), rows.view(np.uint64))
     finally:
         store.stop()

@@ -1,0 +1,204 @@
+"""The run store's sample tables in SQLite: blocks of a run's samples, and every 100th sample as plain rows.
+
+See :mod:`softpneu.server.store` for the tables (``sample_blocks``, ``samples_every100``, the view
+``samples``) and :mod:`softpneu.server.chunks` for the codec of a block. These functions take an open
+``sqlite3`` connection; the store's writer thread calls the writing ones, any reader the others.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import re
+import sqlite3
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from . import chunks
+from .contracts import BASE_CHANNELS
+
+__all__ = ["StoreError", "float_list", "sample_rowid", "ensure_sample_tables", "stored_count", "write_blocks",
+           "read_blocks", "compact_blocks", "DECIMATE", "DECIMATED_COLUMNS", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
+
+log = logging.getLogger("softpneu.store")
+
+#: A run's samples have the rowids ``run_id << SAMPLE_ROWID_BITS`` + 0, 1, 2, ... (at most 2**32 per run).
+SAMPLE_ROWID_BITS = 32
+_RUN_SPAN = 1 << SAMPLE_ROWID_BITS
+#: The largest run id whose samples fit the layout (rowids are signed 64-bit).
+MAX_RUN_ID = (1 << (63 - SAMPLE_ROWID_BITS)) - 1
+#: ``samples_every100`` keeps the samples k = 0, DECIMATE, 2 * DECIMATE, ... of each run.
+DECIMATE = 100
+#: The ``samples_every100`` columns besides ``run_id, k`` and ``extra``: the base channels.
+DECIMATED_COLUMNS = tuple(BASE_CHANNELS)
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+
+
+
+class StoreError(RuntimeError):
+    """The store is not running, or a write failed."""
+
+
+def float_list(values: Any) -> list:
+    """A float array as a JSON-ready list: non-finite values become None (fast for large arrays)."""
+    a = np.asarray(values, dtype=float)
+    out = a.tolist()
+    bad = ~np.isfinite(a)
+    if bad.any():
+        if a.ndim == 1:
+            for i in np.flatnonzero(bad).tolist():
+                out[i] = None
+        else:
+            for i, j in zip(*np.nonzero(bad), strict=True):
+                out[int(i)][int(j)] = None
+    return out
+
+
+def sample_rowid(run_id: int, k: int = 0) -> int:
+    """The rowid of sample ``k`` (from 0) of run ``run_id`` in ``samples_every100``."""
+    if not 0 <= int(run_id) <= MAX_RUN_ID:
+        raise StoreError(f"run id {run_id} is outside 0..{MAX_RUN_ID}")
+    return (int(run_id) << SAMPLE_ROWID_BITS) + int(k)
+
+
+def _q(name: str) -> str:
+    if not _IDENT.match(name):
+        raise StoreError(f"invalid channel name {name!r}")
+    return f'"{name}"'
+
+_BLOCK_INSERT = ("INSERT INTO sample_blocks (run_id, k0, n, t0, t1, codec, channels, sizes, data) "
+                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)")
+_DECIMATED_INSERT = (f"INSERT OR REPLACE INTO samples_every100 (rowid, run_id, k, "
+                     f"{', '.join(_q(c) for c in DECIMATED_COLUMNS)}, extra) "
+                     f"VALUES ({', '.join('?' * (len(DECIMATED_COLUMNS) + 4))})")
+
+
+def ensure_sample_tables(conn: sqlite3.Connection) -> None:
+    """The sample tables and the ``samples`` view (a no-op when they exist)."""
+    with conn:
+        conn.execute("CREATE TABLE IF NOT EXISTS sample_blocks (id INTEGER PRIMARY KEY, "
+                     "run_id INTEGER NOT NULL REFERENCES runs(id), k0 INTEGER NOT NULL, n INTEGER NOT NULL, "
+                     "t0 REAL, t1 REAL, codec TEXT NOT NULL, channels TEXT NOT NULL, sizes TEXT NOT NULL, "
+                     "data BLOB NOT NULL)")
+        conn.execute("CREATE UNIQUE INDEX IF NOT EXISTS idx_sample_blocks_run_id_k0 ON sample_blocks (run_id, k0)")
+        cols = ", ".join(f"{_q(c)} REAL" for c in DECIMATED_COLUMNS)
+        conn.execute(f"CREATE TABLE IF NOT EXISTS samples_every100 (run_id INTEGER NOT NULL REFERENCES runs(id), "
+                     f"k INTEGER NOT NULL, {cols}, extra TEXT)")
+        conn.execute("CREATE INDEX IF NOT EXISTS idx_samples_every100_run_id_t ON samples_every100 (run_id, t)")
+        have = conn.execute("SELECT type FROM sqlite_master WHERE name = 'samples'").fetchone()
+        if have is None:
+            conn.execute(f"CREATE VIEW samples AS SELECT run_id, k, "
+                         f"{', '.join(_q(c) for c in DECIMATED_COLUMNS)} FROM samples_every100")
+
+
+def stored_count(conn: sqlite3.Connection, run_id: int) -> int:
+    row = conn.execute("SELECT k0 + n FROM sample_blocks WHERE run_id = ? ORDER BY k0 DESC LIMIT 1",
+                       [run_id]).fetchone()
+    return 0 if row is None else int(row[0])
+
+
+def write_blocks(conn: sqlite3.Connection, run_id: int, k: int, cols: Sequence[str], data: np.ndarray) -> None:
+    """Insert samples ``k, k + 1, ...`` of a run as blocks and their every-100th rows (no commit)."""
+    cols = list(cols)
+    names = json.dumps(cols)
+    it = cols.index("t") if "t" in cols else None
+    n = data.shape[0]
+    rows = []
+    for lo in range(0, n, chunks.BLOCK_ROWS):
+        part = data[lo:lo + chunks.BLOCK_ROWS]
+        blob, sizes = chunks.encode_block(part)
+        t0 = t1 = None
+        if it is not None:
+            t0, t1 = float(part[0, it]), float(part[-1, it])
+            t0, t1 = (t0 if math.isfinite(t0) else None), (t1 if math.isfinite(t1) else None)
+        rows.append((run_id, k + lo, part.shape[0], t0, t1, chunks.CODEC, names, json.dumps(sizes), blob))
+    conn.executemany(_BLOCK_INSERT, rows)
+    first = (-k) % DECIMATE
+    if first >= n:
+        return
+    dec = np.array(data[first::DECIMATE], dtype=float)
+    dec[~np.isfinite(dec)] = np.nan  # NaN binds as NULL
+    ks = range(k + first, k + n, DECIMATE)
+    base = [dec[:, cols.index(c)].tolist() if c in cols else [None] * dec.shape[0] for c in DECIMATED_COLUMNS]
+    others = [c for c in cols if c not in DECIMATED_COLUMNS]
+    if others:
+        idx = [cols.index(c) for c in others]
+        extra = [json.dumps(dict(zip(others, vals, strict=True))) for vals in float_list(dec[:, idx])]
+    else:
+        extra = [None] * dec.shape[0]
+    lo = sample_rowid(run_id)
+    conn.executemany(_DECIMATED_INSERT, zip((lo + kk for kk in ks), itertools.repeat(run_id), ks, *base, extra,
+                                           strict=False))
+
+
+def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], every: int, start: int,
+                stop: int) -> np.ndarray:
+    """Samples ``start, start + every, ...`` below ``stop`` of a run from its blocks (see Store.samples)."""
+    want = list(channels)
+    blocks = conn.execute("SELECT k0, n, codec, channels, sizes, data FROM sample_blocks "
+                          "WHERE run_id = ? AND k0 + n > ? AND k0 < ? ORDER BY k0", [run_id, start, stop]).fetchall()
+    if not blocks:
+        return np.zeros((0, len(want)))
+    end = min(stop, blocks[-1][0] + blocks[-1][1])
+    count = max(0, -(-(end - start) // every))
+    out = np.full((count, len(want)), np.nan, order="F")
+    tmp: np.ndarray | None = None
+    for k0, n, codec, names, sizes, blob in blocks:
+        have = json.loads(names)
+        sizes = json.loads(sizes)
+        # the samples of this block that are read: k = start + m * every within [k0, k0 + n) and below end
+        lo = max(k0, start)
+        first = lo + (-(lo - start)) % every
+        last = min(k0 + n, end)
+        if first >= last:
+            continue
+        m0 = (first - start) // every
+        cnt = -(-(last - first) // every)
+        for j, c in enumerate(want):
+            if c not in have:
+                continue
+            i = have.index(c)
+            try:
+                if every == 1 and first == k0 and last == k0 + n:
+                    chunks.decode_channel(blob, sizes, i, n, out[m0:m0 + cnt, j], codec)
+                    continue
+                if tmp is None or tmp.size < n:
+                    tmp = np.empty(max(n, chunks.BLOCK_ROWS))
+                col = chunks.decode_channel(blob, sizes, i, n, tmp[:n], codec)
+            except chunks.BlockError as exc:
+                log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
+                out[m0:m0 + cnt, j] = np.nan
+                continue
+            out[m0:m0 + cnt, j] = col[first - k0:last - k0:every]
+    return out
+
+
+def compact_blocks(conn: sqlite3.Connection, run_id: int) -> int:
+    """Rewrite a run's blocks as full ones when they are many small ones (one transaction); blocks written."""
+    stat = conn.execute("SELECT COUNT(*), COALESCE(SUM(n), 0), COUNT(DISTINCT channels) FROM sample_blocks "
+                        "WHERE run_id = ?", [run_id]).fetchone()
+    nblocks, total, kinds = int(stat[0]), int(stat[1]), int(stat[2])
+    if kinds != 1 or nblocks <= 2 * (-(-total // chunks.BLOCK_ROWS)):
+        return 0
+    cols = json.loads(conn.execute("SELECT channels FROM sample_blocks WHERE run_id = ? LIMIT 1",
+                                   [run_id]).fetchone()[0])
+    if stored_count(conn, run_id) != total:
+        return 0  # a gap (a batch lost to a write error): leave the blocks as they are
+    data = read_blocks(conn, run_id, cols, 1, 0, total)
+    with conn:
+        conn.execute("DELETE FROM sample_blocks WHERE run_id = ?", [run_id])
+        names, it = json.dumps(cols), cols.index("t") if "t" in cols else None
+        rows = []
+        for lo in range(0, total, chunks.BLOCK_ROWS):
+            part = data[lo:lo + chunks.BLOCK_ROWS]
+            blob, sizes = chunks.encode_block(part)
+            t0 = t1 = None
+            if it is not None and math.isfinite(part[0, it]) and math.isfinite(part[-1, it]):
+                t0, t1 = float(part[0, it]), float(part[-1, it])
+            rows.append((run_id, lo, part.shape[0], t0, t1, chunks.CODEC, names, json.dumps(sizes), blob))
+        conn.executemany(_BLOCK_INSERT, rows)
+    return len(rows)
