@@ -1,31 +1,34 @@
-"""Benchmark of the run store: sample ingest and loading a comparison.
+"""Benchmark of the run store, this tree's against today's code (commit 20a4250) side by side in one run.
 
-1. **Ingest**: sample rows (12 channels, IDA-PBC planar's) queued with ``Store.add_samples`` in
-   chunks as a session queues them (100 rows: a real-time session at 1 kHz every 0.1 s; 4096
-   rows: a scripted run), written by the store's real writer thread; rate = rows / (time from
-   the first chunk queued to ``barrier()`` returning). Also the producer's cost per chunk (what
-   the control loop pays). Target >= 100k samples/s.
-2. **Comparison of 10 runs of 60 s at 1 kHz** (600k samples x 12 channels, the runs written
-   two at a time, interleaved, as concurrent sessions write them):
-   ``GET /api/compare?runs=...`` (default: theta and theta_ref on a 2001-point common base)
-   through a real uvicorn server in its own process and ``httpx``; the same through the store
-   API (``build_comparison``); and the raw reads behind it: every sample of every channel
-   (``Store.samples``) and the decimated read. Side by side, in the same run, on the same
-   file: the read code of the first slice (index scan, ``fetchall`` into ``np.array``, and
-   ``ROW_NUMBER()`` decimation). Target <= 300 ms.
+Today's code is a checkout of it (``git worktree add /tmp/store-old 20a4250``, ``--old-tree``): its
+``server/store.py`` is loaded in this process under another name for the store figures, and its server
+runs in its own process for the HTTP figures. Every figure is measured for both, interleaved (old, new,
+old, new, ...) and repeated; the tables give the median.
 
-``--baseline-tree DIR``: also time ``GET /api/compare`` of an older server on the same file (DIR is
-a checkout of it, e.g. ``git worktree add /tmp/first-slice 5965305``; it must read the file as it is).
+1. **Codec** (the choice of :mod:`softpneu.server.chunks`): bytes a sample and encode/decode rates
+   on the Fig. 2-5 runs of several codecs.
+2. **Ingest** through the writer thread: two runs of 12 channels written at once, interleaved, in
+   chunks of 100 rows (a real-time session at 1 kHz every 0.1 s) and 4096 rows (a scripted run);
+   samples/s from the first chunk queued to ``barrier()``, and the producer's cost a chunk.
+3. **Size**: file bytes a sample for the Fig. 2-5 runs and a 60 s run with tracker noise (the sim
+   rig with ``sensors.tracker_noise``, scripted), each written through the store as a session writes it.
+4. **Reads** of 10 runs x 60 s at 1 kHz (12 channels): every sample through the store API, and
+   ``GET /api/compare?dt=0.001`` through a real server process.
+5. **A scripted 200 s run over REST** (``realtime: false, wait: true``), end to end, stored: x real time.
 
-``python bench/bench_store.py [--quick]`` prints Markdown tables (``--quick``: 10 runs of 10 s).
+``python bench/bench_store.py [--quick] [--old-tree /tmp/store-old] [--figs FILE]`` prints Markdown
+tables. ``--figs``: an ``.npz`` cache of the Fig. 2-5 runs (made on the first use; they take minutes).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import os
 import platform
 import sqlite3
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,164 +40,355 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_server import ServerProcess  # noqa: E402
-from softpneu.server.compare import build_comparison  # noqa: E402
+from softpneu.server import chunks  # noqa: E402
 from softpneu.server.store import Store  # noqa: E402
+
+from bench.bench_server import free_port  # noqa: E402
 
 CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2",
             "delta0_hat", "delta_e_hat", "zeta")
 
 
+def load_old_store(tree: Path):
+    """Today's ``server/store.py`` (and the modules it imports) as the package ``oldserver``."""
+    spec = importlib.util.spec_from_file_location("oldserver", tree / "server" / "__init__.py",
+                                                  submodule_search_locations=[str(tree / "server")])
+    pkg = importlib.util.module_from_spec(spec)
+    sys.modules["oldserver"] = pkg
+    spec.loader.exec_module(pkg)
+    return importlib.import_module("oldserver.store").Store
+
+
 def fake_run(n: int, seed: int, rate: float = 1000.0) -> np.ndarray:
+    """A run's samples shaped like a simulator's: smooth channels, a step response, constant references."""
     rng = np.random.default_rng(seed)
-    data = rng.normal(size=(n, len(CHANNELS)))
+    data = np.cumsum(rng.normal(scale=1e-3, size=(n, len(CHANNELS))), axis=0)
     data[:, 0] = np.arange(n) / rate
-    data[:, 1] = 0.5 * (1 - np.exp(-data[:, 0] / (2 + seed % 5)))  # a step response
+    data[:, 1] = 0.5 * (1 - np.exp(-data[:, 0] / (2 + seed % 5))) + 1e-4 * np.sin(data[:, 0] * 50)
+    data[:, 2] = data[:, 4] = 0.0
     data[:, 3] = 0.5
     return data
 
 
-def ingest(path: str, runs: int, n: int, chunk: int) -> dict:
-    """Queue ``runs`` runs of ``n`` rows, two at a time interleaved, in chunks; time until written."""
-    store = Store(path)
+def fig_runs(cache: Path | None) -> list[tuple[list[str], np.ndarray]]:
+    """The Fig. 2-5 runs (``softpneu.scenarios``) as ``(channels, data)``, from the cache when it exists."""
+    if cache is not None and cache.exists():
+        z = np.load(cache, allow_pickle=False)
+
+        def names(k: str) -> list[str]:
+            if f"{k}_channels" in z.files:
+                return [str(c) for c in z[f"{k}_channels"]]
+            return list(CHANNELS[:9]) + [f"x{i}" for i in range(z[k].shape[1] - 9)]
+
+        return [(names(k), z[k]) for k in z.files if not k.endswith("_channels")]
+    from softpneu.scenarios import SCENARIOS, run_case, scenario
+
+    out = {}
+    for fig in ("fig2", "fig3", "fig4", "fig5"):
+        if fig in SCENARIOS:
+            for i, case in enumerate(scenario(fig)):
+                res = run_case(case)
+                out[f"{fig}_{i}"] = res.data
+                out[f"{fig}_{i}_channels"] = np.array(res.channels)
+    if cache is not None:
+        np.savez(cache, **out)
+    return [(list(out[f"{k}_channels"]), out[k]) for k in out if not k.endswith("_channels")]
+
+
+def file_bytes(path: str) -> int:
+    return sum(os.path.getsize(p) for p in (path, path + "-wal") if os.path.exists(p))
+
+
+def write_runs(store_cls, path: str, runs: list[tuple[list[str], np.ndarray]], chunk: int = 100) -> list[int]:
+    """Write runs through a store as sessions do (two at a time, interleaved, in chunks); close it."""
+    store = store_cls(path)
+    store.start()
+    ids = [store.create_run(controller="idapbc", plant="planar", channels=list(ch), rate=1000.0,
+                            duration=d.shape[0] / 1000.0, status="running", gains={"kp": 0.3 + 0.05 * i},
+                            metrics={"theta_iae": 1.0 + i}) for i, (ch, d) in enumerate(runs)]
+    for pair in range(0, len(runs), 2):
+        sel = list(zip(ids[pair:pair + 2], runs[pair:pair + 2], strict=True))
+        top = max(d.shape[0] for _, (_, d) in sel)
+        for k in range(0, top, chunk):
+            for rid, (ch, d) in sel:
+                if k < d.shape[0]:
+                    store.add_samples(rid, tuple(ch), d[k:k + chunk])
+        for rid, _ in sel:
+            store.finish_run(rid, "completed")
+    store.barrier()
+    store.stop()
+    conn = sqlite3.connect(path)
+    conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    conn.close()
+    return ids
+
+
+def ingest(store_cls, path: str, n: int, chunk: int) -> dict:
+    """Two runs of ``n`` rows of 12 channels queued interleaved in chunks; rate until written."""
+    store = store_cls(path)
     store.start()
     ids = [store.create_run(controller="idapbc", plant="planar", channels=list(CHANNELS), rate=1000.0,
-                            duration=n / 1000.0, status="completed", gains={"kp": 0.3 + 0.05 * k},
-                            metrics={"theta_iae": 1.0 + k}) for k in range(runs)]
+                            duration=n / 1000.0, status="running") for _ in range(2)]
     data = {rid: fake_run(n, rid) for rid in ids}
-    producer = 0.0
-    calls = 0
+    producer, calls = 0.0, 0
     t0 = time.perf_counter()
-    for pair in range(0, runs, 2):
-        pids = ids[pair:pair + 2]
-        for k in range(0, n, chunk):
-            for rid in pids:
-                c0 = time.perf_counter()
-                store.add_samples(rid, CHANNELS, data[rid][k:k + chunk])
-                producer += time.perf_counter() - c0
-                calls += 1
+    for k in range(0, n, chunk):
+        for rid in ids:
+            c0 = time.perf_counter()
+            store.add_samples(rid, CHANNELS, data[rid][k:k + chunk])
+            producer += time.perf_counter() - c0
+            calls += 1
     store.barrier()
     elapsed = time.perf_counter() - t0
     store.stop()
-    return dict(ids=ids, rows=runs * n, seconds=elapsed, rate=runs * n / elapsed,
-                producer_us=producer / calls * 1e6, chunk=chunk, errors=store.write_errors)
+    return dict(rate=2 * n / elapsed, producer_us=producer / calls * 1e6, errors=store.write_errors)
 
 
-# -- the first slice's read code, for the side-by-side figures ---------------------------------------------
-def old_samples(path: str, run_id: int, channels, every: int = 1) -> np.ndarray:
-    cols = ", ".join(f'"{c}"' for c in channels)
-    conn = sqlite3.connect(path)
-    try:
-        if every <= 1:
-            rows = conn.execute(f"SELECT {cols} FROM samples WHERE run_id = ? ORDER BY t", [run_id]).fetchall()
-        else:
-            rows = conn.execute(
-                f"SELECT {cols} FROM (SELECT *, ROW_NUMBER() OVER (ORDER BY t) - 1 AS rn_ FROM samples "
-                f"WHERE run_id = ?) WHERE rn_ % ? = 0 ORDER BY t", [run_id, int(every)]).fetchall()
-    finally:
-        conn.close()
-    return np.array(rows, dtype=float) if rows else np.zeros((0, len(channels)))
+def codec_table(runs: list[tuple[list[str], np.ndarray]]) -> list[str]:
+    import blosc2
+    import zstandard
 
+    data = [np.asfortranarray(d) for _, d in runs if d.shape[0] > 1000]
+    total = sum(d.shape[0] for d in data)
 
-def timed(fn, repeat: int) -> tuple[np.ndarray, object]:
-    times, out = [], None
-    for _ in range(repeat):
+    def delta(col):
+        u = col.view(np.uint64)
+        out = np.empty_like(u)
+        out[0] = u[0]
+        np.subtract(u[1:], u[:-1], out=out[1:])
+        return out
+
+    zc, zd = zstandard.ZstdCompressor(level=1), zstandard.ZstdDecompressor()
+
+    def numpy_shuffle(col):
+        return delta(col).view(np.uint8).reshape(-1, 8).T.copy()
+
+    cases = {
+        "delta + blosc2 shuffle + LZ4 5 (chosen)": (
+            lambda c: blosc2.compress2(delta(c), typesize=8, clevel=5, codec=blosc2.Codec.LZ4,
+                                       filters=[blosc2.Filter.SHUFFLE], nthreads=1),
+            lambda b, n: np.cumsum(np.frombuffer(blosc2.decompress2(b), np.uint64))),
+        "delta + blosc2 shuffle + zstd 1": (
+            lambda c: blosc2.compress2(delta(c), typesize=8, clevel=1, codec=blosc2.Codec.ZSTD,
+                                       filters=[blosc2.Filter.SHUFFLE], nthreads=1),
+            lambda b, n: np.cumsum(np.frombuffer(blosc2.decompress2(b), np.uint64))),
+        "blosc2 shuffle + zstd 1 (no delta)": (
+            lambda c: blosc2.compress2(c, typesize=8, clevel=1, codec=blosc2.Codec.ZSTD,
+                                       filters=[blosc2.Filter.SHUFFLE], nthreads=1),
+            lambda b, n: np.frombuffer(blosc2.decompress2(b), np.uint64)),
+        "blosc2 DELTA + shuffle + zstd 1 (its XOR delta)": (
+            lambda c: blosc2.compress2(c, typesize=8, clevel=1, codec=blosc2.Codec.ZSTD,
+                                       filters=[blosc2.Filter.DELTA, blosc2.Filter.SHUFFLE], nthreads=1),
+            lambda b, n: np.frombuffer(blosc2.decompress2(b), np.uint64)),
+        "delta + numpy shuffle + zstandard 1": (
+            lambda c: zc.compress(numpy_shuffle(c).tobytes()),
+            lambda b, n: np.cumsum(np.frombuffer(zd.decompress(b), np.uint8).reshape(8, n).T.copy().view(np.uint64))),
+    }
+    lines = ["| codec | B/sample | encode (M samples/s) | decode (M samples/s) |", "| --- | --- | --- | --- |"]
+    for name, (enc, dec) in cases.items():
         t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return np.array(times) * 1e3, out
+        blobs = [[enc(d[:, j]) for j in range(d.shape[1])] for d in data]
+        t1 = time.perf_counter()
+        for d, bl in zip(data, blobs, strict=True):
+            for b in bl:
+                dec(b, d.shape[0])
+        t2 = time.perf_counter()
+        size = sum(len(b) for bl in blobs for b in bl)
+        lines.append(f"| {name} | {size / total:.1f} | {total / (t1 - t0) / 1e6:.2f} | {total / (t2 - t1) / 1e6:.2f} |")
+    return lines
 
 
-def row(label: str, ms: np.ndarray, note: str = "") -> str:
-    return (f"| {label} | {np.median(ms):.0f} | {np.percentile(ms, 90):.0f} | {ms.min():.0f} | {ms.size} | "
-            f"{note} |")
+class Server:
+    """A server of this tree or of the old one in its own process, on a free loopback port."""
+
+    def __init__(self, db: str, old_tree: Path | None = None) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        mod = "server.main" if old_tree else "softpneu.server.api.main"
+        code = f"from {mod} import serve; serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')"
+        env = dict(os.environ)
+        if old_tree:
+            env["PYTHONPATH"] = str(old_tree)
+        self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(old_tree or ROOT), env=env)
+
+    def __enter__(self) -> Server:
+        deadline = time.monotonic() + 900  # a fresh tree compiles its kernels first
+        while True:
+            try:
+                if httpx.get(self.url + "/api", timeout=5).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                self.__exit__()
+                raise RuntimeError("the server did not start")
+            time.sleep(0.1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def med(xs) -> float:
+    return float(np.median(xs))
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="run store benchmark: ingest rate and comparison load time")
-    ap.add_argument("--quick", action="store_true", help="10 runs of 10 s instead of 60 s, fewer repetitions")
-    ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--seconds", type=float, default=None, help="length of each run (s) at 1 kHz")
-    ap.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
-                    help="a checkout of an older server to time GET /api/compare with, side by side")
+    ap = argparse.ArgumentParser(description="run store benchmark, this tree against today's code")
+    ap.add_argument("--quick", action="store_true", help="runs of 10 s instead of 60 s, fewer repetitions")
+    ap.add_argument("--old-tree", type=Path, default=Path("/tmp/store-old"), help="a checkout of commit 20a4250")
+    ap.add_argument("--figs", type=Path, default=None, help=".npz cache of the Fig. 2-5 runs")
+    ap.add_argument("--repeat", type=int, default=None)
     args = ap.parse_args(argv)
-    seconds = args.seconds or (10.0 if args.quick else 60.0)
+    seconds = 10.0 if args.quick else 60.0
     n = int(seconds * 1000)
-    rep = 3 if args.quick else 7
+    rep = args.repeat or (2 if args.quick else 3)
+    Old = load_old_store(args.old_tree)
+    stores = {"today (20a4250)": Old, "new": Store}
+    out = Out()
+    out.append(f"\n{platform.python_implementation()} {platform.python_version()}, SQLite {sqlite3.sqlite_version}, "
+               f"{os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.1f}\n")
+
+    figs = fig_runs(args.figs)
+    out += ["\n### 1. Codec on the Fig. 2-5 runs (per channel, blocks of 20 000 samples, one core)\n"]
+    out += codec_table(figs)
+    out.flush()
 
     with tempfile.TemporaryDirectory(prefix="softpneu-bench-store-") as tmp:
-        small = ingest(str(Path(tmp) / "ingest100.db"), 2, min(n, 60_000), 100)
-        big = ingest(str(Path(tmp) / "ingest4096.db"), 2, min(n, 60_000), 4096)
-        path = str(Path(tmp) / "compare.db")
-        built = ingest(path, args.runs, n, 100)
-        ids = built["ids"]
-        runs_q = ",".join(map(str, ids))
-        store = Store.open_direct(path)
-        chans = list(CHANNELS)
+        # 2. ingest
+        res: dict[tuple[str, int], list[dict]] = {}
+        for r in range(rep):
+            for chunk in (100, 4096):
+                for name, cls in stores.items():
+                    res.setdefault((name, chunk), []).append(
+                        ingest(cls, str(Path(tmp) / f"ing-{r}-{chunk}-{cls.__module__}.db"), min(n, 60_000), chunk))
+        out += ["\n### 2. Ingest through the writer thread (2 runs x 12 channels at once)\n",
+                "| chunk (rows) | code | samples/s | producer cost a chunk (us) | write errors |",
+                "| --- | --- | --- | --- | --- |"]
+        for (name, chunk), rs in res.items():
+            out.append(f"| {chunk} | {name} | {med([x['rate'] for x in rs]):,.0f} | "
+                       f"{med([x['producer_us'] for x in rs]):.0f} | {sum(x['errors'] for x in rs)} |")
+        out.flush()
 
-        results = []
-        with ServerProcess(path) as srv, httpx.Client(base_url=srv.url, timeout=600) as http:
-            cold = time.perf_counter()
-            r = http.get("/api/compare", params={"runs": runs_q})
-            cold = (time.perf_counter() - cold) * 1e3
-            r.raise_for_status()
-            body = r.json()
-            npts = len(body["t"])
-            ms, _ = timed(lambda: http.get("/api/compare", params={"runs": runs_q}).raise_for_status(), rep)
-            results.append(row("`GET /api/compare` (HTTP, JSON decoded by httpx not included)", ms,
-                               f"{npts} points x 2 channels x {len(ids)} runs; first call {cold:.0f} ms, "
-                               f"{len(r.content) / 1e6:.1f} MB"))
-            ms, _ = timed(lambda: http.get("/api/compare", params={"runs": runs_q, "dt": 0.001}).raise_for_status(),
-                          max(2, rep // 3))
-            results.append(row("`GET /api/compare?dt=0.001` (every sample)", ms,
-                               f"{n + 1} points x 2 channels x {len(ids)} runs"))
-            ms, _ = timed(lambda: http.get(f"/api/runs/{ids[0]}/samples",
-                                           params={"every": 30}).raise_for_status(), rep)
-            results.append(row("`GET /api/runs/{id}/samples?every=30` (1 run, all channels)", ms,
-                               f"{n // 30} rows x {len(chans)} channels"))
-        if args.baseline_tree is not None:
-            with ServerProcess(path, tree=args.baseline_tree) as srv, \
-                    httpx.Client(base_url=srv.url, timeout=600) as http:
-                r = http.get("/api/compare", params={"runs": runs_q})
-                r.raise_for_status()
-                ms, _ = timed(lambda: http.get("/api/compare", params={"runs": runs_q}).raise_for_status(),
-                              max(2, rep // 3))
-                results.insert(1, row(f"`GET /api/compare`, the server of {args.baseline_tree}", ms,
-                                      f"{len(r.json()['t'])} points; before"))
-        ms, out = timed(lambda: build_comparison(store, runs_q, None, "start", None), rep)
-        results.append(row("store API: `build_comparison` (what the endpoint runs)", ms, f"{len(out['t'])} points"))
-        ms, _ = timed(lambda: [store.samples(i, ["t", "theta", "theta_ref"], 30) for i in ids], rep)
-        results.append(row("store API: `Store.samples(every=30)`, 3 channels, 10 runs", ms,
-                           f"{len(ids) * (n // 30)} rows (rowid lookups)"))
-        ms_old, _ = timed(lambda: [old_samples(path, i, ["t", "theta", "theta_ref"], 30) for i in ids],
-                          max(2, rep // 3))
-        results.append(row("first slice: `ROW_NUMBER()` decimation, same read", ms_old, "before"))
-        ms, data = timed(lambda: [store.samples(i, chans) for i in ids], max(2, rep // 3))
-        results.append(row(f"store API: `Store.samples`, every sample, {len(chans)} channels, 10 runs", ms,
-                           f"{sum(d.shape[0] for d in data)} rows (rowid range scan)"))
-        ms_old_full, _ = timed(lambda: [old_samples(path, i, chans) for i in ids], max(2, rep // 3))
-        results.append(row("first slice: index scan + `fetchall` + `np.array`, same read", ms_old_full, "before"))
-        conn = sqlite3.connect(path)
-        plan = conn.execute("EXPLAIN QUERY PLAN SELECT t, theta FROM samples WHERE run_id = ? ORDER BY t",
-                            [ids[0]]).fetchall()
-        size = os.path.getsize(path) / 1e6
-        conn.close()
+        # 3. size
+        noisy = noisy_run(seconds)
+        out += ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
+                "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
+        for label, runs in (("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy])):
+            total = sum(d.shape[0] for _, d in runs)
+            for name, cls in stores.items():
+                p = str(Path(tmp) / f"size-{label[:4]}-{cls.__module__}.db")
+                write_runs(cls, p, runs)
+                out.append(f"| {label} | {total} | {name} | {file_bytes(p) / 1e6:.1f} | {file_bytes(p) / total:.1f} |")
+        out.flush()
 
-    print(f"\n### Store ingest through the writer thread ({platform.python_implementation()} "
-          f"{platform.python_version()}, SQLite {sqlite3.sqlite_version}, {os.cpu_count()} cores)\n")
-    print("| chunk (rows) | samples | channels | seconds | samples/s | producer cost per chunk (us) | write errors |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for r in (small, big, built):
-        print(f"| {r['chunk']} | {r['rows']} | {len(CHANNELS)} | {r['seconds']:.2f} | {r['rate']:,.0f} | "
-              f"{r['producer_us']:.0f} | {r['errors']} |")
-    print(f"\n### Loading a comparison of {len(ids)} runs x {seconds:g} s at 1 kHz "
-          f"({len(ids) * n} samples x {len(CHANNELS)} channels, {size:.0f} MB file)\n")
-    print("| what | median (ms) | p90 (ms) | min (ms) | repeats | notes |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for line in results:
-        print(line)
-    print(f"\nAn SQLite client's `WHERE run_id = ? ORDER BY t`: {plan[0][-1]}")
+        # 4. reads of 10 runs x 60 s
+        ten = [(list(CHANNELS), fake_run(n, s)) for s in range(10)]
+        files = {}
+        for name, cls in stores.items():
+            files[name] = str(Path(tmp) / f"ten-{cls.__module__}.db")
+            files[name + " ids"] = write_runs(cls, files[name], ten)
+        direct = {"today (20a4250)": Old(files["today (20a4250)"]), "new": Store.open_direct(files["new"])}
+        direct["today (20a4250)"]._direct = True  # its reads need no writer
+        reads: dict[str, list[float]] = {k: [] for k in stores}
+        for _ in range(rep + 2):
+            for name in stores:
+                s, ids = direct[name], files[name + " ids"]
+                t0 = time.perf_counter()
+                got = [s.samples(i, list(CHANNELS)) for i in ids]
+                reads[name].append((time.perf_counter() - t0) * 1e3)
+                assert sum(g.shape[0] for g in got) == 10 * n
+        http_ms: dict[str, list[float]] = {k: [] for k in stores}
+        servers = {"today (20a4250)": Server(files["today (20a4250)"], args.old_tree).__enter__(),
+                   "new": Server(files["new"]).__enter__()}
+        try:
+            for r in range(rep + 1):
+                for name, srv in servers.items():
+                    q = ",".join(map(str, files[name + " ids"]))
+                    t0 = time.perf_counter()
+                    resp = httpx.get(srv.url + "/api/compare", params={"runs": q, "dt": 0.001}, timeout=600)
+                    resp.raise_for_status()
+                    if r:  # the first call of each warms up
+                        http_ms[name].append((time.perf_counter() - t0) * 1e3)
+            # 5. a scripted 200 s run over REST
+            body = dict(controller="idapbc", setpoint={"theta": 0.5}, duration=200.0 if not args.quick else 50.0,
+                        realtime=False, wait=True)
+            rest: dict[str, list[float]] = {k: [] for k in stores}
+            for _ in range(rep):
+                for name, srv in servers.items():
+                    t0 = time.perf_counter()
+                    resp = httpx.post(srv.url + "/api/sessions", json=body, timeout=600)
+                    wall = time.perf_counter() - t0
+                    assert resp.status_code == 201 and resp.json()["status"] == "completed", resp.text
+                    rid = resp.json()["id"]
+                    assert httpx.get(f"{srv.url}/api/runs/{rid}").json()["samples"] == int(body["duration"] * 1000)
+                    rest[name].append(body["duration"] / wall)
+        finally:
+            for srv in servers.values():
+                srv.__exit__()
+        out += [f"\n### 4. Reads of 10 runs x {seconds:g} s at 1 kHz ({10 * n} samples x 12 channels)\n",
+                "| what | code | median (ms) | min (ms) |", "| --- | --- | --- | --- |"]
+        for name in stores:
+            out.append(f"| every sample, store API (`Store.samples`) | {name} | {med(reads[name]):.0f} | "
+                       f"{min(reads[name]):.0f} |")
+        for name in stores:
+            out.append(f"| `GET /api/compare?dt=0.001` (HTTP) | {name} | {med(http_ms[name]):.0f} | "
+                       f"{min(http_ms[name]):.0f} |")
+        out += [f"\n### 5. A scripted {body['duration']:g} s run over REST (`realtime: false, wait: true`), stored\n",
+                "| code | x real time (median) | min | max |", "| --- | --- | --- | --- |"]
+        for name in stores:
+            out.append(f"| {name} | {med(rest[name]):.0f} | {min(rest[name]):.0f} | {max(rest[name]):.0f} |")
+    out.append(f"\nload average at the end {os.getloadavg()[0]:.1f}; blocks of {chunks.BLOCK_ROWS} samples, "
+               f"codec {chunks.CODEC}")
+    out.flush()
     return 0
+
+
+class Out(list):
+    """Lines printed as each table is complete (a long run shows its figures as it goes)."""
+
+    def flush(self) -> None:
+        print("\n".join(self), flush=True)
+        self.clear()
+
+    def __iadd__(self, lines):  # type: ignore[override]
+        self.extend(lines)
+        return self
+
+
+def noisy_run(seconds: float) -> tuple[list[str], np.ndarray]:
+    """A scripted run of the sim rig with tracker and pressure noise (what a tracked rig records)."""
+    from softpneu.server.config import ServerConfig
+    from softpneu.server.documents import Rows
+    from softpneu.server.loop import run_session
+    from softpneu.server.rigs import default_rig_kinds
+    from softpneu.server.spec import build_spec
+
+    spec = build_spec(dict(controller="idapbc", setpoint={"theta": 0.5}, duration=seconds, realtime=False,
+                           sensors=dict(tracker_noise=1e-3, pressure_noise=50.0, seed=1)),
+                      default_rig_kinds(ServerConfig()))
+
+    rows: list[np.ndarray] = []
+
+    class Control:
+        def stop_reason(self):
+            return None
+
+        def take_setpoint(self):
+            return None
+
+        def take_commands(self):
+            return []
+
+        def wait(self, timeout):
+            return False
+
+    run_session(spec, Control(), lambda doc: rows.append(doc.rows) if isinstance(doc, Rows) else None, None)
+    return list(spec.channels), np.vstack(rows)
 
 
 if __name__ == "__main__":

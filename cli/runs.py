@@ -4,7 +4,7 @@ Subcommands (each takes ``--db PATH``, default ``experiments.db``)::
 
     softpneu runs list [--controller NAME] [--status S] [--tag T] [--limit N] [--json]
     softpneu runs show ID [--json]
-    softpneu runs export ID [--format csv|json] [--out FILE] [--channels a,b] [--every N]
+    softpneu runs export ID [ID...] [--format csv|json|npz|parquet] [--out FILE|DIR] [--channels a,b] [--every N]
     softpneu runs compare ID ID ... [--json]
     softpneu runs delete ID [--force]
     softpneu runs tag ID TAG ... [--remove]
@@ -179,35 +179,95 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """A run's samples as CSV (the core's format) or JSON, to a file or stdout."""
-    rid = _run_id(args.id)
+    """Runs' samples as CSV (the core's format), JSON, NumPy .npz or Parquet, to a file, a folder or stdout.
+
+    One run as csv or json goes to ``--out FILE`` (or stdout) as before. Several runs, npz and parquet,
+    or an ``--out`` that is a folder: each run to ``DIR/run-ID.<format>``; beside a CSV, its row and
+    events as ``run-ID.meta.json`` (npz and parquet carry them inside).
+    """
+    ids = list(dict.fromkeys(_run_id(x) for x in args.ids))
     fmt = args.format
     if fmt is None:
         fmt = "json" if args.out and args.out.lower().endswith(".json") else "csv"
-    if fmt not in ("csv", "json"):
-        raise CliError("--format", f"must be csv or json, got {fmt!r}")
+    if fmt not in EXPORT_FORMATS:
+        raise CliError("--format", f"must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     _positive(args.every, "--every")
-    store = open_store(args.db)
-    run = _get_run(store, rid)
-    have = list(run.get("channels") or [])
-    chans = have
-    if args.channels:
-        want = [c.strip() for c in args.channels.split(",") if c.strip()]
-        for c in want:
-            if c not in have:
-                raise CliError("--channels", f"run {rid} has no channel {c!r} (channels: {', '.join(have)})")
-        chans = list(dict.fromkeys(["t", *want]))
-    import numpy as np
+    import os
 
+    folder = len(ids) > 1 or fmt in ("npz", "parquet") or bool(args.out and os.path.isdir(args.out))
+    if folder and (not args.out or args.out == "-"):
+        raise CliError("--out", f"give the folder to write run-ID.{fmt} into (--out DIR)")
+    if fmt == "parquet":
+        from softpneu.server.exports import ExportError, parquet_module
+
+        try:
+            parquet_module()
+        except ExportError as exc:
+            raise CliError("--format", str(exc)) from None
+    store = open_store(args.db)
+    runs = [_get_run(store, rid) for rid in ids]
+    chans_of = {run["id"]: _export_channels(run, args.channels) for run in runs}
+    if not folder:
+        return _export_one(store, runs[0], chans_of[runs[0]["id"]], fmt, args)
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as exc:
+        raise CliError("--out", f"cannot make the folder {args.out}: {exc.strerror or exc}") from None
+    from softpneu.server.exports import export_bytes
+
+    for run in runs:
+        rid, chans = run["id"], chans_of[run["id"]]
+        obj = store.run(rid)
+        assert obj is not None
+        if fmt == "json":
+            files = {f"run-{rid}.json": _export_text(store, run, chans, fmt, args).encode()}
+        else:
+            files = {f"run-{rid}.{fmt}": export_bytes(obj, fmt, chans, args.every or 1)}
+            if fmt == "csv":
+                files[f"run-{rid}.meta.json"] = json.dumps(dict(run=obj.row, events=obj.events), indent=2,
+                                                           allow_nan=False).encode()
+        for name, data in files.items():
+            path = os.path.join(args.out, name)
+            try:
+                with open(path, "wb") as fh:
+                    fh.write(data)
+            except OSError as exc:
+                raise CliError("--out", f"cannot write {path}: {exc.strerror or exc}") from None
+        sys.stderr.write(f"run {rid}: {run.get('samples')} samples x {len(chans)} channels -> "
+                         f"{os.path.join(args.out, f'run-{rid}.{fmt}')}\n")
+    return 0
+
+
+EXPORT_FORMATS = ("csv", "json", "npz", "parquet")
+
+
+def _export_channels(run: dict[str, Any], text: str | None) -> list[str]:
+    have = list(run.get("channels") or [])
+    if not text:
+        return have
+    want = [c.strip() for c in text.split(",") if c.strip()]
+    for c in want:
+        if c not in have:
+            raise CliError("--channels", f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
+    return list(dict.fromkeys(["t", *want]))
+
+
+def _export_text(store: Store, run: dict[str, Any], chans: list[str], fmt: str, args: argparse.Namespace) -> str:
+    import numpy as np
     from softpneu.server.store import float_list
 
+    rid = run["id"]
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
     if fmt == "csv":
-        text = samples_csv(data, chans)
-    else:
-        text = json.dumps(dict(run=rid, channels=chans, every=args.every or 1, count=int(data.shape[0]),
-                               status=run.get("status"), metrics=jsonsafe(run.get("metrics")),
-                               samples=float_list(data)), allow_nan=False) + "\n"
+        return samples_csv(data, chans)
+    return json.dumps(dict(run=rid, channels=chans, every=args.every or 1, count=int(data.shape[0]),
+                           status=run.get("status"), metrics=jsonsafe(run.get("metrics")),
+                           samples=float_list(data)), allow_nan=False) + "\n"
+
+
+def _export_one(store: Store, run: dict[str, Any], chans: list[str], fmt: str, args: argparse.Namespace) -> int:
+    """One run as csv or json to ``--out FILE`` or stdout (the command's first form)."""
+    text = _export_text(store, run, chans, fmt, args)
     if not args.out or args.out == "-":
         sys.stdout.write(text)
         return 0
@@ -216,7 +276,8 @@ def cmd_export(args: argparse.Namespace) -> int:
             fh.write(text)
     except OSError as exc:
         raise CliError("--out", f"cannot write {args.out}: {exc.strerror or exc}") from None
-    sys.stderr.write(f"run {rid}: {data.shape[0]} samples x {len(chans)} channels -> {args.out}\n")
+    rows = text.count("\n") - 1 if fmt == "csv" else json.loads(text)["count"]
+    sys.stderr.write(f"run {run['id']}: {rows} samples x {len(chans)} channels -> {args.out}\n")
     return 0
 
 
@@ -312,11 +373,14 @@ def add_runs_parser(subparsers: Any) -> None:
     p.add_argument("id", metavar="ID")
     p.add_argument("--json", action="store_true", help="print JSON")
 
-    p = sub("export", "a run's samples as CSV or JSON", cmd_export)
-    p.add_argument("id", metavar="ID")
-    p.add_argument("--format", default=None, metavar="csv|json",
-                   help="csv (the format of softpneu simulate --out) or json; default from --out, else csv")
-    p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
+    p = sub("export", "runs' samples as CSV, JSON, NumPy .npz or Parquet", cmd_export)
+    p.add_argument("ids", nargs="+", metavar="ID")
+    p.add_argument("--format", default=None, metavar="csv|json|npz|parquet",
+                   help="csv (the format of softpneu simulate --out), json, npz or parquet (float64 bit for bit, "
+                        "with the run's row and events; parquet needs softpneu[parquet]); default from --out, "
+                        "else csv")
+    p.add_argument("--out", metavar="FILE|DIR", help="file to write (one run, csv or json; default: stdout), or "
+                                                     "the folder for run-ID.<format> files")
     p.add_argument("--channels", metavar="a,b", help="comma-separated channels (t is always included)")
     p.add_argument("--every", type=int, default=None, metavar="N", help="keep every N-th sample")
 

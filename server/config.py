@@ -33,6 +33,11 @@ class ServerConfig:
         The serial rig's TOML file (sessions with ``rig: serial``).
     max_realtime : int
         The most real-time sessions running at once (default: the number of cores). Beyond it: 409.
+    max_scripted : int
+        The most scripted (``realtime: false``) sessions running at once (default: the number of
+        cores). Beyond it a scripted start waits in the queue.
+    queue_size : int
+        The most scripted sessions waiting to start (FIFO). Beyond it: 409.
     host, port : str, int
         The address the server listens on (the ``Host`` header must name it, ``localhost`` or one of
         ``allowed_hosts``: DNS rebinding protection).
@@ -48,6 +53,8 @@ class ServerConfig:
     rt_priority: int | None = None
     rig_config: str | None = None
     max_realtime: int = field(default_factory=lambda: os.cpu_count() or 1)
+    max_scripted: int = field(default_factory=lambda: os.cpu_count() or 1)
+    queue_size: int = 1000
     host: str = "127.0.0.1"
     port: int = 8000
     allowed_hosts: tuple[str, ...] = ()
@@ -83,10 +90,14 @@ class ServerConfig:
             raise ValueError(f"rt_priority: must be an integer 1..99, got {self.rt_priority!r}")
         if int(self.max_realtime) < 1:
             raise ValueError(f"max_realtime: must be at least 1, got {self.max_realtime!r}")
+        if int(self.max_scripted) < 1:
+            raise ValueError(f"max_scripted: must be at least 1, got {self.max_scripted!r}")
+        if not 0 <= int(self.queue_size) <= 1_000_000:
+            raise ValueError(f"queue_size: must be 0..1000000, got {self.queue_size!r}")
         if not 10 <= int(self.emulator_watchdog_ms) <= 10_000:
             raise ValueError(f"emulator_watchdog_ms: must be 10..10000, got {self.emulator_watchdog_ms!r}")
 
 
 #: Settings the environment may give, with their parser (``SOFTPNEU_LOOP``, ``SOFTPNEU_RT_PRIORITY``...).
 _ENV = {"token": str, "loop": str, "rt_priority": int, "rig_config": str, "max_realtime": int,
-        "allowed_hosts": _hosts, "emulator_watchdog_ms": int}
+        "allowed_hosts": _hosts, "emulator_watchdog_ms": int, "max_scripted": int, "queue_size": int}

@@ -11,7 +11,8 @@ from softpneu.channels import BASE_CHANNELS
 
 __all__ = ["RUN_STATUSES", "FINAL_STATUSES", "BASE_CHANNELS"]
 
-#: ``runs.status`` values. ``running`` while a session runs; the others are final.
-RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted")
+#: ``runs.status`` values. ``running`` while a session runs; ``queued`` while a scripted session waits in
+#: the server's queue; the others are final.
+RUN_STATUSES = ("running", "completed", "stopped", "aborted", "failed", "interrupted", "queued")
 #: The statuses a run ends with (``Store.finish_run``).
-FINAL_STATUSES = RUN_STATUSES[1:]
+FINAL_STATUSES = RUN_STATUSES[1:6]

@@ -61,15 +61,16 @@ class Live:
         self.paused = False
         self.step: int | None = None  # the plan step in force
         self.step_times: list[float | None] = [None] * (len(spec.plan.steps) if spec.plan is not None else 0)
-        self._late = np.zeros(LATENESS_WINDOW)
+        self._late: np.ndarray | None = np.zeros(LATENESS_WINDOW)
         self._nlate = 0
+        self._final_lateness: dict[str, float] | None = None
 
     def __call__(self, doc: Document) -> None:
         if isinstance(doc, Rows):
             if doc.rows.shape[0]:
                 self.latest = (self.latest[0] + doc.rows.shape[0], doc.rows[-1])
             late = doc.late[np.isfinite(doc.late)]
-            if late.size:
+            if late.size and self._late is not None:
                 idx = (self._nlate + np.arange(late.size)) % LATENESS_WINDOW
                 self._late[idx] = late
                 self._nlate += late.size
@@ -83,11 +84,19 @@ class Live:
                 self.step_times[doc.data["step"]] = doc.t
 
     def lateness(self) -> dict[str, float] | None:
+        if self._late is None:
+            return self._final_lateness
         return lateness_summary(self._late[:min(self._nlate, LATENESS_WINDOW)])
+
+    def freeze(self) -> None:
+        """The run has ended: keep the lateness summary, drop the ring (half a megabyte)."""
+        self._final_lateness = self.lateness()
+        self._late = None
 
 
 class Keeper:
-    """Every sample of the run in memory (up to KEEP_ROWS), for the end metrics."""
+    """Every sample of the run in memory while it runs (up to KEEP_ROWS), for the end metrics; released
+    when they are computed (:meth:`release`): a finished session holds no samples, the store has them."""
 
     def __init__(self) -> None:
         self.chunks: list[np.ndarray] | None = []
@@ -101,8 +110,11 @@ class Keeper:
             else:
                 self.chunks = None
 
+    def release(self) -> None:
+        self.chunks = None
+
     def samples(self, ncol: int) -> np.ndarray | None:
-        """The rows as stored (non-finite as NaN), or None when there were too many to keep."""
+        """The rows (non-finite as NaN), or None when there were too many to keep or they were released."""
         if self.chunks is None:
             return None
         if not self.chunks:
@@ -197,6 +209,10 @@ class Session:
         self.loop = loop
         self.rt_priority = rt_priority
         self.status = "starting"
+        #: Waiting in the manager's queue (a scripted start beyond the running cap): not started yet.
+        self.queued = False
+        #: Called (with the session) once it has ended: the manager starts the next queued session.
+        self.on_end: Any = None
         self.error: str | None = None
         self.metrics: dict[str, Any] | None = None
         #: Per plan step (runs with a plan of their own): settling, overshoot, steady error after a
@@ -242,7 +258,41 @@ class Session:
         finally:
             if isinstance(doc, Stop):
                 self.error, self.status = doc.error, doc.status
+                self._release()
                 self._done.set()
+                self._ended()
+
+    def _release(self) -> None:
+        """A finished session keeps what its status needs; its samples are in the store."""
+        self.keeper.release()
+        self.live.freeze()
+        self.recorder.buf = []
+
+    def _ended(self) -> None:
+        if self.on_end is not None:
+            try:
+                self.on_end(self)
+            except Exception:  # noqa: BLE001 - the next start's failure is its own
+                log.exception("session %s: starting the next queued session failed", self.id)
+
+    def end_queued(self, reason: str) -> bool:
+        """End a session still in the queue without running it (status ``stopped``); False if it has left it."""
+        with self._lock:
+            if not self.queued or self.done:
+                return False
+            self.queued = False
+            self._stop_reason = reason
+            self.status, self.error = "stopped", f"stopped while queued ({reason})"
+            self.ended = now_iso()
+        try:
+            self.store.add_event(self.id, None, "stop", dict(reason=reason))
+            self.store.add_event(self.id, None, "end", dict(status="stopped"))
+            self.store.finish_run(self.id, "stopped", self.error, ended=self.ended)
+        finally:
+            self._release()
+            self._done.set()
+            self._ended()
+        return True
 
     def _metrics(self, stop: Stop) -> dict[str, Any] | None:
         from softpneu.metrics import step_metrics
@@ -294,7 +344,9 @@ class Session:
         return self._done.wait(timeout)
 
     def stop(self, reason: str = "stop") -> bool:
-        """Ask the loop to end (status ``stopped``). False if it had already ended."""
+        """Ask the loop to end (status ``stopped``); a queued session ends at once. False if it had ended."""
+        if self.queued and self.end_queued(reason):
+            return True
         with self._lock:
             if self.done or self._stop_reason is not None:
                 return False

@@ -70,6 +70,7 @@ import sqlite_utils
 from . import chunks
 from .contracts import BASE_CHANNELS, FINAL_STATUSES, RUN_STATUSES
 from .migrate import migrate_samples
+from .run import Run
 from .sampleblocks import (
     _RUN_SPAN,
     DECIMATE,
@@ -201,6 +202,7 @@ class Store:
         self._q: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
         self._direct = False
+        self._no_blocks = False  # open_direct on an older file with no samples (no sample_blocks table)
         self._next: dict[int, int] = {}  # writer thread only: index of the next sample of each run
         self.interrupted: list[int] = []  # runs found 'running' at start-up
         self.rows_written = 0
@@ -217,13 +219,15 @@ class Store:
             chunks.codec_lib()  # imported here, not at the first write (it takes a second or more)
             self._ensure_schema(db)
             migrate_samples(db.conn)
-            rows = db.execute("SELECT id FROM runs WHERE status = 'running'").fetchall()
+            rows = db.execute("SELECT id FROM runs WHERE status IN ('running', 'queued')").fetchall()
             self.interrupted = [r[0] for r in rows]
             if self.interrupted:
                 with db.conn:
                     db.execute("UPDATE runs SET status = 'interrupted', ended = COALESCE(ended, ?), "
-                               "error = COALESCE(error, 'the server stopped during the run') "
-                               "WHERE status = 'running'", [now_iso()])
+                               "error = COALESCE(error, CASE status WHEN 'queued' THEN "
+                               "'the server stopped while the run was queued' ELSE "
+                               "'the server stopped during the run' END) "
+                               "WHERE status IN ('running', 'queued')", [now_iso()])
                 log.warning("marked %d run(s) interrupted: %s", len(self.interrupted), self.interrupted)
             with db.conn:
                 db.execute("UPDATE experiments SET status = 'interrupted', ended = COALESCE(ended, ?), "
@@ -251,8 +255,15 @@ class Store:
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{path} is not an SQLite file ({exc})") from None
         if "samples_v1" in tables or "samples" in tables:  # a table, not the view: an older file
-            raise StoreError(f"{path} has the sample layout of an older server: start the server once "
-                             "(softpneu serve) to convert it")
+            with store._read() as conn:
+                rows = any(conn.execute(f"SELECT 1 FROM {t} LIMIT 1").fetchone() is not None
+                           for t in ("samples_v1", "samples") if t in tables)
+            if rows:
+                raise StoreError(f"{path} has the sample layout of an older server: start the server once "
+                                 "(softpneu serve) to convert it")
+            if "sample_blocks" not in tables:  # an older file without samples: nothing to convert, none to read
+                store._no_blocks = True
+                tables.add("sample_blocks")
         missing = {"runs", "sample_blocks", "events"} - tables
         if missing:
             raise StoreError(f"{path} is not a softpneu run store (no table {', '.join(sorted(missing))})")
@@ -592,7 +603,8 @@ class Store:
     @staticmethod
     def _count(conn: sqlite3.Connection, run_id: int) -> int:
         """Samples stored for a run (one index seek: the end of its last block)."""
-        if not 0 <= run_id <= MAX_RUN_ID:
+        if not 0 <= run_id <= MAX_RUN_ID or not conn.execute(
+                "SELECT 1 FROM sqlite_master WHERE name = 'sample_blocks'").fetchone():
             return 0
         return stored_count(conn, run_id)
 
@@ -606,6 +618,20 @@ class Store:
             run = self._decode(row)
             run["samples"] = self._count(conn, run_id)
         return run
+
+    def run(self, run_id: int) -> Run | None:
+        """A stored run as a :class:`~softpneu.server.run.Run` (None for an unknown id): the row and events
+        now, the samples when asked for."""
+        row = self.get_run(run_id)
+        if row is None:
+            return None
+
+        def source(channels: Sequence[str] | None, every: int) -> dict[str, np.ndarray]:
+            chans = list(channels) if channels is not None else list(row.get("channels") or [])
+            data = self.samples(run_id, chans, every)
+            return {c: data[:, i] for i, c in enumerate(chans)}
+
+        return Run(jsonsafe(row), jsonsafe(self.events(run_id)), source)
 
     def list_runs(self, *, controller: str | None = None, status: str | None = None, tag: str | None = None,
                   plant: str | None = None, since: str | None = None, until: str | None = None,
@@ -665,7 +691,7 @@ class Store:
         every, start = max(1, int(every)), max(0, int(start))
         for c in channels:
             _q(c)
-        if not 0 <= run_id <= MAX_RUN_ID or start >= _RUN_SPAN:
+        if not 0 <= run_id <= MAX_RUN_ID or start >= _RUN_SPAN or self._no_blocks:
             return np.zeros((0, len(channels)))
         stop = _RUN_SPAN if stop is None else max(0, min(int(stop), _RUN_SPAN))
         with self._read() as conn:

@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: The repository's folders and the import package each one is (pyproject.toml's package-dir).
 FOLDERS = {"softpneu": "softpneu", "hardware": "softpneu.hardware", "server": "softpneu.server", "cli": "softpneu.cli"}
 #: The floors, lowest first: a module may import its own floor and the ones below it only.
-FLOORS = ("science", "hardware", "lab", "api", "cli")
+FLOORS = ("science", "hardware", "lab", "api", "cli", "client")
 
 
 def module_name(path: Path) -> str:
@@ -20,7 +20,8 @@ def module_name(path: Path) -> str:
 
 
 def floor(module: str) -> str:
-    for prefix, name in (("softpneu.server.api", "api"), ("softpneu.server", "lab"), ("softpneu.hardware", "hardware"),
+    for prefix, name in (("softpneu.client", "client"),  # the REST client: a top floor like the command line
+                         ("softpneu.server.api", "api"), ("softpneu.server", "lab"), ("softpneu.hardware", "hardware"),
                          ("softpneu.cli", "cli"), ("softpneu.web", "web")):
         if module == prefix or module.startswith(prefix + "."):
             return name

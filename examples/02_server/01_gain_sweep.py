@@ -2,13 +2,16 @@
 
 Start the server first (``softpneu serve``, or ``python -c "from softpneu.server.api.main import serve; serve()"``),
 then ``python examples/02_server/01_gain_sweep.py [--url http://127.0.0.1:8000] [--token TOKEN]``.
+
+It talks to the server through :class:`softpneu.client.Client`: each run comes back as a ``Run``
+(its row, metrics and samples as numpy arrays, bit for bit as stored).
 """
 
 from __future__ import annotations
 
 import argparse
 
-import httpx
+from softpneu.client import Client, ClientError
 
 
 def main() -> None:
@@ -19,20 +22,22 @@ def main() -> None:
     ap.add_argument("--gain", default="kp")
     ap.add_argument("--values", default="0.25,0.5,1.0")
     args = ap.parse_args()
-    headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
-    with httpx.Client(base_url=args.url, headers=headers, timeout=120) as api:
-        ids = []
+    with Client(args.url, token=args.token) as api:
+        runs = []
         for v in (float(x) for x in args.values.split(",")):
-            r = api.post("/api/sessions", json={
-                "controller": args.controller, "gains": {args.gain: v}, "setpoint": {"theta": 0.5},
-                "preset": "paper-sim-clipped", "disturbances": {"f0": 2.0}, "duration": 10.0,
-                "realtime": False, "wait": True, "tags": ["gain-sweep"]})
-            if r.status_code != 201:
-                raise SystemExit(f"{r.status_code}: {r.json()['detail']}")
-            run = r.json()
-            ids.append(run["id"])
-            print(f"run {run['id']}: {args.gain}={v:g} -> {run['status']}")
-        cmp = api.get("/api/compare", params={"runs": ",".join(map(str, ids))}).json()
+            try:
+                run = api.run_session({
+                    "controller": args.controller, "gains": {args.gain: v}, "setpoint": {"theta": 0.5},
+                    "preset": "paper-sim-clipped", "disturbances": {"f0": 2.0}, "duration": 10.0,
+                    "realtime": False, "tags": ["gain-sweep"]})
+            except ClientError as exc:
+                raise SystemExit(f"{exc.status}: {exc.detail}") from None
+            runs.append(run)
+            theta = run.arrays(["theta"])["theta"]
+            print(f"run {run.id}: {args.gain}={v:g} -> {run.status}")
+            print(f"  {theta.size} samples, final theta {theta[-1]:.4f} rad")
+        ids = [r.id for r in runs]
+        cmp = api.http.get("/api/compare", params={"runs": ",".join(map(str, ids))}).json()
     print("\ndiffering settings:", ", ".join(cmp["differ"]))
     names = list(cmp["metrics"])
     print(f"\n{'metric':28s}" + "".join(f"{'run ' + str(i):>14s}" for i in ids))

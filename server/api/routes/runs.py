@@ -8,12 +8,11 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
-
+from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 from softpneu.server.compare import MAX_ID, build_comparison, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
 from softpneu.server.spec import Tag
 from softpneu.server.store import RUN_STATUSES, float_list, jsonsafe
-from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 
 __all__ = ["router"]
 
@@ -105,13 +104,27 @@ def delete_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, A
 def run_samples(
     id: RunId,
     store: StoreDep,
-    format: Literal["json", "csv"] = "json",
+    format: Literal["json", "csv", "npz", "parquet"] = "json",
     channels: Annotated[str | None, Query(description="comma-separated channels; t is always included")] = None,
     every: Annotated[int, Query(ge=1, le=MAX_ID, description="keep every N-th sample")] = 1,
 ) -> Response:
-    """A run's samples as JSON (one array per channel; NaN as null) or CSV (the core's format)."""
+    """A run's samples as JSON (one array per channel; NaN as null), CSV (the core's format), or NumPy
+    ``.npz`` / Parquet (float64 bit for bit, with the run's row and events: :mod:`softpneu.server.exports`;
+    Parquet needs pyarrow on the server, ``softpneu[parquet]``)."""
     run = run_or_404(store, id)
     chans = _parse_channels(run, channels, ("query", "channels"))
+    if format in ("npz", "parquet"):
+        from softpneu.server.exports import MEDIA_TYPES, ExportError, export_bytes
+
+        obj = store.run(id)
+        if obj is None:
+            raise NotFound(("path", "id"), f"no run {id}")
+        try:
+            body = export_bytes(obj, format, chans, min(every, 2**32))
+        except ExportError as exc:
+            raise FieldError(("query", "format"), str(exc)) from None
+        return Response(body, media_type=MEDIA_TYPES[format],
+                        headers={"Content-Disposition": f'attachment; filename="run-{id}.{format}"'})
     data = store.samples(id, chans, min(every, 2**32))
     if format == "csv":
         return Response(samples_csv(data, chans), media_type="text/csv",

@@ -36,7 +36,10 @@ def run_as_session(run: dict[str, Any]) -> dict[str, Any]:
 
 @router.post("/api/sessions", status_code=201, dependencies=Auth)
 async def start_session(body: SessionIn, rigs: RigsDep, sessions: SessionsDep) -> dict[str, Any]:
-    """Start a session (a run in the store from its first tick). ``wait``: answer when it has ended."""
+    """Start a session (a run in the store from its first tick). ``wait``: answer when it has ended.
+
+    A scripted start (``realtime: false``) beyond the running cap is queued (status ``queued``; it
+    starts when a scripted session ends); a 409 only when the queue is full."""
 
     def start() -> dict[str, Any]:
         session = sessions.start(build_spec(body, rigs))
@@ -49,9 +52,15 @@ async def start_session(body: SessionIn, rigs: RigsDep, sessions: SessionsDep) -
 
 @router.get("/api/sessions")
 def list_sessions(sessions: SessionsDep, active: bool = False) -> dict[str, Any]:
-    """Sessions of this server process (newest first); ``active=true``: only the running ones."""
+    """Sessions of this server process (newest first); ``active=true``: only the running and queued ones.
+
+    ``queued``: the ids of the scripted sessions waiting to start, first to start first (status
+    ``queued``); ``queue_size`` and ``max_scripted``: the queue's size and the most scripted sessions
+    running at once."""
     found = sorted(sessions.list(active_only=active), key=lambda s: -s.id)
-    return jsonsafe(dict(sessions=[s.snapshot() for s in found], max_realtime=sessions.max_realtime))
+    return jsonsafe(dict(sessions=[s.snapshot() for s in found], max_realtime=sessions.max_realtime,
+                         max_scripted=sessions.max_scripted, queue_size=sessions.queue_size,
+                         queued=sessions.queued()))
 
 
 @router.get("/api/sessions/{id}")
