@@ -51,6 +51,7 @@ class RigConfig:
     counts_per_bar: tuple[float, ...] = (30000.0, 30000.0, 30000.0)
     tare_samples: int = 20  # STATE readings averaged at open to re-measure the offset (0: keep the file's)
     tare_tolerance_bar: float = 0.05  # a tare further than this from the file's offset fails the check
+    rest_timeout_s: float = 30.0  # a session waits (venting) this long for the chambers to read within tolerance
     # the twin's ceiling: a fully open valve holds 2.9 bar, the MPX2200GP reads up to 3 bar absolute
     soft_limit: float = 3.0  # the host disarms above this
     hard_limit: float = 3.1  # the firmware trips above this (the device's value is checked against it)
@@ -86,6 +87,7 @@ _KEYS: dict[str, dict[str, tuple[str, str]]] = {
     "valve": {"conductance": ("conductance", "pos")},
     "pressure": {"counts_offset": ("counts_offset", "list"), "counts_per_bar": ("counts_per_bar", "list"),
                  "tare_samples": ("tare_samples", "int"), "tare_tolerance": ("tare_tolerance_bar", "pos"),
+                 "rest_timeout_s": ("rest_timeout_s", "nonneg"),
                  "soft_limit": ("soft_limit", "pos"), "hard_limit": ("hard_limit", "pos")},
     "tracker": {"kind": ("tracker", "str"), "address": ("tracker_address", "str"), "rate": ("tracker_rate", "pos"),
                 "timeout_s": ("tracker_timeout_s", "pos"), "rate_cutoff_hz": ("rate_cutoff_hz", "pos"),
@@ -165,6 +167,8 @@ def _check(c: RigConfig) -> None:
                                                     f"({c.counts_to_bar(65535, 0):.3g} bar at the ADC rail)")
     if not c.rate <= c.max_rate:
         raise RigConfigError("control.rate", f"{c.rate:g} Hz is above control.max_rate {c.max_rate:g} Hz")
+    if not 0 <= c.rest_timeout_s <= 3600:
+        raise RigConfigError("pressure.rest_timeout_s", f"must be 0..3600 s, got {c.rest_timeout_s:g}")
     if c.tare_samples < 0:
         raise RigConfigError("pressure.tare_samples", f"must be >= 0, got {c.tare_samples}")
     if c.tracker not in TRACKER_KINDS:

@@ -8,9 +8,12 @@ the other in a thread (sequentially per controller, or round by round in a seede
 the ``experiments`` table groups the runs, and each run knows its ``experiment_id`` and ``trial``.
 
 Between trials on a hardware rig the valves stay closed until the chambers are back near
-atmospheric and the manipulator at rest (:func:`softpneu.trials.rested`, at most ``rest``
-seconds): a ``rest`` run (openloop, zero command, tagged ``rest``). On the sim rig every trial
-starts from a fresh plant at rest, so there is nothing to wait for.
+atmospheric and the manipulator at rest: a ``rest`` run (openloop, zero command, tagged ``rest``,
+no trial number). It is the sessions' own venting wait (:func:`softpneu.server.rigs.venting_wait`,
+at most ``rest`` seconds) followed by the zero command until :func:`softpneu.trials.rested`; it
+never tares (its rig configuration has ``tare_samples = 0``), so it cannot fail on the tare it exists
+to reach. The next trial then waits, if it must, and tares within the tolerance. On the sim rig every
+trial starts from a fresh plant at rest, so there is nothing to wait for.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
@@ -203,7 +206,10 @@ class Experiments:
         req = dict(rig=b.rig, plant=b.plant, controller="openloop", setpoint={"theta": 0.0},
                    duration=max(b.rest, 0.5), preset=b.preset, params=b.params, rate=b.rate, realtime=True,
                    tags=["rest"], notes=f"rest before a trial of experiment {exp.id}")
-        s = self.sessions.start(build_spec(req, self.rigs), experiment_id=exp.id)
+        rest_spec = build_spec(req, self.rigs)
+        if rest_spec.kind.prepare is not None:
+            rest_spec.kind = replace(rest_spec.kind, prepare=_resting(rest_spec.kind.prepare, b.rest))
+        s = self.sessions.start(rest_spec, experiment_id=exp.id)
         exp.current = s
         patm = spec.params.Patm
         deadline = time.monotonic() + b.rest + 30.0
@@ -218,6 +224,18 @@ class Experiments:
                 s.stop("rested")
         s.stop("rest over")
         s.wait()
+
+
+def _resting(prepare: Any, rest: float) -> Any:
+    """A rig kind's ``prepare`` for a rest run: its venting wait lasts up to ``rest`` s, and it never tares."""
+
+    def prepare_rest(spec: SessionSpec) -> dict[str, Any]:
+        opts = prepare(spec)
+        if "config" in opts:
+            opts = dict(opts, config=dict(opts["config"], tare_samples=0, rest_timeout_s=float(rest)))
+        return opts
+
+    return prepare_rest
 
 
 def spec_request(body: ExperimentIn, arm: int, realtime: bool) -> dict[str, Any]:

@@ -43,7 +43,8 @@ from .loopproc import child_env
 from .rigkinds import RigKind, RigKinds
 from .spec import SessionSpec
 
-__all__ = ["EmulatorProcess", "emulators", "serial_config", "default_rig_kinds", "SIM"]
+__all__ = ["EmulatorProcess", "emulators", "serial_config", "default_rig_kinds", "SIM", "device_lock", "rig_config",
+           "read_state", "clear_rig_fault", "venting_wait"]
 
 log = logging.getLogger("softpneu.rigs")
 
@@ -239,3 +240,137 @@ def default_rig_kinds(config: ServerConfig) -> RigKinds:
                 prepare=functools.partial(_prepare_emulator, config.emulator_watchdog_ms), own_process=True,
                 realtime_only=True, description="the serial rig on the device emulator (no hardware)"),
     ])
+
+
+# -- the rig between sessions: its state, clearing a fault, waiting for the chambers to vent -----------------
+#: One lock per device path: the idle reads, a fault's clearing and a session's venting wait never talk to
+#: the device at the same time (a session's own loop holds it from its start to its end: see ``busy``).
+_device_locks: dict[str, threading.Lock] = {}
+_locks_lock = threading.Lock()
+
+
+def device_lock(port: str) -> threading.Lock:
+    """The lock of the device at ``port``."""
+    with _locks_lock:
+        return _device_locks.setdefault(port, threading.Lock())
+
+
+def rig_config(kind: str, config: ServerConfig, spatial: bool = False, start: bool = True) -> RigConfig | None:
+    """The configuration of hardware rig ``kind`` (``serial``, ``emulator``), or None for the sim rig.
+
+    For the emulator, ``start`` starts its process when it is not running (the emulated device's power);
+    without it, None when it is not running. FieldError when there is no serial configuration."""
+    if kind == "emulator":
+        if not start:
+            with emulators._lock:
+                emu = emulators._by_kind.get(spatial)
+            if emu is None or not emu.alive:
+                return None
+        else:
+            emu = emulators.get(spatial, config.emulator_watchdog_ms)
+        return replace(EMULATOR_CONFIG, port=emu.device, tracker_address=emu.tracker)
+    if kind == "serial":
+        return serial_config(os.path.abspath(config.rig_config) if config.rig_config else None)
+    return None
+
+
+def gauge(cfg: RigConfig, counts: Any, channels: int) -> list[float]:
+    """Gauge pressures (bar) of raw counts against the configuration's offsets: what the tare compares."""
+    return [float((counts[ch] - cfg.counts_offset[ch]) / cfg.counts_per_bar[ch]) for ch in range(channels)]
+
+
+def read_state(cfg: RigConfig, patm: float = 1.0, readings: int = 3) -> dict[str, Any]:
+    """The device's state, read without arming it (HELLO, then a few DISARMs): connected, pressures,
+    servo positions, flags (armed, a latched trip, the watchdog), the limits and the tare tolerance."""
+    from softpneu.hardware import protocol as proto
+    from softpneu.hardware.rig import RigError
+    from softpneu.hardware.serialrig import DeviceLink
+
+    out: dict[str, Any] = dict(connected=False, port=cfg.port, soft_limit=cfg.soft_limit, hard_limit=cfg.hard_limit,
+                               tare_tolerance=cfg.tare_tolerance_bar, rest_timeout_s=cfg.rest_timeout_s,
+                               servo_range_us=[cfg.servo_min_us, cfg.servo_max_us])
+    with device_lock(cfg.port):
+        try:
+            link = DeviceLink(cfg.port, cfg.baudrate)
+        except RigError as exc:
+            return dict(out, error=str(exc))
+        try:
+            info = link.hello()
+            if not isinstance(info, proto.Info):
+                return dict(out, error="no answer to HELLO" if info is None else f"answered {type(info).__name__}")
+            counts, st = link.read_counts(readings)
+        except RigError as exc:
+            return dict(out, error=str(exc))
+        finally:
+            link.close()
+    if st is None or not len(counts):
+        return dict(out, connected=True, error="no STATE answered")
+    n = min(info.channels, cfg.channels)
+    mean = counts.mean(axis=0)
+    g = gauge(cfg, mean, n)
+    span = cfg.servo_max_us - cfg.servo_min_us
+    return dict(out, connected=True, firmware=info.firmware_version, channels=n, watchdog_ms=info.watchdog_ms,
+                pressures=[patm + x for x in g], gauge=g, vented=all(abs(x) <= cfg.tare_tolerance_bar for x in g),
+                servo_us=list(st.servo_us[:n]), servo=[(u - cfg.servo_min_us) / span for u in st.servo_us[:n]],
+                flags=proto.describe_flags(st.flags), armed=bool(st.flags & proto.Flag.ARMED),
+                trip=bool(st.flags & proto.Flag.OVERPRESSURE), sensor_fault=bool(st.flags & proto.Flag.SENSOR_FAULT),
+                watchdog_tripped=bool(st.flags & proto.Flag.WATCHDOG))
+
+
+def clear_rig_fault(cfg: RigConfig) -> str:
+    """CLEAR_FAULT on the device (:func:`softpneu.hardware.rigcheck.clear_fault`); RigError if refused."""
+    from softpneu.hardware.rigcheck import clear_fault
+
+    with device_lock(cfg.port):
+        return clear_fault(cfg)
+
+
+def venting_wait(session: Any, poll_s: float = 0.2) -> dict[str, Any] | None:
+    """Before a hardware session's loop opens the rig: while a chamber reads above the tare tolerance
+    (still venting from the last run), wait with the valves closed, the session's status ``venting``.
+
+    Returns what was waited (``waited_s``, ``gauge``, ``vented``), or None when there was nothing to wait
+    for (not a hardware rig, vented already, or the device does not answer: the rig's own open says why).
+    After ``rest_timeout_s`` the loop starts anyway and its tare fails with its own message."""
+    from softpneu.hardware.rig import RigError
+    from softpneu.hardware.serialrig import DeviceLink
+
+    raw = session.spec.rig_options.get("config")
+    if not raw:
+        return None
+    cfg = RigConfig(**raw)
+    n = 2 if session.spec.spatial else 1
+    t0 = time.monotonic()
+    deadline = t0 + cfg.rest_timeout_s
+    g: list[float] = []
+    with device_lock(cfg.port):
+        try:
+            link = DeviceLink(cfg.port, cfg.baudrate)
+        except RigError:
+            return None
+        try:
+            while True:
+                counts, _st = link.read_counts(5)
+                if not len(counts):
+                    return None
+                g = gauge(cfg, counts.mean(axis=0), n)
+                vented = all(abs(x) <= cfg.tare_tolerance_bar for x in g)
+                if vented or time.monotonic() >= deadline or session._stop_reason is not None:
+                    break
+                session.status = "venting"
+                session.venting = dict(gauge=g, tolerance=cfg.tare_tolerance_bar, waited_s=time.monotonic() - t0,
+                                       timeout_s=cfg.rest_timeout_s)
+                time.sleep(poll_s)
+        except RigError:
+            return None
+        finally:
+            link.close()
+    waited = time.monotonic() - t0
+    if session.status == "venting":
+        session.status = "starting"
+    if getattr(session, "venting", None) is None:
+        return None
+    session.venting = dict(session.venting, gauge=g, waited_s=waited, vented=vented, done=True)
+    log.info("session %s: waited %.1f s for the chambers to vent (%s)", session.id, waited,
+             ", ".join(f"{x:+.3f}" for x in g))
+    return dict(waited_s=waited, gauge=g, vented=vented, tolerance=cfg.tare_tolerance_bar)

@@ -208,6 +208,7 @@ class Session:
         self.t0_wall: float | None = None
         self.scheduling = "normal"
         self.pid: int | None = None
+        self.venting: dict[str, Any] | None = None  # a hardware rig's wait for its chambers (rigs.venting_wait)
         self.ticks = self.skipped = self.overruns = 0
         self.live = Live(spec)
         self.keeper = Keeper()
@@ -362,7 +363,7 @@ class Session:
             created=self.created, started=self.started, ended=self.ended, metrics=self.metrics,
             started_wall=self.t0_wall, loop=self.loop, scheduling=self.scheduling, loop_pid=self.pid,
             clock="virtual" if self.spec.virtual_time else "wall", paused=self.live.paused, step=self.live.step,
-            step_metrics=self.step_metrics)
+            step_metrics=self.step_metrics, venting=self.venting)
 
     # -- where the loop runs -------------------------------------------------------------------------
     def _run_thread(self) -> None:
@@ -373,6 +374,11 @@ class Session:
         proc = None
         data_fd: int | None = None
         try:
+            from .rigs import venting_wait
+
+            waited = venting_wait(self)  # status "venting" while a chamber is above the tare tolerance
+            if waited is not None:
+                self.receive(Event(None, "venting", waited))
             with self._lock:
                 proc, data_fd, self._cmd = spawn(self.spec, self.rt_priority)
                 if self._stop_reason is not None:  # stopped while starting

@@ -760,8 +760,9 @@ class Store:
         """An experiment with its trials and, per controller, statistics of each metric over its trials.
 
         Returns ``None`` for an unknown id. Else the ``experiments`` row plus ``runs``: its runs in
-        trial order (``id, trial, controller, gains, status, metrics``), and ``per_controller``: one entry
-        per controller and gains, in the order they first ran, with ``trials`` (its runs),
+        trial order (``id, trial, controller, gains, status, metrics, rest``; ``rest``: a rest between
+        trials, without a trial number), and ``per_controller``: one entry per controller and gains
+        (rests left out), in the order they first ran, with ``trials`` (its runs),
         ``completed`` and ``metrics``: :func:`metric_summary` over its *completed* trials (an
         aborted or failed trial's metrics describe a partial run; its status is in ``runs``).
         """
@@ -779,6 +780,9 @@ class Store:
                 "ORDER BY trial, id", [experiment_id]).fetchall()]
         groups: dict[tuple[str, str], dict[str, Any]] = {}
         for run in runs:
+            run["rest"] = run["trial"] is None  # a rest between trials (no trial number): no controller's trial
+            if run["rest"]:
+                continue
             key = (run["controller"], json.dumps(run["gains"], sort_keys=True))
             g = groups.setdefault(key, dict(controller=run["controller"], gains=run["gains"], trials=0,
                                             completed=0, runs=[], _metrics=[]))

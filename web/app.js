@@ -278,7 +278,7 @@
     $("session-id").textContent = id;
     setStatus("starting");
     $("stop").disabled = false;
-    S.paused = false; S.step = null; S.pauses = [];
+    S.paused = false; S.step = null; S.pauses = []; S.venting = null; S.ventingSeen = false;
     $("session-step").textContent = "–";
     setButtons(true);
     pollStatus(id);
@@ -314,7 +314,7 @@
       while (drop < tb.length && tb[drop] < row.t - WINDOW_S) drop++;
       if (drop) for (const c of S.channels) S.buffers[c].splice(0, drop);
       S.latest = row; S.frames++;
-      if (S.status === "starting") setStatus("running");
+      if (S.status === "starting" || S.status === "venting") setStatus("running");
       schedule();
     };
     ws.onclose = () => { if (!S.end && S.session === id) ended({ status: "disconnected" }); };
@@ -349,6 +349,14 @@
   let pollTimer = null, cmdGen = 0;
   function showPaused(st) {
     S.paused = !!st.paused;
+    // a hardware rig's chambers still above the tare tolerance: the session waits, venting (no samples yet)
+    if (st.venting) S.venting = st.venting;
+    if (st.status === "venting" && !S.end) {
+      S.ventingSeen = true;
+      setStatus("venting");
+      $("session-step").textContent = `venting ${(st.venting && st.venting.waited_s || 0).toFixed(1)} s`;
+      return;
+    }
     if (st.step !== undefined && st.step !== null) { S.step = st.step; $("session-step").textContent = st.step; }
     if (!S.end) {
       setStatus(S.paused ? "paused" : (S.status === "paused" || S.status === "starting" ? "running" : S.status));
@@ -412,27 +420,39 @@
     const ch = S.channels;
     const spatial = S.plant === "spatial";
     return [
-      { el: "plot-theta", title: "θ and θ* (rad)", series: ["theta", "theta_ref"].filter((c) => ch.includes(c)) },
-      { el: "plot-gamma", title: "γ and γ* (rad)", series: spatial ? ["gamma", "gamma_ref"].filter((c) => ch.includes(c)) : [] },
-      { el: "plot-pressure", title: "chamber pressures (bar)", series: ch.filter((c) => /^P\d+$/.test(c)) },
+      { el: "plot-theta", title: "θ, θ* (rad)", series: ["theta", "theta_ref"].filter((c) => ch.includes(c)) },
+      { el: "plot-gamma", title: "γ, γ* (rad)", series: spatial ? ["gamma", "gamma_ref"].filter((c) => ch.includes(c)) : [] },
+      { el: "plot-pressure", title: "pressure (bar)", series: ch.filter((c) => /^P\d+$/.test(c)) },
       { el: "plot-command", title: "commands", series: ch.filter((c) => /^u\d+$/.test(c)) },
       // the controller's estimates: every channel after the base ones (softpneu.simulate.BASE_CHANNELS)
-      { el: "plot-estimates", title: "observer estimates", series: ch.filter((c) => !BASE.includes(c)) },
+      { el: "plot-estimates", title: "estimates", series: ch.filter((c) => !BASE.includes(c)) },
     ];
+  }
+  // each live plot's size: the Live page's width, its height shared by the plots shown (Live fits the
+  // screen without scrolling: four plots and the 3D view at 1280x800)
+  function liveSize(n) {
+    const box = $("live-plots");
+    const width = Math.max(260, (box.clientWidth || 600) - 4);
+    const top = box.getBoundingClientRect().top;
+    const avail = window.innerHeight - Math.max(0, top) - 12;
+    // uPlot adds its legend (about 30 px) to the canvas height
+    return { width, height: Math.max(90, Math.floor(avail / Math.max(1, n)) - 34) };
   }
   function buildPlots() {
     for (const p of plots) p.plot.destroy();
     plots = [];
+    const shown = groups().filter((g) => g.series.length);
+    $("live-idle").hidden = shown.length > 0;
+    const size = liveSize(shown.length);
     for (const g of groups()) {
       const el = $(g.el);
       el.innerHTML = "";
       el.hidden = !g.series.length;
       if (!g.series.length) continue;
-      const width = Math.max(300, (el.clientWidth || 600) - 10);
       const opts = {
-        title: g.title, width, height: 180,
+        width: size.width, height: size.height,
         scales: { x: { time: false } },
-        axes: [{ label: "t (s)" }, {}],
+        axes: window.softpneuRouter.axes("t (s)", g.title, true),
         series: [{ label: "t" }].concat(g.series.map((c, i) => ({
           label: c, stroke: COLORS[i % COLORS.length], width: 1.5, dash: /_ref$/.test(c) ? [6, 4] : undefined,
         }))),
@@ -440,6 +460,14 @@
       plots.push({ group: g, plot: new uPlot(opts, [[]].concat(g.series.map(() => [])), el) });
     }
     S.plots = Object.fromEntries(plots.map((p) => [p.group.el, p.group.series]));
+    S.plotSize = size;
+  }
+  // the Live page's width is known only while it is shown: size the plots again then, and on a resize
+  function resizePlots() {
+    if (!plots.length || window.softpneuRouter.page !== "live") return;
+    const size = liveSize(plots.length);
+    for (const p of plots) p.plot.setSize(size);
+    S.plotSize = size;
   }
   let pending = false;
   function schedule() {
@@ -460,6 +488,27 @@
     // viser's client connects to its ?websocket= parameter (else to its own URL without the query)
     return "/viser/?" + (token ? "token=" + encodeURIComponent(token) + "&" : "") + "websocket=" + encodeURIComponent(ws);
   }
+  // Viser's client shows a "Software WebGL rendering detected" card (a Mantine notification) over a
+  // quarter of the view on a machine without a GPU. The frame is this page's origin (the /viser/ proxy):
+  // the card is removed as it appears; viser's own connection state (its title bar) stays as it is.
+  const CARD_TITLES = ["Software WebGL rendering detected"];
+  function quietView3d() {
+    const frame = $("view3d-frame");
+    let doc;
+    try { doc = frame.contentDocument; } catch (e) { return; }
+    if (!doc || !doc.body) return;
+    const sweep = () => {
+      for (const el of doc.querySelectorAll(".mantine-Notification-root, [class*='Notification-root']")) {
+        if (CARD_TITLES.some((t) => (el.textContent || "").includes(t))) {
+          const box = el.closest(".mantine-Notifications-notification, [class*='Notifications-notification']") || el;
+          box.remove();
+          S.view3dCards = (S.view3dCards || 0) + 1;
+        }
+      }
+    };
+    new MutationObserver(sweep).observe(doc.body, { childList: true, subtree: true });
+    sweep();
+  }
   async function viewSource(body) {
     const r = await api("PUT", "/api/view3d", body);
     if (r.ok) S.view3d = r.data;
@@ -473,10 +522,13 @@
     return viewSource(S.session != null && !S.end ? { session: S.session } : {});
   }
   // Replay a stored run: the slider sends its time, at most one request in flight (the newest wins).
-  async function replay(run) {
-    const r = await api("GET", `/api/runs/${run.id}/samples?channels=theta&every=${Math.max(1, Math.round((run.rate || 1000) / 50))}`);
-    if (!r.ok) { $("compare-msg").textContent = `cannot replay run ${run.id} (HTTP ${r.status})`; return; }
-    const t = r.data.samples.t, th = r.data.samples.theta;
+  // t and theta of the run (the run's page has them already; else read at 50 Hz)
+  async function replay(run, t, th) {
+    if (!t) {
+      const r = await api("GET", `/api/runs/${run.id}/samples?channels=theta&every=${Math.max(1, Math.round((run.rate || 1000) / 50))}`);
+      if (!r.ok) { $("compare-msg").textContent = `cannot replay run ${run.id} (HTTP ${r.status})`; return; }
+      t = r.data.samples.t; th = r.data.samples.theta;
+    }
     S.replay = { run: run.id, t, theta: th, t_max: t.length ? t[t.length - 1] : 0, answer: null, sent: 0 };
     const sl = $("replay-t");
     sl.min = 0; sl.max = S.replay.t_max; sl.value = 0;
@@ -493,48 +545,30 @@
     replayBusy = true;
     const t = Number($("replay-t").value);
     // readout from the page's 50 Hz copy of θ (the server draws its stored sample at or before t)
-    const ts = S.replay.t; let k = 0;
-    while (k + 1 < ts.length && ts[k + 1] <= t) k++;
+    const ts = S.replay.t;
+    let lo = 0, hi = ts.length - 1;  // the sample at or before t (the server's rule), by bisection
+    while (lo < hi) { const mid = (lo + hi + 1) >> 1; if (ts[mid] <= t) lo = mid; else hi = mid - 1; }
+    const k = lo;
     $("replay-time").textContent = t.toFixed(2);
-    $("replay-theta").textContent = ts.length ? S.replay.theta[k].toFixed(3) : "–";
+    $("replay-theta").textContent = ts.length ? Number(S.replay.theta[k]).toFixed(3) : "–";
+    S.replay.t_now = t; S.replay.theta_now = ts.length ? S.replay.theta[k] : null; S.replay.index = k;
     const r = await viewSource({ run: S.replay.run, t });
     if (S.replay) { S.replay.answer = r.data; S.replay.sent++; }
     replayBusy = false;
     if (replayAgain) { replayAgain = false; sendReplay(); }
   }
 
-  // -- the run view: a stored run's per-step metrics (step_metrics) and its plan events ---------------------
-  const STEP_EVENTS = ["step", "pause", "resume", "suspender", "disturbance"];
-  async function showRun(id) {
-    if (id == null) return;
-    const r = await api("GET", `/api/runs/${id}`);
-    if (!r.ok) return;
-    const run = r.data;
-    S.runView = { id, step_metrics: run.step_metrics || [], events: (run.events || []).filter((e) => STEP_EVENTS.includes(e.kind)) };
-    $("run-view").hidden = false;
-    $("run-view-id").textContent = id;
-    $("run-view-summary").textContent = `${run.controller} · ${run.status}` + (run.plan ? ` · plan of ${run.plan.steps.length} steps, ${run.plan.duration} s` : "");
-    $("run-view-events").textContent = S.runView.events.length
-      ? "events: " + S.runView.events.map((e) => `${e.kind} at ${metric(e.t)} s` + (e.data && e.data.step !== undefined ? ` (step ${e.data.step})` : "")
-        + (e.kind === "suspender" && e.data ? ` (${e.data.channel} = ${metric(e.data.value)}, ${e.data.action})` : "")).join(" · ")
-      : "events: none of the plan's";
-    const rows = S.runView.step_metrics;
-    const keys = [];
-    for (const m of rows) for (const k of Object.keys(m)) if (!["step", "at", "kind"].includes(k) && !keys.includes(k)) keys.push(k);
-    const t = $("step-metrics");
-    const head = t.querySelector("thead"), body = t.querySelector("tbody");
-    head.innerHTML = ""; body.innerHTML = "";
-    const hr = document.createElement("tr");
-    for (const h of ["step", "at (s)", "kind"].concat(keys)) cell(hr, h, "th");
-    head.appendChild(hr);
-    for (const m of rows) {
-      const tr = document.createElement("tr");
-      tr.dataset.step = m.step;
-      cell(tr, String(m.step)); cell(tr, metric(m.at), "td", "num"); cell(tr, m.kind);
-      for (const k of keys) cell(tr, metric(m[k]), "td", "num");
-      body.appendChild(tr);
-    }
-    if (!rows.length) { const tr = document.createElement("tr"); cell(tr, "(no per-step metrics stored)", "td", "muted"); body.appendChild(tr); }
+  function replayAt(t) {
+    if (!S.replay) return;
+    $("replay-t").value = String(t);
+    sendReplay();
+  }
+  // -- a run's page (web/runpage.js): filled when the page's session ends, shown at #/runs/ID ------------
+  function showRun(id) {
+    if (id == null || !window.softpneuRunPage) return;
+    $("live-last-run").textContent = "run " + id;
+    $("live-last-run").href = "#/runs/" + id;
+    return window.softpneuRunPage.load(id);
   }
 
   // -- run history: filters (server), sort (client), tags, notes, delete --------------------------------
@@ -645,7 +679,7 @@
       };
       inp.addEventListener("keydown", (e) => {
         if (e.key === "Enter" && (field === "tags" || e.ctrlKey)) { e.preventDefault(); save(); }
-        if (e.key === "Escape") show();
+        if (e.key === "Escape") { e.preventDefault(); show(); }
       });
       td.appendChild(inp);
       td.appendChild(button("save", "save", "PATCH /api/runs/{id}", save));
@@ -695,6 +729,14 @@
       tr.appendChild(sel);
       cells.forEach((c, i) => {
         const td = document.createElement("td");
+        if (i === 0) {
+          // the run's page: its plots, events, per-step metrics (#/runs/ID)
+          const a = document.createElement("a");
+          a.href = "#/runs/" + run.id; a.textContent = c; a.className = "run-link"; a.title = "this run's page";
+          td.appendChild(a);
+          tr.appendChild(td);
+          return;
+        }
         td.textContent = c === undefined ? "–" : c;
         if (i === 4) td.className = "status-" + run.status;
         else if (i >= 5) td.className = "num";
@@ -704,8 +746,8 @@
       tr.appendChild(editableCell(run, "notes"));
       const act = document.createElement("td");
       act.className = "actions";
-      act.appendChild(button("steps", "steps", "this run's per-step metrics and plan events", () => showRun(run.id)));
-      act.appendChild(button("▶ 3D", "replay", "replay this run in the 3D view", () => replay(run)));
+      act.appendChild(button("▶ 3D", "replay", "this run's page, replayed in the 3D view",
+        () => window.softpneuRouter.go("#/runs/" + run.id)));
       act.appendChild(button("delete", "delete", "DELETE /api/runs/{id} (asks first)", () => deleteRun(run)));
       tr.appendChild(act);
       tb.appendChild(tr);
@@ -776,50 +818,105 @@
     a.click();
     setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 1000);
   }
-  async function compare() {
-    const ids = [...S.selected].sort((a, b) => a - b);
-    if (ids.length < 2) return;
+  // The comparison's address: #/compare?runs=3,4,7&align=start|setpoint|step[&step=N]&channels=theta,P1
+  function compareAddress(ids) {
     const channels = [...document.querySelectorAll(".cmp-ch:checked")].map((x) => x.value);
-    if (!channels.length) { $("compare-msg").textContent = "choose at least one channel"; return; }
-    const align = $("cmp-align").value;
+    const q = new URLSearchParams({ runs: ids.join(","), align: $("cmp-align").value });
+    if ($("cmp-align").value === "step") q.set("step", String(Math.max(0, Math.round(Number($("cmp-step").value) || 0))));
+    if (channels.length && channels.join(",") !== "theta") q.set("channels", channels.join(","));
+    return "#/compare?" + q.toString().replace(/%2C/g, ",");
+  }
+  // the Runs page's Compare button, and the Compare page's update: a new address, which compares
+  function compare() {
+    const onPage = window.softpneuRouter.page === "compare";
+    const ids = onPage && S.compareRoute ? S.compareRoute : [...S.selected].sort((a, b) => a - b);
+    if (ids.length < 2) { $("compare-msg").textContent = "tick at least two runs"; return; }
+    if (![...document.querySelectorAll(".cmp-ch:checked")].length) { $("compare-msg").textContent = "choose at least one channel"; return; }
+    window.softpneuRouter.go(compareAddress(ids));
+  }
+  // #/compare?...: the form set from the address, then the comparison it names
+  function compareRoute(route) {
+    const q = route.query;
+    const ids = (q.get("runs") || "").split(",").map(Number).filter((x) => Number.isInteger(x) && x > 0);
+    $("compare-empty").hidden = ids.length >= 2;
+    if (ids.length < 2) return;
+    const channels = (q.get("channels") || "theta").split(",").filter((x) => x);
+    document.querySelectorAll(".cmp-ch").forEach((cb) => { cb.checked = channels.includes(cb.value); });
+    const align = ["start", "setpoint", "step"].includes(q.get("align")) ? q.get("align") : "start";
+    $("cmp-align").value = align;
+    if (q.get("step") !== null) $("cmp-step").value = q.get("step");
+    $("cmp-step").disabled = align !== "step";
+    S.compareRoute = ids;
+    const key = route.path;
+    if (S.compare && S.compare.address === key) return;  // already drawn (back to the same address)
+    compareRuns(ids, channels.filter((c) => CH_TITLE[c] || c), align, Number($("cmp-step").value) || 0, key);
+  }
+  let compareSeq = 0;
+  async function compareRuns(ids, channels, align, step, address) {
+    const seq = ++compareSeq;
     $("compare-msg").textContent = "comparing…";
-    const r = await api("GET", `/api/compare?runs=${ids.join(",")}&channels=${channels.join(",")}&align=${align}`);
+    const q = `runs=${ids.join(",")}&channels=${channels.join(",")}&align=${align}` + (align === "step" ? `&step=${step}` : "");
+    const r = await api("GET", `/api/compare?${q}`);
+    if (seq !== compareSeq) return;
     if (!r.ok) {
       const d = r.data && Array.isArray(r.data.detail) ? r.data.detail[0] : null;
       $("compare-msg").textContent = "cannot compare: " + (d ? d.msg : `HTTP ${r.status}`);
+      $("compare-title").textContent = "cannot compare: " + (d ? d.msg : `HTTP ${r.status}`);
       return;
     }
     const data = r.data;
     const runIds = data.runs.map((x) => x.id);
     const labels = data.runs.map((x) => `run ${x.id} (${x.controller})`);
     $("compare-out").hidden = false;
-    $("compare-title").textContent = `runs ${runIds.join(", ")} · align ${data.align} · dt ${data.dt} s`;
+    $("compare-title").textContent = `runs ${runIds.join(", ")} · align ${data.align}` + (data.align === "step" ? ` ${step}` : "") + ` · dt ${data.dt} s`;
+    $("compare-link").href = address;
     const box = $("plot-compare");
     for (const p of comparePlots) p.destroy();
     comparePlots = [];
     box.innerHTML = "";
     const width = Math.max(400, (box.clientWidth || 900) - 10);
-    const xlabel = data.align === "setpoint" ? "t since the setpoint change (s)" : "t since start (s)";
+    const xlabel = data.align === "setpoint" ? "t since the setpoint change (s)"
+      : data.align === "step" ? `t since plan step ${step} (s)` : "t since start (s)";
+    const height = Math.max(140, Math.min(240, Math.floor((window.innerHeight - 200) / data.channels.length) - 60));
     for (const c of data.channels) {
       const el = document.createElement("div");
       el.className = "plot"; el.dataset.channel = c;
       box.appendChild(el);
       comparePlots.push(new uPlot({
-        title: `${CH_TITLE[c] || c} of each run`, width, height: 200,
+        title: `${CH_TITLE[c] || c} of each run`, width, height,
         scales: { x: { time: false } },
         // one cursor for every compare plot: hovering one shows the same time in all
         cursor: { sync: { key: "softpneu-compare", setSeries: true } },
-        axes: [{ label: xlabel }, {}],
+        axes: window.softpneuRouter.axes(xlabel),
         series: [{ label: "t" }].concat(labels.map((l, i) => ({ label: l, stroke: COLORS[i % COLORS.length], width: 1.5 }))),
       }, [data.t].concat(runIds.map((id) => data.series[String(id)][c])), el));
     }
     fillTable("compare-differ", runIds, Object.entries(data.differ || {}));
+    document.querySelectorAll("#compare-differ tbody tr[data-name]").forEach((tr) => tr.classList.add("differs"));
     fillTable("compare-metrics", runIds, Object.entries(data.metrics || {}));
+    const best = markBest(runIds, data.metrics || {});
     S.compare = {
       runs: runIds, data, series: labels, channels: data.channels, differ: Object.keys(data.differ || {}), xlabel,
-      csv: compareCsv(data), cursors: () => comparePlots.map((p) => p.cursor.idx),
+      csv: compareCsv(data), cursors: () => comparePlots.map((p) => p.cursor.idx), address, best,
     };
     $("compare-msg").textContent = `${S.selected.size} selected`;
+  }
+  // The best value of each metric row: the smallest magnitude (times, overshoot, errors, IAE, vibration:
+  // less is better for every metric the server computes); ties all marked, infinities never best.
+  function markBest(ids, metrics) {
+    const best = {};
+    for (const [name, byRun] of Object.entries(metrics)) {
+      const vals = ids.map((id) => byRun[String(id)]).map((v) => (typeof v === "number" && Number.isFinite(v) ? Math.abs(v) : null));
+      const finite = vals.filter((v) => v !== null);
+      if (finite.length < 2) continue;
+      const m = Math.min(...finite);
+      if (finite.every((v) => v === m)) continue;  // all equal: nothing to mark
+      best[name] = ids.filter((id, i) => vals[i] === m);
+      const tr = document.querySelector(`#compare-metrics tbody tr[data-name="${CSS.escape(name)}"]`);
+      if (!tr) continue;
+      tr.querySelectorAll("td").forEach((td, i) => { if (vals[i] === m) { td.classList.add("best"); td.title = "best of the row"; } });
+    }
+    return best;
   }
 
   // -- start-up -------------------------------------------------------------------------------------
@@ -846,9 +943,16 @@
     $("f-clear").addEventListener("click", () => { $("run-filters").reset(); loadRuns(); });
     $("cmp-apply").addEventListener("click", compare);
     $("cmp-align").addEventListener("change", compare);
+    $("cmp-step").addEventListener("change", compare);
+    window.softpneuRouter.on("compare", compareRoute);
+    window.softpneuRouter.on("live", () => requestAnimationFrame(resizePlots));
+    window.addEventListener("resize", resizePlots);
+    S.stopSession = stop;
+    Object.assign(S, { replayRun: replay, replayAt, viewLive, watchSession: watch, metric, editableCell, COLORS, CH_TITLE });
     $("cmp-csv").addEventListener("click", downloadCsv);
     $("replay-t").addEventListener("input", sendReplay);
     $("view3d-live").addEventListener("click", viewLive);
+    $("view3d-frame").addEventListener("load", quietView3d);
     // ?view3d=0: no 3D view until asked (a browser without a GPU renders it in software)
     if (new URLSearchParams(location.search).get("view3d") === "0") {
       $("view3d-frame").hidden = true;
@@ -878,7 +982,7 @@
     $("conn").textContent = location.host;
     await loadRuns();
     const v = await api("GET", "/api/view3d");  // one view per server: say what it shows now
-    if (v.ok) {
+    if (v.ok && !S.replay) {
       S.view3d = v.data;
       const src = v.data.source || {};
       $("view3d-mode").textContent = src.kind === "replay" ? `replay of run ${src.run} (chosen elsewhere)`

@@ -60,7 +60,7 @@
       const b = document.createElement("button");
       b.type = "button"; b.className = "show"; b.textContent = "show";
       b.title = "each controller's trials overlaid, mean ± sd";
-      b.addEventListener("click", () => select(e.id));
+      b.addEventListener("click", () => window.softpneuRouter.go("#/experiments/" + e.id));
       act.appendChild(b);
       if (e.status === RUNNING) {
         const s = document.createElement("button");
@@ -120,8 +120,7 @@
     }
     state.started.push(r.data.id);
     if (panel && panel.meta) { /* the page is ready: nothing more to set up */ }
-    await refresh();
-    await select(r.data.id);
+    window.softpneuRouter.go("#/experiments/" + r.data.id);
   }
 
   // -- one experiment: overlay and statistics --------------------------------------------------------
@@ -143,12 +142,116 @@
     $("experiment-view").hidden = false;
     const live = e.live ? ` · trial ${e.live.trials_done + 1} of ${e.live.trials_total} running` : "";
     $("exp-title").textContent = `experiment ${e.id}${e.name ? " (" + e.name + ")" : ""} · ${e.status}${live}`;
+    progress(e);
     renderStats(e);
     await overlay(e, seq);
-    if (e.status === RUNNING) pollTimer = setTimeout(() => { refresh(); show(); }, 1000);
+    strip(e);
+    if (e.status === RUNNING) pollTimer = setTimeout(() => { if (state.selected === id) { refresh(); show(); } }, 1000);
     else refresh();
   }
   function armKey(run) { return run.controller + " " + JSON.stringify(run.gains || {}); }
+  // a rest between trials (no trial number; tagged rest): shown as a rest, never as a controller's trial
+  function isRest(run) { return run.trial === null || run.trial === undefined || (run.tags || []).includes("rest"); }
+  // trial k of N, the rests done, the current trial's run (watched on Live by the link)
+  function progress(e) {
+    const box = $("exp-progress");
+    const trials = (e.runs || []).filter((x) => !isRest(x));
+    const rests = (e.runs || []).filter(isRest);
+    const total = e.live ? e.live.trials_total : e.trials * (e.controllers || []).length;
+    const done = e.live ? e.live.trials_done : trials.filter((x) => x.status !== RUNNING).length;
+    box.hidden = false;
+    $("exp-progress-bar").max = Math.max(1, total);
+    $("exp-progress-bar").value = done;
+    const cur = e.live && e.live.current_run;
+    const curRun = (e.runs || []).find((x) => x.id === cur);
+    const what = !e.live ? `${done} of ${total} trials done`
+      : curRun && isRest(curRun) ? `resting before trial ${done + 1} of ${total} (run ${cur})`
+      : `trial ${Math.min(done + 1, total)} of ${total} running` + (cur ? ` (run ${cur})` : "");
+    $("exp-progress-text").textContent = what + (rests.length ? ` · ${rests.length} rest${rests.length === 1 ? "" : "s"}: ` +
+      rests.map((x) => `run ${x.id} ${x.status}`).join(", ") : "");
+    const link = $("exp-live-run");
+    link.hidden = !(e.live && cur);
+    link.onclick = (ev) => {
+      ev.preventDefault();
+      if (window.softpneu.watchSession && cur) window.softpneu.watchSession(cur, e.plant || "planar");
+      window.softpneuRouter.go("#/live");
+    };
+    state.progress = { done, total, current: cur || null, rests: rests.map((x) => ({ id: x.id, status: x.status })),
+      trials: trials.length };
+  }
+
+  // -- a box and strip plot per metric: every completed trial's value, by controller (SVG) ----------------
+  function quantile(sorted, q) {
+    if (!sorted.length) return null;
+    const pos = (sorted.length - 1) * q, lo = Math.floor(pos), hi = Math.ceil(pos);
+    return sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo);
+  }
+  function strip(e) {
+    const runs = (e.runs || []).filter((x) => !isRest(x) && x.status === COMPLETED);
+    const names = [];
+    for (const r of runs) for (const [k, v] of Object.entries(r.metrics || {})) if (typeof v === "number" && !names.includes(k)) names.push(k);
+    const sel = $("exp-metric");
+    const prev = sel.value || "theta_iae";
+    sel.replaceChildren(...names.map((n) => new Option(n, n)));
+    if (names.includes(prev)) sel.value = prev;
+    const metric = sel.value;
+    const box = $("exp-strip");
+    box.replaceChildren();
+    if (!metric) { state.strip = null; return; }
+    const arms = [];
+    for (const r of runs) if (!arms.includes(armKey(r))) arms.push(armKey(r));
+    const groups = arms.map((a) => runs.filter((r) => armKey(r) === a).map((r) => ({ run: r.id, v: r.metrics[metric] }))
+      .filter((x) => typeof x.v === "number" && Number.isFinite(x.v)));
+    const all = groups.flat().map((x) => x.v);
+    const W = Math.max(240, (box.clientWidth || 320)), H = 200, L = 54, B = 24;
+    const NS = "http://www.w3.org/2000/svg";
+    const svg = document.createElementNS(NS, "svg");
+    svg.setAttribute("width", W); svg.setAttribute("height", H); svg.setAttribute("role", "img");
+    svg.setAttribute("aria-label", `${metric} per controller`);
+    const el = (tag, attrs, text) => {
+      const n = document.createElementNS(NS, tag);
+      for (const [k, v] of Object.entries(attrs)) n.setAttribute(k, v);
+      if (text !== undefined) n.textContent = text;
+      svg.appendChild(n);
+      return n;
+    };
+    const fg = window.softpneuRouter.theme().fg;
+    if (!all.length) { el("text", { x: L, y: H / 2, fill: fg, "font-size": 12 }, "no finite value"); box.appendChild(svg); return; }
+    let lo = Math.min(...all), hi = Math.max(...all);
+    if (hi === lo) { hi += Math.abs(hi) * 0.1 + 1e-9; lo -= Math.abs(lo) * 0.1 + 1e-9; }
+    const pad = (hi - lo) * 0.08;
+    lo -= pad; hi += pad;
+    const y = (v) => 8 + (H - B - 8) * (1 - (v - lo) / (hi - lo));
+    const bw = (W - L - 10) / Math.max(1, arms.length);
+    el("line", { x1: L, y1: 8, x2: L, y2: H - B, stroke: fg, "stroke-width": 1 });
+    for (const v of [lo + pad, (lo + hi) / 2, hi - pad]) {
+      el("text", { x: L - 4, y: y(v) + 4, fill: fg, "font-size": 10, "text-anchor": "end" }, num(v));
+    }
+    const stats = [];
+    groups.forEach((g, a) => {
+      const cx = L + bw * (a + 0.5);
+      const colour = COLORS[a % COLORS.length];
+      const vs = g.map((x) => x.v).sort((p, q) => p - q);
+      const q1 = quantile(vs, 0.25), med = quantile(vs, 0.5), q3 = quantile(vs, 0.75);
+      if (vs.length) {
+        el("rect", { x: cx - bw * 0.2, y: y(q3), width: bw * 0.4, height: Math.max(1, y(q1) - y(q3)), fill: FILLS[a % FILLS.length],
+          stroke: colour, class: "box" });
+        el("line", { x1: cx - bw * 0.2, x2: cx + bw * 0.2, y1: y(med), y2: y(med), stroke: colour, "stroke-width": 2 });
+      }
+      g.forEach((x, i) => {
+        const jitter = g.length > 1 ? (i / (g.length - 1) - 0.5) * bw * 0.3 : 0;
+        const c = el("circle", { cx: cx + jitter, cy: y(x.v), r: 3.5, fill: colour, class: "trial" });
+        c.dataset.run = x.run;
+        const tip = document.createElementNS(NS, "title");
+        tip.textContent = `run ${x.run}: ${num(x.v)}`;
+        c.appendChild(tip);
+      });
+      el("text", { x: cx, y: H - 8, fill: fg, "font-size": 11, "text-anchor": "middle" }, arms[a].split(" ")[0]);
+      stats.push({ controller: arms[a].split(" ")[0], n: vs.length, median: med, q1, q3 });
+    });
+    box.appendChild(svg);
+    state.strip = { metric, stats, points: groups.reduce((n, g) => n + g.length, 0) };
+  }
   function armLabel(pc) { return pc.controller + (pc.gains && Object.keys(pc.gains).length ? " " + JSON.stringify(pc.gains) : ""); }
 
   function renderStats(e) {
@@ -159,7 +262,7 @@
     for (const h of ["controller", "trials", "trials completed", "metric", "mean ± sd", "min", "max", "n"]) cell(hr, h, "th");
     head.appendChild(hr);
     const channel = $("exp-channel").value;
-    for (const pc of e.per_controller || []) {
+    for (const pc of (e.per_controller || []).filter((x) => !x.rest)) {
       const metrics = pc.metrics || {};
       // the run's own metrics of the plotted channel, then its per-step ones
       const names = Object.keys(metrics).filter((m) => m.startsWith(channel + "_") || m.includes("]." + channel + "_"));
@@ -195,7 +298,7 @@
   }
 
   async function overlay(e, seq) {
-    const done = (e.runs || []).filter((x) => x.status === COMPLETED);
+    const done = (e.runs || []).filter((x) => x.status === COMPLETED && !isRest(x));
     $("err-exp-view").textContent = "";
     if (!done.length) { state.overlay = null; if (plot) { plot.destroy(); plot = null; } $("plot-experiment").replaceChildren(); return; }
     const runs = done.slice(0, MAX_COMPARE);
@@ -243,9 +346,11 @@
     const xlabel = `t since step ${step} (s)`;
     plot = new uPlot({
       title: `${channel} of each trial, mean ± sd per controller`, width: Math.max(400, (box.clientWidth || 900) - 10), height: 260,
-      scales: { x: { time: false } }, axes: [{ label: xlabel }, {}], series, bands,
+      scales: { x: { time: false } }, axes: window.softpneuRouter.axes(xlabel), series, bands,
     }, columns, box);
-    state.overlay = { runs: runs.map((x) => x.id), channel, step, xlabel, trials, controllers: labels, stats,
+    const perController = {};
+    for (const tr of trials) perController[tr.controller] = (perController[tr.controller] || 0) + 1;
+    state.overlay = { runs: runs.map((x) => x.id), channel, step, xlabel, trials, controllers: labels, stats, perController,
       series: series.slice(1).map((x) => x.label), bands: bands.length, points: data.t.length, offsets: data.runs.map((x) => x.t0) };
   }
 
@@ -262,6 +367,16 @@
     $("refresh-experiments").addEventListener("click", refresh);
     $("exp-step").addEventListener("change", show);
     $("exp-channel").addEventListener("change", show);
+    $("exp-metric").addEventListener("change", () => { if (state.detail) strip(state.detail); });
+    window.softpneuRouter.on("experiments", (route) => {
+      refresh();
+      if (route.id !== null && route.id !== state.selected) select(route.id);
+      else if (route.id === null) { clearTimeout(pollTimer); state.selected = null; $("experiment-view").hidden = true; }
+    });
+    if (window.softpneuRouter.page === "experiments") {
+      const route = window.softpneuRouter.route;
+      if (route.id !== null) select(route.id);
+    }
     refresh();
   }
   Object.assign(state, { refresh, select, show, meanSd });

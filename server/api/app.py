@@ -25,7 +25,7 @@ from softpneu.server.experiments import Experiments
 from softpneu.server.manager import SessionManager
 from softpneu.server.rigkinds import RigKinds
 from softpneu.server.rigs import default_rig_kinds
-from softpneu.server.api.routes import catalogue, experiments, meta, runs, sessions, stream
+from softpneu.server.api.routes import catalogue, experiments, meta, rig, runs, sessions, stream
 from softpneu.server.api.routes.sweeps import sweeps_router
 from softpneu.server.store import Store, jsonsafe
 from softpneu.server.api.view3d import mount_view3d
@@ -85,7 +85,7 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
                   for e in exc.errors()]
         return JSONResponse({"detail": jsonsafe(errors)}, status_code=422)
 
-    for module in (catalogue, meta, sessions, runs, experiments, stream):
+    for module in (catalogue, meta, sessions, runs, experiments, stream, rig):
         app.include_router(module.router)
     mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/api/view3d.py)
     app.include_router(sweeps_router(config.db))  # sweeps and identification (server/api/routes/sweeps.py)
