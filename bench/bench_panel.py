@@ -47,7 +47,8 @@ from bench_server import ServerProcess  # noqa: E402
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-VIEWPORT = {"width": 1280, "height": 900}
+VIEWPORT = {"width": 1280, "height": 800}  # the dashboard's smallest screen (docs/panel.md)
+TARGET_REDRAWS = 30.0  # the live plots redraw at least this often, four plots and the 3D view open
 
 # requestAnimationFrame counter, installed in the page and in the 3D view's frame
 RAF = """() => { if (window.__raf) return; window.__raf = 0;
@@ -93,6 +94,7 @@ def measure(srv: ServerProcess, http: httpx.Client, browser: sync_api.Browser | 
         page.click("#start")
         page.wait_for_function("window.softpneu.frames > 10", timeout=30_000)
         sid = page.evaluate("window.softpneu.session")
+        plots = page.evaluate("Object.values(window.softpneu.plots).filter((s) => s.length).length")
         if mode == "page + 3D":
             page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=30_000)
             frame = next(f for f in page.frames if "/viser/" in f.url)
@@ -120,7 +122,7 @@ def measure(srv: ServerProcess, http: httpx.Client, browser: sync_api.Browser | 
                fps=(raf1[0] - raf0[0]) / wall if page else None,
                stream_fps=(raf1[1] - raf0[1]) / wall if page else None,
                redraw_fps=(raf1[2] - raf0[2]) / wall if page else None,
-               frame_fps=(fraf1 - fraf0) / wall if frame else None)
+               frame_fps=(fraf1 - fraf0) / wall if frame else None, plots=plots if page else None)
     http.post(f"/api/sessions/{sid}/stop")
     snap = http.get(f"/api/sessions/{sid}").json()
     out.update(skipped=snap["skipped"], ticks=snap["ticks"], p99=(snap.get("lateness_ms") or {}).get("p99"))
@@ -176,14 +178,19 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\n### With the panel open on a real-time 1 kHz session ({window:g} s window each, side by side)\n")
     print("| configuration | server CPU (% of a core) | loop process CPU | of which 3D drawing thread | 3D updates/s | "
-          "page frames/s (rAF) | 3D iframe frames/s | stream frames/s | plot redraws/s | Chromium CPU (% of a core) "
-          "| missed ticks | lateness p99 (ms) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "page frames/s (rAF) | 3D iframe frames/s | stream frames/s | live plots | plot redraws/s | "
+          "Chromium CPU (% of a core) | missed ticks | lateness p99 (ms) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['mode']} | {f(r['server_cpu'], '.1f', 100)} | {f(r['loop_cpu'], '.1f', 100)} | "
               f"{f(r['view_busy'], '.1f', 100)} | "
               f"{f(r['view_updates'])} | {f(r['fps'])} | {f(r['frame_fps'])} | {f(r['stream_fps'])} | "
+              f"{r['plots'] if r['plots'] is not None else '-'} | "
               f"{f(r['redraw_fps'])} | {f(r['chromium_cpu'], '.0f', 100)} | {r['skipped']} | {f(r['p99'], '.2f')} |")
+    with3d = rows[2]
+    verdict = "meets" if with3d["redraw_fps"] >= TARGET_REDRAWS else "MISSES"
+    print(f"\nLive plots with {with3d['plots']} plots and the 3D view open: {with3d['redraw_fps']:.1f} redraws/s, "
+          f"{verdict} the {TARGET_REDRAWS:g} Hz target.")
     base = rows[0]["server_cpu"]
     print(f"\nServer CPU for streaming to the page: {100 * (rows[1]['server_cpu'] - base):+.1f} % of a core; "
           f"for the 3D view on top: {100 * (rows[2]['server_cpu'] - rows[1]['server_cpu']):+.1f} %.")

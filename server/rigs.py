@@ -279,9 +279,12 @@ def gauge(cfg: RigConfig, counts: Any, channels: int) -> list[float]:
     return [float((counts[ch] - cfg.counts_offset[ch]) / cfg.counts_per_bar[ch]) for ch in range(channels)]
 
 
-def read_state(cfg: RigConfig, patm: float = 1.0, readings: int = 3) -> dict[str, Any]:
+def read_state(cfg: RigConfig, patm: float = 1.0, readings: int = 3, busy: Any = None) -> dict[str, Any] | None:
     """The device's state, read without arming it (HELLO, then a few DISARMs): connected, pressures,
-    servo positions, flags (armed, a latched trip, the watchdog), the limits and the tare tolerance."""
+    servo positions, flags (armed, a latched trip, the watchdog), the limits and the tare tolerance.
+
+    ``busy()``, asked with the device's lock held: a session runs on the device, whose loop alone may
+    talk to it (a DISARM from here would end its run). Then nothing is sent and None is returned."""
     from softpneu.hardware import protocol as proto
     from softpneu.hardware.rig import RigError
     from softpneu.hardware.serialrig import DeviceLink
@@ -290,6 +293,8 @@ def read_state(cfg: RigConfig, patm: float = 1.0, readings: int = 3) -> dict[str
                                tare_tolerance=cfg.tare_tolerance_bar, rest_timeout_s=cfg.rest_timeout_s,
                                servo_range_us=[cfg.servo_min_us, cfg.servo_max_us])
     with device_lock(cfg.port):
+        if busy is not None and busy():
+            return None
         try:
             link = DeviceLink(cfg.port, cfg.baudrate)
         except RigError as exc:
@@ -317,11 +322,15 @@ def read_state(cfg: RigConfig, patm: float = 1.0, readings: int = 3) -> dict[str
                 watchdog_tripped=bool(st.flags & proto.Flag.WATCHDOG))
 
 
-def clear_rig_fault(cfg: RigConfig) -> str:
-    """CLEAR_FAULT on the device (:func:`softpneu.hardware.rigcheck.clear_fault`); RigError if refused."""
+def clear_rig_fault(cfg: RigConfig, busy: Any = None) -> str:
+    """CLEAR_FAULT on the device (:func:`softpneu.hardware.rigcheck.clear_fault`); RigError if refused
+    or if ``busy()`` (asked with the device's lock held: a session runs on it)."""
+    from softpneu.hardware.rig import RigError
     from softpneu.hardware.rigcheck import clear_fault
 
     with device_lock(cfg.port):
+        if busy is not None and busy():
+            raise RigError("a session runs on the rig: stop it first")
         return clear_fault(cfg)
 
 

@@ -40,6 +40,7 @@ def test_two_controllers_two_trials_overlaid_with_mean_and_sd(live, browser):
         page.fill("#exp-controllers", "idapbc, backstepping")
         page.fill("#exp-trials", "2")
         page.fill("#exp-name", "two laws")
+        page.evaluate("location.hash = '#/experiments'")  # the Experiments page
         page.fill("#exp-step", "1")  # align on the second setpoint step
         page.click("#exp-start")
         page.wait_for_function("window.softpneuExperiments.started.length === 1", timeout=60_000)

@@ -31,7 +31,7 @@ def browser():
 @pytest.fixture
 def page(live, browser):
     base, http = live
-    with panel(browser, base + "/?view3d=0") as pg:  # these tests do not look at the 3D view
+    with panel(browser, base + "/?view3d=0#/runs") as pg:  # these tests do not look at the 3D view
         yield pg
     http.post("/api/stop")
 
@@ -203,6 +203,7 @@ def test_delete_asks_first(page, live):
 
 # -- comparison ---------------------------------------------------------------------------------------------
 def _select(page, ids):
+    page.evaluate("location.hash = '#/runs'")  # the Runs page
     page.click("#refresh-runs")
     for rid in ids:
         cb = page.locator(f'#runs tbody tr[data-run="{rid}"] input.cmp')
@@ -214,9 +215,10 @@ def test_compare_shares_the_cursor_and_exports_exactly_what_is_compared(page, li
     _, http = live
     ids = [_scripted(http, gains={"kp": kp}, duration=0.6) for kp in (0.5, 1.0)]
     _select(page, ids)
+    page.click("#compare-runs")  # the Compare page (#/compare?runs=...)
     page.check('.cmp-ch[value="P1"]')
     page.check('.cmp-ch[value="u1"]')
-    page.click("#compare-runs")
+    page.click("#cmp-apply")
     page.wait_for_function("window.softpneu.compare && window.softpneu.compare.channels.length === 3",
                            timeout=60_000)
     assert page.evaluate("window.softpneu.compare.channels") == ["theta", "P1", "u1"]
@@ -278,6 +280,7 @@ def test_compare_since_the_setpoint_change(page, live):
     assert page.evaluate("window.softpneu.compare.csv").splitlines()[1].startswith("t_since_setpoint,")
     # runs without a setpoint change cannot be aligned on one: the server's message, the old plot stays
     plain = [_scripted(http), _scripted(http)]
+    page.evaluate("location.hash = '#/runs'")
     for sid in sids:
         page.uncheck(f'#runs tbody tr[data-run="{sid}"] input.cmp')
     _select(page, plain)

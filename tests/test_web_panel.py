@@ -94,7 +94,7 @@ def test_idapbc_session_approaches_the_setpoint_stops_and_is_in_the_history(page
     assert _js(page, "window.softpneu.end.status") == "stopped"
     assert http.get(f"/api/sessions/{sid}").json()["status"] == "stopped"
     row = page.locator(f'#runs tbody tr[data-run="{sid}"]')
-    row.wait_for(timeout=5_000)
+    row.wait_for(state="attached", timeout=5_000)  # on the Runs page (#/runs)
     assert "idapbc" in row.inner_text() and "stopped" in row.inner_text()
 
 
@@ -201,6 +201,7 @@ def test_compare_two_runs(page, live):
                                              "realtime": False, "wait": True, "gains": {"kp": kp}})
         assert r.status_code == 201, r.text
         ids.append(r.json()["id"])
+    page.evaluate("location.hash = '#/runs'")  # the Runs page
     page.click("#refresh-runs")
     for rid in ids:
         cb = page.locator(f'#runs tbody tr[data-run="{rid}"] input.cmp')

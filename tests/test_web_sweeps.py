@@ -25,7 +25,7 @@ def live(tmp_path_factory):
 
 def test_sweeps_are_listed_and_their_plots_shown(live):
     base, http, sid = live
-    with chromium() as browser, panel(browser, base + "/?view3d=0") as page:
+    with chromium() as browser, panel(browser, base + "/?view3d=0#/sweeps") as page:
         page.wait_for_selector(f"#sweeps tbody tr[data-id='{sid}']")
         row = page.inner_text(f"#sweeps tbody tr[data-id='{sid}']")
         assert "damping x alpha" in row and "completed" in row and "12/12" in row and "D0, alpha" in row

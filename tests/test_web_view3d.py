@@ -167,6 +167,7 @@ def test_replay_slider_moves_the_pose(live, browser):
     t, theta = np.array(samples["t"]), np.array(samples["theta"])
     with panel(browser, base + "/") as page:
         page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
+        page.evaluate("location.hash = '#/runs'")  # the Runs page; the button opens the run's page
         page.click("#refresh-runs")
         page.locator(f'#runs tbody tr[data-run="{rid}"] button.replay').click()
         page.locator("#replay").wait_for(state="visible", timeout=5_000)

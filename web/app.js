@@ -2,7 +2,7 @@
 "use strict";
 (function () {
   const WINDOW_S = 10;        // rolling plot window (s of session time)
-  const STREAM_RATE = 30;     // Hz asked of the websocket stream
+  const STREAM_RATE = 60;     // Hz asked of the websocket stream (the plots redraw once per animation frame)
   const { request: api, token, withToken } = window.softpneuApi;  // web/api.js
   let BASE = [];              // base sample channels (GET /api/meta)
 
@@ -278,7 +278,7 @@
     $("session-id").textContent = id;
     setStatus("starting");
     $("stop").disabled = false;
-    S.paused = false; S.step = null; S.pauses = []; S.venting = null; S.ventingSeen = false;
+    S.paused = false; S.step = null; S.pauses = []; S.venting = null; S.ventingSeen = false; S.statuses = [];
     $("session-step").textContent = "–";
     setButtons(true);
     pollStatus(id);
@@ -322,6 +322,8 @@
   }
   function setStatus(s) {
     S.status = s;
+    if (!S.statuses) S.statuses = [];
+    if (S.statuses[S.statuses.length - 1] !== s) S.statuses.push(s);
     const el = $("session-status");
     el.textContent = s;
     el.className = "status-" + s;
@@ -371,9 +373,10 @@
       const r = await api("GET", `/api/sessions/${id}`);
       if (S.session !== id || S.end) return;
       if (r.ok && gen === cmdGen) showPaused(r.data);  // an answer a pause/resume has overtaken is dropped
-      pollTimer = setTimeout(tick, 500);
+      // faster while the session has not started (a hardware rig's venting wait is shown as it happens)
+      pollTimer = setTimeout(tick, r.ok && ["starting", "venting"].includes(r.data.status) ? 150 : 500);
     };
-    pollTimer = setTimeout(tick, 500);
+    pollTimer = setTimeout(tick, 150);
   }
   async function pauseResume(what) {
     if (S.session == null || S.end) return;
@@ -469,6 +472,15 @@
     for (const p of plots) p.plot.setSize(size);
     S.plotSize = size;
   }
+  // the newest sample under the 3D view: the numbers the plots end on
+  function readout() {
+    const L = S.latest, el = $("live-readout");
+    if (!L || !el) return;
+    const keys = ["theta", "theta_ref"].concat(S.plant === "spatial" ? ["gamma", "gamma_ref"] : [])
+      .concat(S.channels.filter((c) => /^P\d$|^u\d$/.test(c) && (S.plant === "spatial" || /1$/.test(c))));
+    el.textContent = `session ${S.session} · ${S.status} · t ${L.t.toFixed(2)} s` + (S.step !== null && S.step !== undefined ? ` · step ${S.step}` : "") +
+      " · " + keys.map((k) => `${k} ${Number(L[k]).toFixed(3)}`).join(" · ");
+  }
   let pending = false;
   function schedule() {
     if (pending) return;
@@ -477,7 +489,7 @@
       pending = false;
       S.redraws++;
       for (const p of plots) p.plot.setData([S.buffers.t || []].concat(p.group.series.map((c) => S.buffers[c] || [])));
-      if (S.latest) $("session-t").textContent = S.latest.t.toFixed(2);
+      if (S.latest) { $("session-t").textContent = S.latest.t.toFixed(2); readout(); }
     });
   }
 

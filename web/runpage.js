@@ -37,8 +37,9 @@
   function formats() {
     if (!formatsAsked) {
       formatsAsked = API.meta().then((m) => {
-        // GET /api/meta may name the sample formats; else each is probed with a HEAD (a 422 or 405: not offered)
-        if (m && Array.isArray(m.sample_formats)) return m.sample_formats;
+        // GET /api/meta may name the sample formats; else each is asked for once, of one sample of one
+        // channel (a 422 for the format: not offered)
+        if (m && Array.isArray(m.sample_formats)) return ["csv"].concat(m.sample_formats.filter((f) => f !== "csv"));
         return probe();
       }).catch(() => ["csv"]);
     }
@@ -50,7 +51,7 @@
     if (id == null) return out;
     for (const f of ["parquet", "npz"]) {
       try {
-        const r = await fetch(API.withToken(`/api/runs/${id}/samples?format=${f}&every=1000000`), { method: "HEAD", headers: API.headers(false) });
+        const r = await fetch(API.withToken(`/api/runs/${id}/samples?format=${f}&channels=t&every=1000000000`), { headers: API.headers(false) });
         if (r.ok) out.push(f);
       } catch (e) { /* not offered */ }
     }

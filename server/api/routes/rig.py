@@ -47,7 +47,10 @@ async def rig_state(kind: Kind, rigs: RigsDep, sessions: SessionsDep, config: Co
     if rk.virtual_time:
         return jsonsafe(dict(out, connected=True, simulated=True))
     cfg = await run_in_threadpool(rig_config, rk.name, config, spatial)
-    state = await run_in_threadpool(read_state, cfg)
+    # asked again with the device's lock held: a session may have started meanwhile
+    state = await run_in_threadpool(read_state, cfg, 1.0, 3, lambda: _busy(sessions, rk.name, spatial) is not None)
+    if state is None:
+        return await rig_state(kind, rigs, sessions, config, plant)
     return jsonsafe(dict(out, **state))
 
 
@@ -65,8 +68,8 @@ async def rig_clear_fault(kind: Kind, rigs: RigsDep, sessions: SessionsDep, conf
         raise Conflict(("path", "kind"), f"session {s.id} runs on the {rk.name} rig: stop it first")
     cfg = await run_in_threadpool(rig_config, rk.name, config, spatial)
     try:
-        message = await run_in_threadpool(clear_rig_fault, cfg)
+        message = await run_in_threadpool(clear_rig_fault, cfg, lambda: _busy(sessions, rk.name, spatial) is not None)
     except RigError as exc:
         raise Conflict(("path", "kind"), str(exc)) from None
-    state = await run_in_threadpool(read_state, cfg)
+    state = await run_in_threadpool(read_state, cfg, 1.0, 3, lambda: _busy(sessions, rk.name, spatial) is not None)
     return jsonsafe(dict(kind=rk.name, message=message, state=state))

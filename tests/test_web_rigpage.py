@@ -1,0 +1,90 @@
+"""The rig page and the venting wait on the hardware path: the idle emulator's state (pressures, servo,
+limits, trip, watchdog) on the rig page and in the header, Clear fault answered, and a session started on
+the emulator rig within a second of the previous one's end waits `venting` (shown by the page's status
+and the API) and then completes. A real uvicorn server, the server's device emulator over a pty,
+Playwright with Debian's Chromium (headless)."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+from livesupport import running_server
+from softpneu.server.rigs import emulators
+from websupport import chromium, panel
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    with running_server(str(tmp_path_factory.mktemp("rigpage") / "experiments.db")) as port:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=240) as http:
+            yield f"http://127.0.0.1:{port}", http
+    emulators.stop_all()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with chromium() as b:
+        yield b
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1440, 1000)], ids=lambda s: f"{s[0]}x{s[1]}")
+def test_the_idle_rig_page_shows_the_emulators_pressures(live, browser, size):
+    base, http = live
+    with panel(browser, base + "/?view3d=0#/rig?kind=emulator", *size) as page:
+        page.wait_for_function("(window.softpneuRig.state || {}).kind === 'emulator' && "
+                               "window.softpneuRig.state.connected === true", timeout=240_000)
+        st = page.evaluate("window.softpneuRig.state")
+        api = http.get("/api/rigs/emulator/state").json()
+        assert st["busy"] is None and api["busy"] is None
+        # the emulator at rest: atmospheric, valves closed, nothing latched, the watchdog's period
+        assert st["pressures"][0] == pytest.approx(1.0, abs=0.05)
+        assert api["pressures"][0] == pytest.approx(1.0, abs=0.05)
+        assert st["servo_us"] == [750] and st["trip"] is False and st["watchdog_ms"] > 0
+        assert st["soft_limit"] == 3.0 and st["hard_limit"] == 3.1
+        text = page.inner_text('#rig-table tr[data-name="pressure P1"]')
+        assert text.startswith("pressure P1") and f"{st['pressures'][0]:.3f} bar" in text
+        assert "no" in page.inner_text('#rig-table tr[data-name="trip latched"]')
+        assert page.locator('#rig-bars .bar[data-chamber="1"] .limit.hard').count() == 1
+        assert "rig emulator" in page.inner_text("#rig-state") and "P1 1.0" in page.inner_text("#rig-state")
+        # polled, at most 5 Hz (one request in flight, every 0.5 s here)
+        n0 = page.evaluate("window.softpneuRig.polls")
+        page.wait_for_timeout(2000)
+        n1 = page.evaluate("window.softpneuRig.polls")
+        assert 1 <= n1 - n0 <= 10
+        # nothing latched: Clear fault answers with the device's flags
+        page.click("#rig-clear")
+        page.wait_for_function("window.softpneuRig.cleared.length === 1", timeout=30_000)
+        assert page.inner_text("#rig-clear-msg").startswith("cleared; flags now")
+
+
+def test_a_session_right_after_another_waits_venting_then_completes(live, browser):
+    base, http = live
+    with panel(browser, base + "/?view3d=0") as page:
+        page.select_option("#rig", "emulator")
+        page.select_option("#controller", "pid")
+        for name, value in (("Kp", "20"), ("Kd", "2"), ("Ki", "10")):
+            page.fill(f"#gain-{name}", value)
+        page.fill("#theta", "0.1")
+        page.fill("#duration", "3")
+        page.click("#start")
+        page.wait_for_function("window.softpneu.end !== null", timeout=240_000)
+        first = page.evaluate("window.softpneu.session")
+        assert http.get(f"/api/sessions/{first}").json()["status"] == "completed"
+        ended = time.monotonic()
+        page.click("#start")  # at once: the chambers are still above the tare tolerance
+        page.wait_for_function(f"window.softpneu.session !== {first}", timeout=10_000)
+        assert time.monotonic() - ended < 1.0
+        sid = page.evaluate("window.softpneu.session")
+        page.wait_for_function("window.softpneu.end !== null", timeout=120_000)
+        assert page.evaluate("window.softpneu.end.status") == "completed"
+        snap = http.get(f"/api/sessions/{sid}").json()
+        assert snap["status"] == "completed" and snap["error"] is None
+        # the wait: shown by the page's status, then the run went on from within the tolerance
+        assert "venting" in page.evaluate("window.softpneu.statuses")
+        assert page.evaluate("window.softpneu.ventingSeen") is True
+        v = snap["venting"]
+        assert v["vented"] is True and v["waited_s"] > 0 and abs(v["gauge"][0]) <= v["tolerance"]
+        run = http.get(f"/api/runs/{sid}").json()
+        assert [e["kind"] for e in run["events"]].count("venting") == 1
