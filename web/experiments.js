@@ -252,7 +252,9 @@
     box.appendChild(svg);
     state.strip = { metric, stats, points: groups.reduce((n, g) => n + g.length, 0) };
   }
-  function armLabel(pc) { return pc.controller + (pc.gains && Object.keys(pc.gains).length ? " " + JSON.stringify(pc.gains) : ""); }
+  function armLabel(pc) { return pc.controller; }
+  function armTitle(pc) { return pc.gains && Object.keys(pc.gains).length ? JSON.stringify(pc.gains) : "default gains"; }
+  function perControllerCount(trials, name) { return trials.filter((t) => t.controller === name).length; }
 
   function renderStats(e) {
     const t = $("exp-stats");
@@ -276,7 +278,7 @@
         const s = metrics[m];
         const tr = document.createElement("tr");
         tr.dataset.controller = pc.controller; tr.dataset.metric = m;
-        cell(tr, armLabel(pc)); cell(tr, pc.trials); cell(tr, pc.completed); cell(tr, m);
+        cell(tr, armLabel(pc)).title = armTitle(pc); cell(tr, pc.trials); cell(tr, pc.completed); cell(tr, m);
         cell(tr, `${num(s.mean)} ± ${num(s.sd)}`, "td", "num"); cell(tr, num(s.min), "td", "num");
         cell(tr, num(s.max), "td", "num"); cell(tr, String(s.n) + (s.nonfinite ? ` (+${s.nonfinite} ∞)` : ""), "td", "num");
         body.appendChild(tr);
@@ -346,10 +348,24 @@
     const xlabel = `t since step ${step} (s)`;
     plot = new uPlot({
       title: `${channel} of each trial, mean ± sd per controller`, width: Math.max(400, (box.clientWidth || 900) - 10), height: 260,
-      scales: { x: { time: false } }, axes: window.softpneuRouter.axes(xlabel), series, bands,
+      scales: { x: { time: false } }, axes: window.softpneuRouter.axes(xlabel), series, bands, legend: { show: false },
     }, columns, box);
     const perController = {};
     for (const tr of trials) perController[tr.controller] = (perController[tr.controller] || 0) + 1;
+    // a compact key in place of uPlot's legend (one entry per series would be 3 per controller + 1 per trial)
+    const key = $("exp-key");
+    key.replaceChildren();
+    labels.forEach((name, a) => {
+      const sw = document.createElement("span");
+      sw.className = "swatch"; sw.style.background = COLORS[a % COLORS.length];
+      const t = document.createElement("span");
+      t.textContent = `${name}: ${perControllerCount(trials, name)} trials`;
+      key.append(sw, t);
+    });
+    const note = document.createElement("span");
+    note.className = "muted";
+    note.textContent = "thin: each trial · thick: the mean · band: mean ± sd (sample sd, point by point)";
+    key.append(note);
     state.overlay = { runs: runs.map((x) => x.id), channel, step, xlabel, trials, controllers: labels, stats, perController,
       series: series.slice(1).map((x) => x.label), bands: bands.length, points: data.t.length, offsets: data.runs.map((x) => x.t0) };
   }

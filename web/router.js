@@ -64,6 +64,8 @@
     const t = theme();
     const ax = (label) => ({ label, stroke: t.fg, grid: { stroke: t.grid, width: 1 }, ticks: { stroke: t.grid, width: 1 } });
     const x = ax(compact ? undefined : xlabel), y = ax(ylabel);
+    y.values = (u, vals) => vals.map((v) => (v === 0 ? "0" : Math.abs(v) >= 1e4 || Math.abs(v) < 1e-3 ? v.toExponential(1)
+      : String(Number(v.toPrecision(3)))));
     if (compact) x.size = 26;
     if (ylabel) { y.labelSize = 18; y.size = 48; }
     return [x, y];
