@@ -91,10 +91,26 @@ class SimRig(Rig):
         self.plant: Plant | None = None
         self._u = np.zeros(2)
         self._fault: str | None = None
+        self._native = False
+
+    @property
+    def native(self) -> bool:
+        """The command written is in the actuator's own unit (``openloop``); set by ClosedLoop.
+
+        Forwarded to the plant: without it an ``openloop`` servo position was taken for a flow and
+        turned into a servo position again (0.6 became a fully open valve), so every sim-rig session
+        with a sensor model (the ones not run on the compiled loop) disagreed with the replay."""
+        return self._native
+
+    @native.setter
+    def native(self, value: bool) -> None:
+        self._native = bool(value)
+        if self.plant is not None:
+            self.plant.native = self._native
 
     # -- life cycle ---------------------------------------------------------------------------
     def _do_open(self) -> None:
-        self.plant = Plant(self.params, self.spatial, integrator=self.integrator)
+        self.plant = Plant(self.params, self.spatial, integrator=self.integrator, native=self._native)
         self._rng = np.random.default_rng(self.sensors.seed)
         self._pose = np.zeros(4)  # held tracker sample: theta, gamma, theta', gamma'
         self._next_pose_t = -math.inf

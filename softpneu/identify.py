@@ -41,6 +41,7 @@ from . import layout as L
 from .errors import InputError
 from .params import ParamError, Params
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes
+from .pneumatics import servo_move, servo_target
 
 __all__ = ["FIT_PARAMS", "IdentifyError", "FitResult", "replay", "fit", "noise_level"]
 
@@ -58,16 +59,26 @@ class IdentifyError(InputError):
 
 
 @njit(cache=True)
-def _replay_kernel(x, par, ucmd, dt, nsub, method, out, native):
-    """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law."""
+def _replay_kernel(x, par, ucmd, ts, dts, method, out, native, device_step):
+    """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law.
+
+    Command ``k`` is applied at ``ts[k]`` and held for ``dts[k]`` seconds. ``device_step > 0`` (a device's plant,
+    :func:`replay`'s ``device_step``): the servo's target is set once per tick, as the device sets it
+    from the COMMAND's pulse, and the servo and the plant then move together in equal steps of at
+    most ``device_step``, as the emulator's plant does (``Emulator._advance_to``); ``device_step == 0``
+    is the simulator's own tick (:meth:`softpneu.plant.Plant.write`: the servo moves once, one step).
+    """
     y = np.empty(L.NY)
     uin = np.zeros(2)
     servo = np.zeros(2)
+    target = np.zeros(2)
     u = np.zeros(2)
-    K, _ = plant_sizes(par)
+    K, nch = plant_sizes(par)
     sc = make_scratch(K, x.shape[0])
+    servo_act = par[L.ACT] > 0.5 and par[L.ACT] < 1.5
     for k in range(ucmd.shape[0]):
-        t = k * dt
+        t = ts[k]
+        dt = dts[k]
         measure(t, x, uin, par, y)
         out[k, 0] = y[L.Y_THETA]
         out[k, 1] = y[L.Y_GAMMA]
@@ -75,8 +86,22 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out, native):
         out[k, 3] = y[L.Y_P2]
         u[0] = ucmd[k, 0]
         u[1] = ucmd[k, 1]
-        actuate(u, x, servo, par, dt, uin, native)
-        advance(t, x, uin, par, dt / nsub, nsub, sc, method)
+        if device_step > 0 and servo_act:
+            fine = max(1, int(math.ceil(dt / device_step - 1e-9)))
+            h = dt / fine
+            for ch in range(nch):
+                if native:
+                    target[ch] = min(max(u[ch], 0.0), 1.0)
+                else:  # the host's flow-to-position map, at the pressure of this tick
+                    target[ch] = servo_target(u[ch], x[2 * K + ch], par)
+            for j in range(fine):
+                for ch in range(nch):
+                    servo[ch] = servo_move(servo[ch], target[ch], h, par, ch)
+                    uin[ch] = servo[ch]
+                advance(t + j * h, x, uin, par, h, 1, sc, method)
+        else:
+            actuate(u, x, servo, par, dt, uin, native)
+            advance(t, x, uin, par, dt, 1, sc, method)
         for i in range(x.shape[0]):
             if not math.isfinite(x[i]):
                 return k + 1
@@ -84,7 +109,7 @@ def _replay_kernel(x, par, ucmd, dt, nsub, method, out, native):
 
 
 def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: str = "ros2",
-           native: bool = False) -> np.ndarray:
+           native: bool = False, device_step: float | None = None, t: np.ndarray | None = None) -> np.ndarray:
     """The plant's response to recorded commands, open loop, from rest.
 
     Parameters
@@ -101,6 +126,14 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     native : bool
         The commands are in the actuator's own unit (a run of the ``openloop`` law: servo
         positions), not flows to be turned into servo positions.
+    device_step : float, optional
+        The run's plant is a device whose servo moves continuously within a tick (the emulator or
+        a real rig): the replay moves the servo and integrates in steps of at most ``device_step``
+        seconds (the emulator's 1 ms). ``None``: the simulator's tick (the servo moves once per
+        tick, one integrator step), which a sim-rig run follows exactly.
+    t : array (T,), optional
+        The time of each tick (s; a rig run's recorded ``t``): command ``k`` is held from ``t[k]`` to
+        ``t[k + 1]`` (the last one ``1 / rate``). Default: ``k / rate``.
 
     Returns
     -------
@@ -113,8 +146,23 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     x = Plant(params, spatial).initial_state()
     ucmd = np.ascontiguousarray(np.nan_to_num(np.asarray(u, dtype=float)[:, :2]))
     out = np.full((ucmd.shape[0], 4), np.nan)
-    _replay_kernel(x, par, ucmd, 1.0 / rate, 1, INTEGRATORS.index(integrator), out, bool(native))
+    dts = tick_periods(t, ucmd.shape[0], rate)
+    ts = np.arange(ucmd.shape[0]) * (1.0 / rate) if t is None else np.concatenate([[0.0], np.cumsum(dts)[:-1]])
+    step = 0.0 if device_step is None else float(device_step)
+    _replay_kernel(x, par, ucmd, ts, dts, INTEGRATORS.index(integrator), out, bool(native), step)
     return out
+
+
+def tick_periods(t: np.ndarray | None, n: int, rate: float) -> np.ndarray:
+    """How long each of ``n`` commands was held: the differences of the tick times ``t`` (the last,
+    and any that is not positive and finite, the nominal ``1 / rate``); ``1 / rate`` each without ``t``."""
+    dts = np.full(n, 1.0 / rate)
+    if t is not None:
+        t = np.asarray(t, dtype=float)[:n]
+        d = np.diff(t)
+        ok = np.isfinite(d) & (d > 0)
+        dts[:d.size][ok] = d[ok]
+    return dts
 
 
 def noise_level(y: np.ndarray) -> float:
@@ -192,7 +240,8 @@ def _check_names(names: Sequence[str]) -> list[str]:
 def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mapping[str, np.ndarray],
         names: Sequence[str], *, every: int = 1, initial: Mapping[str, float] | None = None,
         max_rel_std: float = 0.5, rank_tol: float = 1e-6, integrator: str = "ros2",
-        max_nfev: int = 200, native: bool = False) -> FitResult:
+        max_nfev: int = 200, native: bool = False, device_step: float | None = None,
+        t: np.ndarray | None = None) -> FitResult:
     """Fit ``names`` of ``params`` to ``measured`` channels of a run whose commands were ``u``.
 
     Parameters
@@ -270,7 +319,7 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         return params.replace(**vals)
 
     def residuals_of(p: Params) -> tuple[np.ndarray, dict[str, float]]:
-        sim = replay(p, plant, u, rate, integrator, native)[idx]
+        sim = replay(p, plant, u, rate, integrator, native, device_step, t)[idx]
         parts, rms = [], {}
         for c in chans:
             d = sim[:, _COL[c]] - meas[c]
