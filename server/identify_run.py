@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from softpneu.identify import IdentifyError, fit
+from softpneu.identify import IdentifyError, fit, noise_level, tracker_hold
 
 from .errors import Conflict, NotFound
 from .presets import params_from_json
@@ -87,7 +87,8 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
             raise IdentifyError("channels", f"run {run_id} has no channel {c!r}")
     # a serial rig's sample k holds the pressures of the STATE that answered command k - 1 (SerialRig.read):
     # the replay's pressure before command k is the rig's sample k + 1
-    lag = 1 if run.get("rig") in ("serial", "emulator") else 0
+    device = run.get("rig") in ("serial", "emulator")
+    lag = 1 if device else 0
     n -= lag
     u = u[:n]
     measured = {c: s[c][lag:n + lag] if c.startswith("P") else s[c][:n] for c in want}
@@ -97,13 +98,49 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
 
     # an openloop run recorded servo positions (the actuator's unit), not flows
     native = controller_spec(run["controller"], run["plant"]).command == "native"
-    res = fit(params, run["plant"], rate, u, measured, names, every=every, initial=initial, native=native)
+    kw = _hardware_path(run, s, measured, n, rate)
+    res = fit(params, run["plant"], rate, u, measured, names, every=every, initial=initial, native=native, **kw)
     report = res.as_dict()
     report.update(run=run_id, controller=run["controller"], plant=run["plant"], every=every, seconds=n / rate,
-                  method="open-loop replay of the recorded commands", params_fitted=res.params)
+                  method="open-loop replay of the recorded commands", params_fitted=res.params,
+                  replay=dict(device_step=kw.get("device_step"), tick_times=kw.get("t") is not None,
+                              tracker_hold=kw.get("hold") is not None, tare_std=kw.get("offset_std")))
     if compare and res.params is not None:
         report["comparison"] = _compare(run, {k: v[:n] for k, v in s.items()}, params, res.params)
     return report
+
+
+#: The largest plant step of a device's replay (s): the emulator integrates its plant in 1 ms steps.
+DEVICE_STEP_S = 1e-3
+
+
+def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured: Mapping[str, np.ndarray],
+                   n: int, rate: float) -> dict[str, Any]:
+    """What the replay must do as the run's rig did (docs/experiments.md, "the emulator's bias").
+
+    - A device (emulator, serial rig): its servo moves and its plant integrates within the tick, in
+      1 ms steps (the replay held the servo for the 50 Hz tick and took one step: -0.6 %); the commands
+      are held for the recorded tick periods (``t``, not ``k / rate``); each pressure carries the
+      constant error of the tare measured at open (its noise over the square root of the readings).
+    - The sim rig with a tracker rate: theta and gamma are held between the tracker's samples.
+    """
+    kw: dict[str, Any] = {}
+    if run.get("rig") in ("serial", "emulator"):
+        kw["device_step"] = DEVICE_STEP_S
+        if "t" in s and np.all(np.isfinite(s["t"][:n])):
+            kw["t"] = np.asarray(s["t"][:n], float) - float(s["t"][0])
+        from softpneu.hardware.rigconfig import RigConfig
+
+        info = run.get("rig_info") or {}
+        tare_n = info.get("tare_samples", RigConfig().tare_samples) if isinstance(info, Mapping) else 20
+        if isinstance(tare_n, (int, float)) and tare_n > 0:
+            kw["offset_std"] = {c: noise_level(v) / math.sqrt(tare_n) for c, v in measured.items()
+                                if c.startswith("P")}
+    sensors = run.get("sensors") or {}
+    tr = sensors.get("tracker_rate") if isinstance(sensors, Mapping) else None
+    if run.get("rig") == "sim" and isinstance(tr, (int, float)) and tr > 0:
+        kw["hold"] = tracker_hold(n, rate, float(tr))
+    return kw
 
 
 def _compare(run: Mapping[str, Any], s: Mapping[str, np.ndarray], original: Any, fitted: Any) -> dict[str, Any]:

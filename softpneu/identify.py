@@ -43,7 +43,8 @@ from .params import ParamError, Params
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes
 from .pneumatics import servo_move, servo_target
 
-__all__ = ["FIT_PARAMS", "IdentifyError", "FitResult", "replay", "fit", "noise_level"]
+__all__ = ["FIT_PARAMS", "IdentifyError", "FitResult", "replay", "fit", "noise_level", "tracker_hold", "tick_periods",
+           "sandwich_covariance", "coverage_check", "COVERAGE", "MISFIT_RMS"]
 
 #: Parameters that can be fitted, with the scale used when their starting value is 0.
 FIT_PARAMS = ("k", "D0", "D1", "V0", "delta_e", "exhaust_C", "valve_C0")
@@ -165,6 +166,36 @@ def tick_periods(t: np.ndarray | None, n: int, rate: float) -> np.ndarray:
     return dts
 
 
+def tracker_hold(n: int, rate: float, tracker_rate: float) -> np.ndarray:
+    """Which tick's pose a tracker at ``tracker_rate`` Hz holds at each of ``n`` control ticks.
+
+    The sim rig's tracker (:class:`softpneu.hardware.simrig.SimRig`) takes a fresh pose at the first
+    tick at or after each multiple of ``1 / tracker_rate`` and holds it until the next.
+
+    Parameters
+    ----------
+    n : int
+        Control ticks.
+    rate, tracker_rate : float
+        Control and tracker rates (Hz).
+
+    Returns
+    -------
+    int array (n,)
+        ``hold[k]``: the tick whose pose tick ``k`` reports.
+    """
+    hold = np.empty(n, dtype=np.int64)
+    nxt, last, t = -math.inf, 0, 0.0
+    dt = 1.0 / rate
+    for k in range(n):  # the same float arithmetic as SimRig.read on the plant's time (t += dt)
+        if t >= nxt - 1e-12:
+            last = k
+            nxt = (math.floor(t * tracker_rate + 1e-9) + 1) / tracker_rate
+        hold[k] = last
+        t += dt
+    return hold
+
+
 def noise_level(y: np.ndarray) -> float:
     """Measurement noise of a sampled signal: the RMS of its second difference over sqrt(6).
 
@@ -198,7 +229,7 @@ class FitResult:
     estimate: dict[str, float | None]
     std: dict[str, float | None]
     identifiable: dict[str, bool]
-    status: str  # "identified" | "unidentifiable" | "failed"
+    status: str  # "identified" | "unidentifiable" | "did_not_fit" | "failed"
     message: str
     residual_rms: float  # weighted (noise units: about 1 for a fit down to the noise)
     initial_rms: float
@@ -210,6 +241,9 @@ class FitResult:
     nfev: int
     samples: int
     params: Params | None = None  # the fitted model (None unless identified)
+    interval: dict[str, list[float] | None] = field(default_factory=dict)  # 95 % confidence interval
+    interval_method: str = ""
+    coverage: dict[str, Any] = field(default_factory=dict)  # measured coverage, and whether it applies here
     meta: dict[str, Any] = field(default_factory=dict)
 
     def rel_std(self, name: str) -> float | None:
@@ -220,8 +254,11 @@ class FitResult:
 
     def as_dict(self) -> dict[str, Any]:
         rows = [dict(name=n, initial=self.initial[n], estimate=self.estimate[n], std=self.std[n],
-                     rel_std=self.rel_std(n), identifiable=self.identifiable[n]) for n in self.names]
-        return dict(status=self.status, message=self.message, estimates=rows, residual_rms=self.residual_rms,
+                     rel_std=self.rel_std(n), identifiable=self.identifiable[n],
+                     interval=self.interval.get(n), interval_method=self.interval_method)
+                for n in self.names]
+        return dict(status=self.status, message=self.message, estimates=rows, interval_level=0.95,
+                    interval_method=self.interval_method, coverage=self.coverage, residual_rms=self.residual_rms,
                     initial_rms=self.initial_rms, channel_rms=self.channel_rms, channels=self.channels,
                     weights=self.weights, singular_values=self.singular_values, correlation=self.correlation,
                     nfev=self.nfev, samples=self.samples)
@@ -241,7 +278,8 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         names: Sequence[str], *, every: int = 1, initial: Mapping[str, float] | None = None,
         max_rel_std: float = 0.5, rank_tol: float = 1e-6, integrator: str = "ros2",
         max_nfev: int = 200, native: bool = False, device_step: float | None = None,
-        t: np.ndarray | None = None) -> FitResult:
+        t: np.ndarray | None = None, hold: np.ndarray | None = None,
+        offset_std: Mapping[str, float] | None = None) -> FitResult:
     """Fit ``names`` of ``params`` to ``measured`` channels of a run whose commands were ``u``.
 
     Parameters
@@ -270,6 +308,14 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         Most evaluations of the residual the least-squares solver may make.
     native : bool
         ``u`` is in the actuator's own unit (an ``openloop`` step test), see :func:`replay`.
+    device_step, t : optional
+        The run's plant is a device (servo moving within the tick), and its tick times: see :func:`replay`.
+    hold : int array (T,), optional
+        The tracker's sample-and-hold (:func:`tracker_hold`): ``theta``, ``gamma`` of tick ``k`` are
+        those of tick ``hold[k]``, in the replay as on the rig; their noise is estimated on the samples.
+    offset_std : dict, optional
+        Standard deviation of a constant offset of a channel (a pressure tare: its noise over the
+        square root of the readings averaged), added to the covariance (:func:`sandwich_covariance`).
 
     Returns
     -------
@@ -295,7 +341,10 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         ok = np.isfinite(m)
         if ok.sum() < 3:
             raise IdentifyError("channels", f"{c} has fewer than 3 finite samples")
-        noise = noise_level(np.asarray(measured[c], dtype=float)[:T])
+        raw = np.asarray(measured[c], dtype=float)[:T]
+        if hold is not None and c in ("theta", "gamma"):
+            raw = raw[np.unique(np.asarray(hold)[:T])]  # the tracker's own samples, not their repeats
+        noise = noise_level(raw)
         spread = float(np.std(m[ok]))
         # floor: a noise-free channel would get an infinite weight; a constant one (an unused chamber) none
         floor = max(1e-4 * spread, 1e-9)
@@ -319,7 +368,10 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         return params.replace(**vals)
 
     def residuals_of(p: Params) -> tuple[np.ndarray, dict[str, float]]:
-        sim = replay(p, plant, u, rate, integrator, native, device_step, t)[idx]
+        sim = replay(p, plant, u, rate, integrator, native, device_step, t)
+        if hold is not None:
+            sim[:, :2] = sim[np.asarray(hold)[:T], :2]
+        sim = sim[idx]
         parts, rms = [], {}
         for c in chans:
             d = sim[:, _COL[c]] - meas[c]
@@ -335,11 +387,12 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
         hi = np.full(len(active), 100.0)
         z0 = np.clip(z0, lo + 1e-12, hi)
         sol = least_squares(lambda z: residuals_of(model(active, z, held))[0], z0, bounds=(lo, hi), method="trf",
-                            x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev)
+                            x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev, xtol=_XTOL)
         return sol, sol.jac
 
     r0, _ = residuals_of(params.replace(**p0))
     m = r0.size
+    n_per = idx.size  # residuals per channel (the blocks of the stacked residual vector)
     unident: dict[str, str] = {}
     active = list(names)
     nfev = 0
@@ -347,13 +400,14 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
     corr = None
     est: dict[str, float | None] = {n: None for n in names}
     std: dict[str, float | None] = {n: None for n in names}
+    hac: dict[str, Any] = {}
     fitted = params.replace(**p0)
+    s2 = 0.0
     while active:  # fit, diagnose, hold what the run cannot tell, fit the rest again
         held = {n: p0[n] for n in unident}
         sol, J = solve(active, held)
         nfev += int(sol.nfev)
         s2 = float(np.sum(sol.fun ** 2) / max(1, m - len(active)))
-        rho, inflation = _autocorrelation(sol.fun, len(chans))
         _, S, Vt = np.linalg.svd(J, full_matrices=False)
         if S_first is None:
             S_first = S
@@ -366,8 +420,10 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
                     new[n] = "the outputs do not depend on it (too little excitation, or unused by this run)"
         std_z = np.full(len(active), np.inf)
         if not weak.any():
-            cov = s2 * inflation * (Vt.T / S ** 2) @ Vt
-            std_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            offs = np.array([(offset_std or {}).get(c, 0.0) * weights[c] for c in chans])
+            cov, hac = sandwich_covariance(J, sol.fun, len(chans), n_per, offs)
+            # the solver stops at a relative step of xtol: an interval narrower than that is not resolved
+            std_z = np.maximum(np.sqrt(np.maximum(np.diag(cov), 0.0)), _XTOL * np.abs(sol.x))
             d = np.where(std_z > 0, std_z, 1.0)
             corr = (cov / np.outer(d, d)).tolist() if len(active) == len(names) else corr
             for j, n in enumerate(active):
@@ -395,38 +451,163 @@ def fit(params: Params, plant: str, rate: float, u: np.ndarray, measured: Mappin
     S = S_first if S_first is not None else np.zeros(0)
     r_fit, rms = residuals_of(fitted)
     res_rms = float(np.sqrt(np.mean(r_fit ** 2)))
-    if res_rms > 3.0:  # residuals are in noise units: about 1 when the model explains all but the noise
-        message += (f". The model does not fit down to the noise (weighted residual RMS {res_rms:.3g}, about 1 "
-                    "expected): a parameter held fixed is off, or the model misses something; the uncertainties "
-                    "are optimistic")
+    chan_w = {c: float(np.sqrt(np.mean(q ** 2))) for c, q in zip(chans, np.split(r_fit, len(chans)), strict=True)}
+    worst = max(chan_w, key=chan_w.get)
+    if chan_w[worst] > MISFIT_RMS and status == "identified":
+        # residuals in noise units: about 1 where the model explains all but the noise. Several times
+        # that is not noise: the estimates are those of a wrong model and no interval makes them right
+        status = "did_not_fit"
+        message = (f"did not fit: the weighted residual RMS of {worst} is {chan_w[worst]:.3g} (about 1 expected, "
+                   f"{MISFIT_RMS:g} at most): " + _misfit_cause(r_fit, chans, chan_w) + ". " + message)
+    z975 = 1.959963984540054
+    interval = {n: (None if est[n] is None or std[n] is None else [est[n] - z975 * std[n], est[n] + z975 * std[n]])
+                for n in names}
     return FitResult(
         names=names, initial=p0, estimate=est, std=std, identifiable={n: n not in unident for n in names},
         status=status, message=message, residual_rms=res_rms,
         initial_rms=float(np.sqrt(np.mean(r0 ** 2))), channel_rms=rms, channels=chans, weights=weights,
         singular_values=[float(s) for s in S], correlation=corr, nfev=nfev, samples=int(idx.size),
-        params=fitted if status == "identified" else None, meta=dict(s2=s2, rho=rho, inflation=inflation))
+        params=fitted if status == "identified" else None, interval=interval,
+        interval_method=_method_text(hac, offset_std), coverage=coverage_check(status, chan_w),
+        meta=dict(s2=s2, channel_weighted_rms=chan_w, **hac))
 
 
-def _autocorrelation(r: np.ndarray, nchan: int) -> tuple[float, float]:
-    """The residuals' lag-1 autocorrelation ``rho`` and the variance factor of correlated residuals.
+def sandwich_covariance(J: np.ndarray, r: np.ndarray, nchan: int, n_per: int,
+                        offsets: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """Covariance of least-squares estimates whose residuals are correlated in time (HAC sandwich).
 
-    ``s^2 (J^T J)^-1`` holds for white residuals. Those of a rig run are not: the real-time loop's
-    timing and the unmodelled parts leave slow, correlated errors, and the white-noise formula then
-    claims a precision the data do not have. The factor is that of the batch-means method: per
-    channel, the variance of means over blocks of ``B`` samples times ``B``, over the variance, the
-    largest over ``B = 2, 4, ...`` up to a tenth of the samples (about 1 for white residuals).
+    ``(J^T J)^-1 M (J^T J)^-1`` with the meat ``M`` the Newey-West estimate of the long-run
+    covariance of the score ``g_t = J_t^T r_t``: per channel, ``sum_l w_l (G_l + G_l^T)`` over lags
+    ``|l| <= L`` with Bartlett weights ``w_l = 1 - l / (L + 1)`` (positive semi-definite), and the
+    bandwidth ``L`` chosen from the data by Andrews' AR(1) plug-in rule (Andrews 1991, eq. 6.2 and
+    the Bartlett constant 1.1447). For white residuals ``L`` is about 0-2 and the result is
+    ``s^2 (J^T J)^-1``; a rig's held tracker samples and slow timing errors make the residuals of
+    neighbouring samples alike, and the formula for white residuals would then claim a precision
+    the data do not have. The meat is scaled by ``m / (m - p)`` (the small-sample correction of
+    ``s^2``).
+
+    A constant error of known size adds its own term: ``offsets[c]`` (in weighted units) is the
+    standard deviation of an offset common to every sample of channel ``c`` (a pressure sensor's
+    tare, measured once at the start of the run), which no estimate from the residuals can see:
+    ``offsets[c]^2 (J^T J)^-1 (J_c^T 1)(1^T J_c) (J^T J)^-1``.
+
+    Parameters
+    ----------
+    J : array (m, p)
+        Jacobian of the weighted residuals at the estimate; rows stacked channel after channel.
+    r : array (m,)
+        The weighted residuals.
+    nchan, n_per : int
+        Channels, and residuals per channel (``m = nchan * n_per``).
+    offsets : array (nchan,), optional
+        Standard deviation of each channel's constant offset, weighted units.
+
+    Returns
+    -------
+    cov : array (p, p)
+        Covariance of the estimate (the parameters' units of ``J``).
+    info : dict
+        ``bandwidth`` (lags per channel), ``hac_factor`` (the largest ratio of the sandwich variance
+        to the white-noise one ``s^2 (J^T J)^-1``), ``rho`` (the residuals' lag-1 autocorrelation).
     """
-    parts = np.split(np.asarray(r, float), nchan) if nchan > 0 and r.size % nchan == 0 else [np.asarray(r, float)]
-    num = sum(float(np.dot(q[:-1], q[1:])) for q in parts)
-    den = sum(float(np.dot(q, q)) for q in parts)
-    rho = num / den if den > 0 else 0.0
-    factor = 1.0
-    for q in parts:
-        var = float(np.mean(q * q))
-        B = 2
-        while var > 0 and B <= q.size // 10:
-            k = q.size // B
-            means = q[:k * B].reshape(k, B).mean(axis=1)
-            factor = max(factor, B * float(np.mean(means * means)) / var)
-            B *= 2
-    return rho, factor
+    m, p = J.shape
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    bread = (Vt.T / S ** 2) @ Vt
+    meat = np.zeros((p, p))
+    lags, rhos = [], []
+    for c in range(nchan):
+        Jc = J[c * n_per:(c + 1) * n_per]
+        rc = r[c * n_per:(c + 1) * n_per]
+        G = Jc * rc[:, None]
+        L = _andrews_bandwidth(G)
+        lags.append(L)
+        rhos.append(_lag1(rc))
+        M = G.T @ G
+        for lag in range(1, L + 1):
+            w = 1.0 - lag / (L + 1.0)
+            Gl = G[lag:].T @ G[:-lag]
+            M += w * (Gl + Gl.T)
+        meat += M
+        if offsets is not None and offsets[c] > 0:
+            a = Jc.sum(axis=0)
+            meat += offsets[c] ** 2 * np.outer(a, a)
+    meat *= m / max(1, m - p)
+    cov = bread @ meat @ bread
+    s2 = float(r @ r) / max(1, m - p)
+    white = s2 * np.diag(bread)
+    factor = float(np.max(np.diag(cov) / np.where(white > 0, white, np.inf))) if white.size else 1.0
+    return cov, dict(bandwidth=lags, hac_factor=factor, rho=float(np.mean(rhos)) if rhos else 0.0)
+
+
+def _lag1(q: np.ndarray) -> float:
+    den = float(q @ q)
+    return float(q[:-1] @ q[1:]) / den if den > 0 and q.size > 1 else 0.0
+
+
+def _andrews_bandwidth(G: np.ndarray) -> int:
+    """Bartlett bandwidth by Andrews' AR(1) plug-in: ``1.1447 (alpha n)^(1/3)`` over the score columns."""
+    n = G.shape[0]
+    num = den = 0.0
+    for j in range(G.shape[1]):
+        g = G[:, j] - G[:, j].mean()
+        var = float(g @ g) / max(1, n)
+        if var <= 0:
+            continue
+        rho = min(max(_lag1(g), -0.99), 0.99)
+        s2 = var * (1 - rho ** 2)  # the AR(1) innovation variance
+        num += 4 * rho ** 2 * s2 ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s2 ** 2 / (1 - rho) ** 4
+    if den <= 0:
+        return 0
+    return int(min(n // 2, math.ceil(1.1447 * (num / den * n) ** (1.0 / 3.0))))
+
+
+def _method_text(hac: Mapping[str, Any], offset_std: Mapping[str, float] | None) -> str:
+    lags = hac.get("bandwidth") or []
+    text = ("95 % Wald interval, estimate +- 1.96 sigma, sigma from the HAC sandwich (Newey-West, Bartlett "
+            f"kernel, Andrews bandwidth {', '.join(str(x) for x in lags) or '-'} lags)")
+    if offset_std and any(v > 0 for v in offset_std.values()):
+        text += " plus the tare's constant offset (" + ", ".join(
+            f"{c} {v:.2g} bar" for c, v in offset_std.items()) + ")"
+    return text
+
+
+#: A channel whose weighted residual RMS exceeds this did not fit (about 1 is a fit down to the noise).
+MISFIT_RMS = 3.0
+#: The relative step at which the least-squares solver stops (``xtol``), the floor of a reported sigma.
+_XTOL = 1e-8
+
+#: Measured coverage of the reported 95 % interval: truth inside it in k of 20 seeded step tests per
+#: parameter (tests/test_identify_coverage.py on the sim rig on virtual time; bench/bench_identify_coverage.py
+#: on the emulator in real time). Filled from those runs; docs/experiments.md has the tables.
+COVERAGE = dict(
+    sim_rig=dict(valve_C0="not measured", exhaust_C="not measured", where="tests/test_identify_coverage.py"),
+    emulator=dict(valve_C0="not measured", exhaust_C="not measured", where="bench/bench_identify_coverage.py"),
+)
+
+
+def coverage_check(status: str, channel_weighted_rms: Mapping[str, float]) -> dict[str, Any]:
+    """The measured coverage of the interval and whether this fit is one it was measured for.
+
+    The coverage was measured on step tests whose model fits down to the noise (weighted residual RMS
+    about 1 per channel). A fit far from that, or an unidentifiable one, is outside that regime.
+    """
+    worst = max(channel_weighted_rms.values()) if channel_weighted_rms else math.inf
+    applies = status == "identified" and worst <= 1.5
+    why = ("the residuals are at the noise level (weighted RMS <= 1.5), as in the runs the coverage was measured on"
+           if applies else
+           f"not this fit: {status}, weighted residual RMS {worst:.3g} (the coverage holds for fits down to the noise)")
+    return dict(level=0.95, measured=COVERAGE, applies=applies, note=why)
+
+
+def _misfit_cause(r: np.ndarray, chans: Sequence[str], chan_w: Mapping[str, float]) -> str:
+    """A likely cause of a misfit, from the residuals' shape."""
+    parts = np.split(r, len(chans))
+    rho = float(np.mean([_lag1(q) for q in parts]))
+    worst = max(chan_w, key=chan_w.get)
+    if rho > 0.9:
+        return (f"the residuals are slow ({worst}, lag-1 autocorrelation {rho:.2f}), a systematic mismatch "
+                "between the replay and the rig: a parameter held fixed is off, the actuator or sensor model "
+                "differs from the rig's (servo, tracker timing, tare), or the model misses something")
+    return (f"the residuals are fast (lag-1 autocorrelation {rho:.2f}): the noise of {worst} is larger than its "
+            "estimate from the signal (a held or filtered channel, or outliers)")
