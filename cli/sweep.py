@@ -281,6 +281,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     from softpneu.server.identify_run import identify_stored_run
     from softpneu.server.presets import save_preset
+
     from softpneu.identify import IdentifyError
 
     if not os.path.isfile(args.db):
@@ -295,6 +296,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
                    exc.message) from None
     except FieldError as exc:
         raise _bad("RUN", exc.msg) from None
+    from softpneu.server.identify_run import store_identify_result
+    from softpneu.server.store import Store
+
+    store = Store(args.db)  # the result is kept with the run: an "identify" event (estimates, intervals, method)
+    store.start()
+    try:
+        store_identify_result(store, args.run, report)
+    finally:
+        store.stop()
     saved = None
     if args.save_preset:
         if report["status"] != "identified":
@@ -313,13 +323,24 @@ def cmd_identify(args: argparse.Namespace) -> int:
         print(json.dumps(jsonsafe(out), indent=2))
     else:
         print(f"run {args.run}: {report['status']} ({report['message']})")
-        print(f"  {'param':10s} {'initial':>12s} {'estimate':>12s} {'+- (1 sigma)':>14s} {'rel':>8s}")
+        print(f"  {'param':10s} {'initial':>12s} {'estimate':>12s} {'+- (1 sigma)':>14s} {'rel':>8s} "
+              f"{'95 % interval':>27s}")
         for e in report["estimates"]:
             est = "-" if e["estimate"] is None else f"{e['estimate']:.6g}"
             sd = "-" if e["std"] is None else f"{e['std']:.3g}"
             rel = "-" if e["rel_std"] is None else f"{100 * e['rel_std']:.2g}%"
+            ci = e.get("interval")
+            ci_s = "-" if not ci else f"[{ci[0]:.6g}, {ci[1]:.6g}]"
             flag = "" if e["identifiable"] else "  unidentifiable"
-            print(f"  {e['name']:10s} {e['initial']:12.6g} {est:>12s} {sd:>14s} {rel:>8s}{flag}")
+            print(f"  {e['name']:10s} {e['initial']:12.6g} {est:>12s} {sd:>14s} {rel:>8s} {ci_s:>27s}{flag}")
+        if report.get("interval_method"):
+            print(f"  interval: {report['interval_method']}")
+        cov = report.get("coverage") or {}
+        if cov:
+            measured = "; ".join(f"{where}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "where")
+                                 for where, row in (cov.get("measured") or {}).items())
+            print(f"  coverage check (truth inside the 95 % interval, of 20 seeded step tests): {measured}; "
+                  f"{'applies to this fit' if cov.get('applies') else 'does NOT apply'}: {cov.get('note', '')}")
         print(f"  residual RMS (weighted) {report['residual_rms']:.4g} (initial {report['initial_rms']:.4g}); "
               f"per channel: " + ", ".join(f"{k} {v:.3g}" for k, v in report["channel_rms"].items()))
         cmp_ = report.get("comparison")

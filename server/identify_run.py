@@ -21,7 +21,7 @@ from .errors import Conflict, NotFound
 from .presets import params_from_json
 from .store import Store
 
-__all__ = ["identify_stored_run", "load_run", "resimulate", "MAX_FIT_SAMPLES"]
+__all__ = ["identify_stored_run", "load_run", "resimulate", "store_identify_result", "MAX_FIT_SAMPLES"]
 
 #: Residual samples per channel a fit uses by default (``every`` is chosen to give about this many).
 MAX_FIT_SAMPLES = 2000
@@ -127,7 +127,7 @@ def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured
     kw: dict[str, Any] = {}
     if run.get("rig") in ("serial", "emulator"):
         kw["device_step"] = DEVICE_STEP_S
-        if "t" in s and np.all(np.isfinite(s["t"][:n])):
+        if "t" in s and n > 0 and np.all(np.isfinite(s["t"][:n])):
             kw["t"] = np.asarray(s["t"][:n], float) - float(s["t"][0])
         from softpneu.hardware.rigconfig import RigConfig
 
@@ -141,6 +141,21 @@ def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured
     if run.get("rig") == "sim" and isinstance(tr, (int, float)) and tr > 0:
         kw["hold"] = tracker_hold(n, rate, float(tr))
     return kw
+
+
+#: The keys of an identification report kept in the run's ``identify`` event.
+STORED_KEYS = ("status", "message", "estimates", "interval_level", "interval_method", "coverage", "residual_rms",
+               "initial_rms", "channel_rms", "channels", "every", "seconds", "samples", "replay")
+
+
+def store_identify_result(store: Store, run_id: int, report: Mapping[str, Any]) -> dict[str, Any]:
+    """Keep an identification of run ``run_id`` with the run: an ``identify`` event holding each estimate
+    with its 95 % interval, the interval's method and the coverage check (``GET /api/runs/{id}`` lists it)."""
+    from .store import jsonsafe
+
+    data = jsonsafe({k: report[k] for k in STORED_KEYS if k in report})
+    store.add_event(run_id, None, "identify", data, wait=True)
+    return data
 
 
 def _compare(run: Mapping[str, Any], s: Mapping[str, np.ndarray], original: Any, fitted: Any) -> dict[str, Any]:

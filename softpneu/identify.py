@@ -602,9 +602,8 @@ def coverage_check(status: str, channel_weighted_rms: Mapping[str, float]) -> di
 
 def _misfit_cause(r: np.ndarray, chans: Sequence[str], chan_w: Mapping[str, float]) -> str:
     """A likely cause of a misfit, from the residuals' shape."""
-    parts = np.split(r, len(chans))
-    rho = float(np.mean([_lag1(q) for q in parts]))
     worst = max(chan_w, key=chan_w.get)
+    rho = _lag1(np.split(r, len(chans))[list(chans).index(worst)])
     if rho > 0.9:
         return (f"the residuals are slow ({worst}, lag-1 autocorrelation {rho:.2f}), a systematic mismatch "
                 "between the replay and the rig: a parameter held fixed is off, the actuator or sensor model "

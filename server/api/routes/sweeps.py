@@ -341,8 +341,10 @@ def sweeps_router(db_path: str) -> APIRouter:
     @router.post("/runs/{id}/identify", dependencies=Auth, tags=["runs"])
     def identify(id: RunId, body: IdentifyIn, request: Request) -> dict[str, Any]:
         """Fit model parameters to a stored run by open-loop replay of its recorded commands; each
-        estimate with its 1-sigma uncertainty, the residual, identifiability. Optionally store the
-        result as a preset and re-run the closed loop with it (a new run, for ``GET /api/compare``)."""
+        estimate with its 1-sigma uncertainty and 95 % interval (``interval``, ``interval_method``,
+        ``coverage``: the measured coverage check), the residual, identifiability (status ``identified``,
+        ``unidentifiable`` or ``did_not_fit``); the result is kept with the run as an ``identify`` event.
+        Optionally store the result as a preset and re-run the closed loop with it (a new run, for ``GET /api/compare``)."""
         from softpneu.identify import IdentifyError
 
         from softpneu.server.identify_run import identify_stored_run
@@ -361,6 +363,9 @@ def sweeps_router(db_path: str) -> APIRouter:
         except ArithmeticError as exc:
             raise FieldError(("body", "initial"), f"the model cannot be evaluated from this start ({exc})") from None
         fitted = report.pop("params_fitted")
+        from softpneu.server.identify_run import store_identify_result
+
+        store_identify_result(request.app.state.store, id, report)  # kept with the run: an "identify" event
         report["saved_preset"] = None
         report["resimulated_run"] = None
         if fitted is not None and body.save_preset:
