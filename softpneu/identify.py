@@ -566,9 +566,9 @@ def _method_text(hac: Mapping[str, Any], offset_std: Mapping[str, float] | None)
     lags = hac.get("bandwidth") or []
     text = ("95 % Wald interval, estimate +- 1.96 sigma, sigma from the HAC sandwich (Newey-West, Bartlett "
             f"kernel, Andrews bandwidth {', '.join(str(x) for x in lags) or '-'} lags)")
-    if offset_std and any(v > 0 for v in offset_std.values()):
-        text += " plus the tare's constant offset (" + ", ".join(
-            f"{c} {v:.2g} bar" for c, v in offset_std.items()) + ")"
+    offs = {c: v for c, v in (offset_std or {}).items() if v > 0}
+    if offs:
+        text += " plus the tare's constant offset (" + ", ".join(f"{c} {v:.2g} bar" for c, v in offs.items()) + ")"
     return text
 
 

@@ -518,6 +518,7 @@
       ? "events: " + S.runView.events.map((e) => `${e.kind} at ${metric(e.t)} s` + (e.data && e.data.step !== undefined ? ` (step ${e.data.step})` : "")
         + (e.kind === "suspender" && e.data ? ` (${e.data.channel} = ${metric(e.data.value)}, ${e.data.action})` : "")).join(" · ")
       : "events: none of the plan's";
+    showIdentify((run.events || []).filter((e) => e.kind === "identify").pop());
     const rows = S.runView.step_metrics;
     const keys = [];
     for (const m of rows) for (const k of Object.keys(m)) if (!["step", "at", "kind"].includes(k) && !keys.includes(k)) keys.push(k);
@@ -538,6 +539,16 @@
   }
 
   // -- run history: filters (server), sort (client), tags, notes, delete --------------------------------
+  // the run's last identification (softpneu identify, POST /api/runs/{id}/identify): estimate, 95 % interval,
+  // its method and the coverage check, one line under the events
+  function showIdentify(ev) {
+    let p = $("run-view-identify");
+    if (!p) { p = document.createElement("p"); p.id = "run-view-identify"; p.className = "muted"; $("run-view-events").after(p); }
+    const d = ev && ev.data, g = (v) => (typeof v === "number" ? v.toPrecision(4) : "–");
+    p.textContent = !d ? "" : `identify: ${d.status} · ` + (d.estimates || []).map((e) => `${e.name} ${g(e.estimate)} `
+      + (e.interval ? `[${g(e.interval[0])}, ${g(e.interval[1])}]` : "(no interval)")).join(" · ")
+      + ` · ${d.interval_method || ""} · coverage check ${d.coverage && d.coverage.applies ? "applies" : "does not apply"}`;
+  }
   function metric(v) {
     if (v === null || v === undefined) return "–";
     if (v === "inf") return "∞";
