@@ -1,11 +1,10 @@
-"""POST /api/runs/{id}/identify answers each estimate with its 95 % interval, method and coverage check, and keeps it."""
+"""POST /api/runs/{id}/identify: each estimate with its 95 % interval, method and coverage check, kept with the run."""
 
 from __future__ import annotations
 
 import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
-
 from softpneu.server.api.app import create_app
 
 TRUTH = {"valve_C0": 1.2e-5, "exhaust_C": 1.8e-5}
