@@ -113,6 +113,17 @@
     $("run-notes").value = run.notes || "";
     $("run-save-msg").textContent = "";
     provenance(run);
+    showIdentify((run.events || []).filter((e) => e.kind === "identify").pop());
+  }
+  // the run's last identification (softpneu identify, POST /api/runs/{id}/identify): estimate, 95 % interval,
+  // its method and the coverage check, one line under the events
+  function showIdentify(ev) {
+    let p = $("run-view-identify");
+    if (!p) { p = document.createElement("p"); p.id = "run-view-identify"; p.className = "muted"; $("run-view-events").after(p); }
+    const d = ev && ev.data, g = (v) => (typeof v === "number" ? v.toPrecision(4) : "–");
+    p.textContent = !d ? "" : `identify: ${d.status} · ` + (d.estimates || []).map((e) => `${e.name} ${g(e.estimate)} `
+      + (e.interval ? `[${g(e.interval[0])}, ${g(e.interval[1])}]` : "(no interval)")).join(" · ")
+      + ` · ${d.interval_method || ""} · coverage check ${d.coverage && d.coverage.applies ? "applies" : "does not apply"}`;
   }
   function labelOf(e) { return (LABEL[e.kind] || ((x) => x.kind))(e).trim(); }
   function cell(tr, text, tag, cls) {
