@@ -71,6 +71,7 @@ two lines, flushed) and runs until SIGINT or SIGTERM.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import queue
@@ -88,9 +89,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from cobs import cobs
-
 from softpneu.hardware import protocol as P
 from softpneu.hardware.tracker import mount_rotation
+
 from softpneu import layout as L
 from softpneu.errors import InputError
 from softpneu.pairs import parse_pairs
@@ -990,7 +991,24 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--tracker-rate", type=float, default=40.0, metavar="HZ")
     ap.add_argument("--seed", type=int, default=None, metavar="N")
     ap.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE", help="override a model parameter")
+    ap.add_argument("--control", action="store_true",
+                    help="read 'state' lines on stdin, answer each with a line 'state {JSON}' (armed, flags, "
+                         "servo_us, pressures_bar); the end of stdin stops the emulator")
     return ap
+
+
+def _state_json(emu: Emulator) -> str:
+    """The device's observable state as one JSON line (``--control``)."""
+    return json.dumps(dict(armed=emu.armed, flags=int(emu.flags), servo_us=list(emu.servo_us),
+                           pressures_bar=[float(p) for p in emu.pressures_bar]))
+
+
+def _serve_control(emu: Emulator, done: threading.Event) -> None:
+    """``--control``: answer ``state`` lines on stdin until it ends."""
+    for line in sys.stdin:
+        if line.strip() == "state":
+            print("state " + _state_json(emu), flush=True)
+    done.set()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1027,6 +1045,8 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"device {device}", flush=True)
         print(f"tracker tcp://127.0.0.1:{tport}", flush=True)
+        if a.control:
+            threading.Thread(target=_serve_control, args=(emu, done), daemon=True).start()
         while not done.wait(0.5):
             pass
     finally:

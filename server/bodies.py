@@ -11,7 +11,8 @@ loop sets: ``lateness_ms``, ``tracker_age_ms``).
   :class:`~softpneu.simulate.Stepper` (the samples of ``softpneu simulate``).
 - :class:`RigPlanBody`: any rig, :class:`~softpneu.simulate.ClosedLoop` one tick at a time; the
   plan's per-tick setpoints, pause (``hold``: zero command, law frozen, the plan's clock stopped)
-  and the suspenders (:class:`softpneu.suspenders.Watch`) evaluated at every tick. A disturbance
+  and the suspenders (:class:`softpneu.suspenders.Watch`) evaluated at every tick; what a trip does
+  is :class:`softpneu.plan_runner.PlanControl`'s, as in the compiled loop. A disturbance
   step on a hardware rig cannot change the physics: it is logged (``disturbance`` event,
   ``applied: false``) for the experimenter, who hangs the mass; the sim rig applies it.
 """
@@ -21,13 +22,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
 from softpneu.hardware.rig import Rig
+
 from softpneu import layout as L
 from softpneu.controllers import Controller
 from softpneu.plan import compile_plan
-from softpneu.simulate import EXTRA_CHANNELS, ClosedLoop, plan_runner
-from softpneu.suspenders import INPUT_CHANNELS, Watch
+from softpneu.plan_runner import PlanControl
+from softpneu.simulate import ClosedLoop, plan_runner
+from softpneu.suspenders import INPUT_CHANNELS
 
 from .documents import Event
 from .spec import SessionSpec
@@ -101,52 +103,33 @@ class SimPlanBody:
         return block.rows, events + [_event(e) for e in block.events]
 
 
-class RigPlanBody:
-    """The plan on any rig, one ``ClosedLoop`` tick at a time."""
+class RigPlanBody(PlanControl):
+    """The plan on any rig, one ``ClosedLoop`` tick at a time (its pause and suspenders: :class:`PlanControl`)."""
 
     def __init__(self, spec: SessionSpec, rig: Rig) -> None:
         assert spec.plan is not None
+        super().__init__(spec.plan, spec.channels)
         self.rig = rig
-        self.plan = spec.plan
         self.log_steps = spec.plan_given
         self.cp = compile_plan(spec.plan, spec.params, spec.spatial, spec.rate, check=False)
         self.loop = ClosedLoop(spec.controller, rig, spec.params.to_array(spec.spatial),
                                (float(self.cp.theta_ref[0]), float(self.cp.gamma_ref[0])), spec.rate)
         self.dt = 1.0 / spec.rate
         self.ncol = len(spec.channels)
-        self.inputs = {name: 0.0 for name in INPUT_CHANNELS}
-        self.watch = (Watch(spec.plan.suspenders, spec.channels + EXTRA_CHANNELS + INPUT_CHANNELS)
-                      if spec.plan.suspenders else None)
         self.switch = dict(self.cp.switches)
-        self.plan_tick = 0
-        self.step_run_ticks: list[int | None] = [None] * len(spec.plan.steps)
-        self.status, self.message = "running", ""
-        self.user_paused = False
         self.base = spec.params
 
     @property
-    def done(self) -> bool:
-        return self.status != "running"
-
-    @property
-    def paused(self) -> bool:
-        return self.user_paused or (self.watch is not None and self.watch.paused)
-
-    def _t(self) -> float:
+    def t(self) -> float:
         return self.loop.ticks * self.dt
 
-    def pause(self) -> Event | None:
-        if self.done or self.user_paused:
-            return None
-        was = self.paused
-        self.user_paused = True
-        return None if was else Event(self._t(), "pause", dict(by="user"))
+    def pause(self) -> Event | None:  # type: ignore[override]
+        e = super().pause()
+        return None if e is None else _event(e)
 
-    def resume(self) -> Event | None:
-        if self.done or not self.user_paused:
-            return None
-        self.user_paused = False
-        return None if self.paused else Event(self._t(), "resume", dict(by="user"))
+    def resume(self) -> Event | None:  # type: ignore[override]
+        e = super().resume()
+        return None if e is None else _event(e)
 
     def set_setpoint(self, sp: tuple[float, float]) -> None:
         self.cp.theta_ref[self.plan_tick:] = sp[0]
@@ -166,7 +149,7 @@ class RigPlanBody:
         applied = hasattr(self.rig, "set_params")
         if applied:
             self.rig.set_params(p)
-        return Event(self._t(), "disturbance", dict(params=changed, applied=applied))
+        return Event(self.t, "disturbance", dict(params=changed, applied=applied))
 
     def run(self, n: int) -> tuple[np.ndarray, list[Event]]:
         out = np.empty((n, self.ncol))
@@ -187,8 +170,8 @@ class RigPlanBody:
                     if sk == k and self.step_run_ticks[i] is None:
                         self.step_run_ticks[i] = loop.ticks
                         if self.log_steps:
-                                events.append(Event(self._t(), "step", dict(step=i, at=self.plan.steps[i].at,
-                                                                        kind=self.plan.steps[i].kind)))
+                            events.append(Event(self.t, "step", dict(step=i, at=self.plan.steps[i].at,
+                                                                     kind=self.plan.steps[i].kind)))
             age = getattr(self.rig, "tracker_age_ms", None)
             if age is not None:
                 self.inputs["tracker_age_ms"] = float(age)
@@ -196,7 +179,7 @@ class RigPlanBody:
             out[done] = row
             done += 1
             if paused:
-                pass
+                self.held_ticks += 1
             else:
                 self.plan_tick += 1
             if self.watch is not None:
@@ -205,28 +188,9 @@ class RigPlanBody:
                 watched = np.concatenate([row, extra, [self.inputs[c] for c in INPUT_CHANNELS]])[None, :]
                 trips = self.watch.feed(watched)
                 if trips:
-                    events += self._trips(trips, paused)
+                    events += [_event(e) for e in self.on_trips(trips, paused)]
             if not np.isfinite(row).all():
                 break
         if not self.done and self.plan_tick >= cp.nticks:
             self.status = "completed"
         return out[:done], events
-
-    def _trips(self, trips: list, paused_before: bool) -> list[Event]:
-        out = []
-        for trip in trips:
-            if trip.kind != "trip":
-                continue
-            s = self.plan.suspenders[trip.suspender]
-            out.append(Event(trip.t, "suspender", trip.as_event(s)))
-            if trip.action == "abort":
-                self.status = "aborted"
-                self.message = (f"suspenders[{trip.suspender}] ({s.describe()}) tripped at t = {trip.t:.4g} s with "
-                                f"{trip.channel} = {trip.value:.6g}")
-                return out
-        now = self.paused
-        if now != paused_before:
-            why = next(tr for tr in trips if tr.kind == ("trip" if now else "clear"))
-            out.append(Event(self._t(), "pause" if now else "resume",
-                             dict(by="suspender", suspender=why.suspender, channel=why.channel, value=why.value)))
-        return out

@@ -37,9 +37,9 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
-
 from softpneu.hardware.rig import Rig, RigError
 from softpneu.hardware.simrig import SimRig
+
 from softpneu.controllers import Controller
 from softpneu.simulate import ClosedLoop
 
@@ -48,7 +48,8 @@ from .documents import Document, Event, Rows, Start, Stop
 from .spec import SessionSpec
 from .store import jsonsafe
 
-__all__ = ["Control", "run_session", "drive", "make_sim_rig", "set_fifo", "CHUNK_SECONDS", "FAST_CHUNK_SECONDS"]
+__all__ = ["Control", "WallClock", "run_session", "drive", "make_sim_rig", "set_fifo", "CHUNK_SECONDS",
+           "FAST_CHUNK_SECONDS"]
 
 log = logging.getLogger("softpneu.loop")
 
@@ -75,6 +76,49 @@ class Control(Protocol):
         ...
 
 
+class WallClock:
+    """The one wall-clock pacing of the lab: tick ``k`` is due at the absolute deadline ``t0 + k*dt``.
+
+    A session's loop (:func:`drive`), ``softpneu reproduce --rig emulator``
+    (:mod:`softpneu.server.reproduce_rig`) and ``softpneu/Rig-v0`` (:mod:`softpneu.server.rigenv`) all wait
+    on it. A tick that starts a full period or more late has missed :meth:`missed` ticks: they are skipped
+    (physical time passed by itself; the device holds the last command and its watchdog guards the line),
+    never caught up in a burst. Deadlines are absolute, so a late tick does not shift the ones after it,
+    until :meth:`restart` says where the schedule starts again.
+
+    Parameters
+    ----------
+    rate : float
+        Ticks per second.
+    """
+
+    def __init__(self, rate: float) -> None:
+        self.dt = 1.0 / float(rate)
+        self.t0 = time.perf_counter()
+
+    def restart(self, k: int = 0) -> None:
+        """Tick ``k`` is due now (the schedule starts again from here)."""
+        self.t0 = time.perf_counter() - k * self.dt
+
+    def wait(self, k: int, sleep: Callable[[float], bool | None] = time.sleep,
+             woken: Callable[[], bool] = lambda: False) -> float:
+        """Wait for tick ``k``'s deadline; how late (s) it is now (negative: woken early).
+
+        ``sleep(seconds)`` sleeps (it may return early: True when something woke it); the wait ends early
+        when ``woken()`` is true after such a wake-up."""
+        deadline = self.t0 + k * self.dt
+        now = time.perf_counter()
+        while now < deadline:
+            if sleep(deadline - now) and woken():
+                break
+            now = time.perf_counter()
+        return now - deadline
+
+    def missed(self, late: float) -> int:
+        """The ticks a tick ``late`` seconds behind its deadline has missed (0 under one period)."""
+        return int(late // self.dt) if late >= self.dt else 0
+
+
 def make_sim_rig(spec: SessionSpec) -> Rig:
     """The simulated rig of a session (``rig: sim``): the plant with the spec's sensor models."""
     return SimRig(spec.params, spec.spatial, spec.sensors)
@@ -97,19 +141,14 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
     last_overrun_log, unlogged_skips = -math.inf, 0
     status, error = "completed", None
     k = 0  # run ticks so far (pauses included), skipped ones too
-    t0 = time.perf_counter()
+    clock = WallClock(spec.rate)
     pending_sp: tuple[float, float] | None = None
     while not body.done:
         late = math.nan
         now = 0.0
         if realtime:
-            deadline = t0 + k * dt
+            late = clock.wait(k, control.wait, lambda: control.stop_reason() is not None)
             now = time.perf_counter()
-            while now < deadline:
-                if control.wait(deadline - now) and control.stop_reason() is not None:
-                    break
-                now = time.perf_counter()
-            late = now - deadline
             body.inputs["lateness_ms"] = late * 1e3
         reason = control.stop_reason()
         if reason is not None:
@@ -124,8 +163,8 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
         if new_sp is not None:
             body.set_setpoint(new_sp)
             pending_sp = new_sp
-        if not virtual and late >= dt:  # a stall on the wall clock: skip what it missed, no burst
-            skip = int(late // dt)
+        skip = 0 if virtual or not realtime else clock.missed(late)
+        if skip:  # a stall on the wall clock: skip what it missed, no burst
             body.hold(dt, skip)
             k += skip
             counters["skipped"] += skip

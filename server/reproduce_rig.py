@@ -3,7 +3,8 @@
 Each case of Figs. 6-9 runs in real time on the device emulator (its firmware logic on the twin's
 plant, the wire protocol over a pty, the 40 Hz tracker with 0.2 deg RMS noise), driven by
 :class:`softpneu.hardware.serialrig.SerialRig` and :class:`softpneu.simulate.ClosedLoop` at the emulator
-rig's rate, paced on the wall clock with absolute deadlines. The rig's safety stays in force: the
+rig's rate, paced by the lab's wall clock (:class:`softpneu.server.loop.WallClock`: absolute deadlines).
+The rig's safety stays in force: the
 host's soft limit, the device's hard limit and watchdog, a disarm in every exit path. Every case is
 stored as a run (``rig = "emulator"``, ``scenario = "<fig>/<panel>/<case>"``) with its samples and
 its events, through :class:`softpneu.server.store.Store`'s public methods.
@@ -15,19 +16,19 @@ The regulator law of Fig. 9 needs the digital pressure regulator of [12], which 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
-
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.rigconfig import RigConfig
 from softpneu.hardware.serialrig import SerialRig
+
 from softpneu.scenarios import Case, run_case
 from softpneu.simulate import BASE_CHANNELS, SimResult
 
-from .rigs import EmulatorProcess
+from .loop import WallClock
+from .rigs import EmulatorProcess, emulator_flags
 from .store import Store
 
 __all__ = ["EmulatorRunner", "step_test", "smoothed", "SMOOTH_S", "STEP_LEVELS"]
@@ -105,10 +106,8 @@ class EmulatorRunner:
     def _emulator(self, spatial: bool, overrides: dict[str, Any]) -> EmulatorProcess:
         """The device emulator in its own process (as the server's emulator rig runs it): its
         plant and its threads do not compete with this loop for the interpreter."""
-        extra = ["--seed", str(self.seed + len(self.run_ids))]
-        for k, v in overrides.items():
-            extra += ["--set", f"{k}={v}"]
-        emu = EmulatorProcess(spatial, extra)
+        emu = EmulatorProcess(spatial, emulator_flags(dict(seed=self.seed + len(self.run_ids),
+                                                           params_overrides=overrides)))
         emu.start()
         return emu
 
@@ -145,20 +144,15 @@ class EmulatorRunner:
             rig.arm()
             loop = _Loop(ctrl, rig, case, self.rate)
             self.store.add_event(rid, 0.0, "start", dict(figure=fig_name, setpoint=list(case.setpoint)))
-            t0 = time.monotonic()
+            clock = WallClock(self.rate)
             k, last = 0, None
             while k < n:
-                # absolute deadlines: a late tick does not shift the ones after it
-                delay = t0 + k / self.rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif commands is not None and -delay > MAX_LATE_S:
+                late = clock.wait(k)  # the lab's one wall-clock pacing (absolute deadlines)
+                if commands is not None and late > MAX_LATE_S:
                     # a step test's replay needs every command held as recorded: a stalled machine fails it
-                    raise RigError(f"tick {k} ran {1e3 * -delay:.0f} ms late (more than {1e3 * MAX_LATE_S:.0f} ms)")
-                elif commands is None and -delay > 2.0 / self.rate:
-                    # missed deadlines are skipped, not caught up (the device holds the last command; its
-                    # watchdog closes the valves if the host stays away): on to the tick due now
-                    behind = min(int(-delay * self.rate), n - k)
+                    raise RigError(f"tick {k} ran {1e3 * late:.0f} ms late (more than {1e3 * MAX_LATE_S:.0f} ms)")
+                behind = min(clock.missed(late), n - k) if commands is None else 0
+                if behind:  # missed deadlines are skipped, not caught up: on to the tick due now
                     skipped += behind
                     k += behind
                     continue

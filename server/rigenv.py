@@ -3,7 +3,8 @@
 The same task (:class:`softpneu.envs.task.Task`: options, observation and action spaces, reward)
 driven through the rig path of a hardware session: :class:`softpneu.hardware.serialrig.SerialRig` over the
 device's serial line (``rig="serial"``, the TOML of ``rig_config``) or over a pty to the device
-emulator (``rig="emulator"``, started here, with its tracker). Every safety mechanism stays in
+emulator (``rig="emulator"``, started here in its own process, with its tracker, as the server's
+emulator rig starts it: :class:`softpneu.server.rigs.EmulatorProcess`). Every safety mechanism stays in
 force: the host's soft pressure limit (the rig's ``soft_limit``, or a lower ``pressure_limit``),
 the firmware's hard limit and its communication watchdog (an agent that stops calling ``step``
 for longer than the watchdog period lets the device close the valves; that ends the episode), and
@@ -15,8 +16,9 @@ Each episode is a run in the run store (``db``, the server's ``experiments.db`` 
 event; ``completed`` at the time limit, ``aborted`` after a rig fault, ``stopped`` when the episode
 is cut short by ``reset`` or ``close``.
 
-The loop runs in the environment's process, paced by the wall clock at the rig's rate: the agent
-is in the loop at every step, so a separate loop process would only add a hop.
+The loop runs in the environment's process, paced by the lab's wall clock
+(:class:`softpneu.server.loop.WallClock`) at the rig's rate: the agent is in the loop at every step,
+so a separate loop process would only add a hop.
 """
 
 from __future__ import annotations
@@ -30,15 +32,17 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.rigconfig import RigConfig
 from softpneu.hardware.rigconfig import load as load_rig_config
 from softpneu.hardware.serialrig import SerialRig
+
 from softpneu import layout as L
 from softpneu.envs.task import OPTIONS, Task
 from softpneu.simulate import BASE_CHANNELS
 
+from .loop import WallClock
+from .rigs import EmulatorProcess, emulator_flags
 from .store import Store, now_iso
 
 __all__ = ["RigEnv", "NativeSerialRig", "RIG_OPTIONS"]
@@ -73,7 +77,9 @@ class RigEnv(gym.Env):
     ``rate`` to the rig's),
     and ``rig`` (``emulator`` or ``serial``), ``rig_config`` (the serial rig's TOML path or a
     ``RigConfig``), ``db`` (the run store's SQLite file), ``emulator`` (keyword arguments of
-    :class:`softpneu.hardware.emulator.Emulator`), ``settle_seconds`` (how long ``reset`` waits for the vented,
+    :class:`softpneu.hardware.emulator.Emulator` that its command line takes: ``watchdog_ms``, ``seed``,
+    ``hard_limit_bar``, ``corrupt``, ``tracker_rate``, ``params_overrides``),
+    ``settle_seconds`` (how long ``reset`` waits for the vented,
     straight manipulator).
     """
 
@@ -115,7 +121,8 @@ class RigEnv(gym.Env):
         self.plant = task.plant
         self.db = str(rig_opts.get("db") or os.environ.get("SOFTPNEU_DB", "experiments.db"))
         self._emu_kwargs = dict(rig_opts.get("emulator") or {})
-        self._emu: Any = None
+        emulator_flags({k: v for k, v in self._emu_kwargs.items() if k != "watchdog_ms"})  # a bad key: refused now
+        self._emu: EmulatorProcess | None = None
         self.rig: SerialRig | None = None
         self.store: Store | None = None
         self.law = task.residual
@@ -129,7 +136,7 @@ class RigEnv(gym.Env):
         self._est = np.zeros(0)
         self._u = np.zeros(2)
         self._done = True
-        self._next = 0.0
+        self._clock = WallClock(self.task.rate)
 
     # -- set-up ----------------------------------------------------------------------------------------
     def _config(self, rig_opts: dict[str, Any]) -> RigConfig:
@@ -148,15 +155,13 @@ class RigEnv(gym.Env):
         if self.rig is not None:
             return
         cfg = self.config
-        if self.kind == "emulator":
-            from softpneu.hardware.emulator import Emulator
-
-            kw = dict(watchdog_ms=EMULATOR_WATCHDOG_MS, hard_limit_bar=cfg.hard_limit)
-            kw.update(self._emu_kwargs)
-            self._emu = Emulator(self.task.preset, self.task.spatial, **kw)
-            path = self._emu.start_pty()
-            port = self._emu.start_tracker()
-            cfg = self.config = replace(cfg, port=path, tracker_address=f"tcp://127.0.0.1:{port}")
+        if self.kind == "emulator":  # the lab's one way to start it: its own process (as the server's rig)
+            kw = dict(self._emu_kwargs)
+            watchdog = int(kw.pop("watchdog_ms", EMULATOR_WATCHDOG_MS))
+            flags = emulator_flags(dict(preset=self.task.preset, hard_limit_bar=cfg.hard_limit, **kw))
+            self._emu = EmulatorProcess(self.task.spatial, flags, watchdog_ms=watchdog, control=True)
+            self._emu.start()
+            cfg = self.config = replace(cfg, port=self._emu.device, tracker_address=self._emu.tracker)
         rig_cls = NativeSerialRig if self.task.native else SerialRig
         self.rig = rig_cls(cfg, self.task.params, self.task.spatial, rate=self.task.rate)
         self.rig.open()
@@ -194,7 +199,7 @@ class RigEnv(gym.Env):
         self.episode += 1
         self.ticks = 0
         self._done = False
-        self._next = time.monotonic()
+        self._clock = WallClock(task.rate)  # tick 0 is due now
         return self._obs(), dict(t=0.0, theta=float(self._y[L.Y_THETA]), setpoint=tuple(sp), run_id=self.run_id,
                                  settled=settled)
 
@@ -229,12 +234,9 @@ class RigEnv(gym.Env):
             if np.any(P > task.pressure_limit):  # the env's own limit (at or below the rig's soft limit)
                 reason = f"pressure limit {task.pressure_limit:g} bar passed (P = {float(np.max(P)):.3f} bar)"
                 break
-            self._next += dt
-            pause = self._next - time.monotonic()
-            if pause > 0:
-                time.sleep(pause)
-            else:
-                self._next = time.monotonic()  # an overrun: the next tick comes one period from now
+            if self._clock.missed(self._clock.wait(self.ticks)):
+                # an overrun (or the agent's own time between steps): the next tick comes one period from now
+                self._clock.restart(self.ticks)
         if rows:
             self.store.add_samples(self.run_id, self.channels, np.array(rows))
         try:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import functools
+import json
 import logging
 import os
 import select
@@ -30,10 +31,10 @@ from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
-
 from softpneu.hardware.rigconfig import RigConfig, RigConfigError
 from softpneu.hardware.rigconfig import load as load_config
 from softpneu.hardware.serialrig import SerialRig
+
 from softpneu.equilibrium import equilibrium
 
 from .config import LabConfig
@@ -43,7 +44,7 @@ from .loopproc import child_env
 from .rigkinds import RigKind, RigKinds
 from .spec import SessionSpec
 
-__all__ = ["EmulatorProcess", "emulators", "serial_config", "default_rig_kinds", "SIM"]
+__all__ = ["EmulatorProcess", "emulator_flags", "emulators", "serial_config", "default_rig_kinds", "SIM"]
 
 log = logging.getLogger("softpneu.rigs")
 
@@ -112,19 +113,46 @@ def _die_with_parent() -> None:
 
 
 class EmulatorProcess:
-    """``python -m softpneu.hardware.emulator --pty`` in a child process: its device path and tracker address."""
+    """The lab's one way to start the device emulator: ``python -m softpneu.hardware.emulator --pty`` in a
+    child process (its plant and threads never compete with a loop for the interpreter); its device path and
+    tracker address. Used by the server's emulator rig (:data:`emulators`), ``softpneu reproduce --rig
+    emulator`` and ``softpneu/Rig-v0``.
 
-    def __init__(self, spatial: bool, extra: list[str] | None = None, watchdog_ms: int = 250) -> None:
+    ``extra``: further command-line flags (``--seed``, ``--set k=v``...; :func:`emulator_flags` makes them from
+    the keyword arguments of :class:`softpneu.hardware.emulator.Emulator`). ``control``: the child answers
+    :meth:`state` (the device's own view: armed, flags, servo pulses, pressures)."""
+
+    def __init__(self, spatial: bool, extra: list[str] | None = None, watchdog_ms: int = 250,
+                 control: bool = False) -> None:
         self.spatial = spatial
         self.watchdog_ms = int(watchdog_ms)
         self.extra = list(extra or [])
+        self.control = bool(control)
         self.proc: subprocess.Popen | None = None
         self.device = ""
         self.tracker = ""
+        self._buf = b""
+        self._lock = threading.Lock()
+        self._last: dict[str, Any] | None = None
 
     @property
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def _line(self, deadline: float, what: str) -> str | None:
+        """The child's next line of output (None at its end); FieldError past ``deadline``."""
+        assert self.proc is not None and self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise FieldError(("body", "rig"), f"the device emulator did not {what} in time")
+            chunk = os.read(fd, 4096)  # unbuffered: select() sees every byte not yet read
+            if not chunk:
+                return None
+            self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        return line.decode().strip()
 
     def start(self, timeout: float = 180.0) -> None:
         """Start the emulator and read its device path and tracker address (FieldError if it cannot).
@@ -132,36 +160,67 @@ class EmulatorProcess:
         ``timeout`` is generous: on a fresh install the emulator's first start compiles the plant's
         kernels (about a minute on a small machine) before it prints its addresses."""
         cmd = [sys.executable, "-m", "softpneu.hardware.emulator", "--pty", "--tracker-port", "0",
-               "--watchdog-ms", str(self.watchdog_ms),
-               *self.extra]
+               "--watchdog-ms", str(self.watchdog_ms), *self.extra]
         if self.spatial:
             cmd.append("--spatial")
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=child_env(), bufsize=0,
+        if self.control:
+            cmd.append("--control")
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, env=child_env(), bufsize=0,
+                                     stdin=subprocess.PIPE if self.control else subprocess.DEVNULL,
                                      preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout
-        assert self.proc.stdout is not None
-        fd, buf = self.proc.stdout.fileno(), b""
         while not (self.device and self.tracker):
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([fd], [], [], left)[0]:
+            try:
+                line = self._line(deadline, f"start within {timeout:g} s")
+            except FieldError:
                 self.stop()
-                raise FieldError(("body", "rig"), f"the device emulator did not start within {timeout:g} s")
-            chunk = os.read(fd, 4096)  # unbuffered: select() sees every byte not yet read
-            if not chunk:
+                raise
+            if line is None:
                 code = self.proc.wait(5)
                 self.stop()  # closes its pipe: nothing of it is left behind
                 raise FieldError(("body", "rig"), f"the device emulator exited (code {code})")
-            buf += chunk
-            while b"\n" in buf:
-                line, buf = buf.split(b"\n", 1)
-                word, _, value = line.decode().strip().partition(" ")
-                if word == "device":
-                    self.device = value
-                elif word == "tracker":
-                    self.tracker = value
+            word, _, value = line.partition(" ")
+            if word == "device":
+                self.device = value
+            elif word == "tracker":
+                self.tracker = value
         log.info("device emulator (pid %s): %s, tracker %s", self.proc.pid, self.device, self.tracker)
 
+    def state(self, timeout: float = 10.0) -> dict[str, Any]:
+        """The device's own view now (``control=True``): ``armed``, ``flags``, ``servo_us``, ``pressures_bar``;
+        once stopped, its view when :meth:`stop` ended it."""
+        if self.control and not self.alive and self._last is not None:
+            return self._last
+        if not (self.control and self.alive):
+            raise RuntimeError("state: the emulator runs without control (or has exited)")
+        assert self.proc is not None and self.proc.stdin is not None
+        with self._lock:
+            self.proc.stdin.write(b"state\n")
+            self.proc.stdin.flush()
+            deadline = time.monotonic() + timeout
+            while True:
+                line = self._line(deadline, "answer")
+                if line is None:
+                    raise RuntimeError("state: the emulator exited")
+                word, _, value = line.partition(" ")
+                if word == "state":
+                    self._last = json.loads(value)
+                    return self._last
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.state()["armed"])
+
+    @property
+    def servo_us(self) -> tuple[int, ...]:
+        return tuple(self.state()["servo_us"])
+
     def stop(self) -> None:
+        if self.control and self.alive:
+            try:
+                self.state(timeout=2.0)  # the device's last view, for :meth:`state` after the end
+            except (RuntimeError, FieldError, OSError, ValueError):
+                pass
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -169,8 +228,31 @@ class EmulatorProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        if self.proc is not None and self.proc.stdout is not None:
-            self.proc.stdout.close()
+        if self.proc is not None:
+            for pipe in (self.proc.stdout, self.proc.stdin):
+                if pipe is not None:
+                    pipe.close()
+
+
+#: :class:`softpneu.hardware.emulator.Emulator`'s keyword arguments that its command line takes, and the flag.
+EMULATOR_FLAGS = {"seed": "--seed", "hard_limit_bar": "--hard-limit", "corrupt": "--corrupt",
+                  "tracker_rate": "--tracker-rate", "preset": "--preset"}
+
+
+def emulator_flags(options: dict[str, Any]) -> list[str]:
+    """The emulator's command-line flags for keyword arguments of its class (``params_overrides``: ``--set``);
+    ValueError naming one it has no flag for. ``watchdog_ms`` and ``spatial`` are :class:`EmulatorProcess`'s."""
+    out: list[str] = []
+    for name, value in options.items():
+        if name == "params_overrides":
+            for k, v in dict(value or {}).items():
+                out += ["--set", f"{k}={v}"]
+        elif name in EMULATOR_FLAGS:
+            out += [EMULATOR_FLAGS[name], str(value)]
+        else:
+            known = ", ".join(["watchdog_ms", *EMULATOR_FLAGS, "params_overrides"])
+            raise ValueError(f"emulator.{name}: not settable on the emulator's command line (known: {known})")
+    return out
 
 
 class _Emulators:

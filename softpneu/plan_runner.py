@@ -4,7 +4,8 @@
 (:func:`softpneu.plan.compile_plan`): per-tick setpoints, the disturbance switches at their ticks,
 and the plan's suspenders (:class:`~softpneu.suspenders.Watch`). Build one with
 :func:`softpneu.simulate.plan_runner` (this module imports nothing of the simulator: the Stepper
-is handed in); ``simulate(..., plan=...)`` is ``plan_runner(...).run()``. A server's virtual-time
+is handed in, typed by the :class:`Steps` Protocol); ``simulate(..., plan=...)`` is
+``plan_runner(...).run()``. A server's virtual-time
 sim session can call :meth:`advance` in its own chunks (any chunking gives the same rows) and
 :meth:`pause` / :meth:`resume` between them.
 
@@ -27,21 +28,39 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from .channels import EXTRA_CHANNELS
+from .params import Params
 from .plan import CompiledPlan, Plan
 from .suspenders import INPUT_CHANNELS, Trip, Watch
 
-if TYPE_CHECKING:
-    from .simulate import Stepper
-
-__all__ = ["PlanRunner", "Block", "CHUNK"]
+__all__ = ["PlanRunner", "PlanControl", "Steps", "Block", "CHUNK"]
 
 #: Ticks per compiled call at most (the rows do not depend on it).
 CHUNK = 1000
+
+
+class Steps(Protocol):
+    """What a :class:`PlanRunner` drives: :class:`softpneu.simulate.Stepper` (a Protocol, so that this module
+    imports nothing of the simulator, not even for its annotations)."""
+
+    channels: tuple[str, ...]
+    dt: float
+    ticks: int
+    status: str
+    message: str
+    extra: np.ndarray
+
+    @property
+    def t(self) -> float: ...
+
+    def set_params(self, params: Params) -> None: ...
+
+    def advance(self, n: int, *, theta_ref: np.ndarray | None = None, gamma_ref: np.ndarray | None = None,
+                hold: bool = False) -> np.ndarray: ...
 
 
 @dataclass
@@ -66,26 +85,27 @@ def _restore(obj: Any, snap: dict[str, Any]) -> None:
             setattr(obj, k, v)
 
 
-class PlanRunner:
-    """One plan run on one Stepper (build it with :func:`softpneu.simulate.plan_runner`).
+class PlanControl:
+    """A plan run's own state on any loop: the user's pause and resume, the suspenders and what their trips do.
+
+    The one place where a suspender's trip becomes an abort, a pause or a resume: :class:`PlanRunner` (the
+    compiled loop) and the server's rig body (:class:`softpneu.server.bodies.RigPlanBody`, one tick at a time
+    on a rig) both are one. A subclass says what its run time is (:attr:`t`: the run time of the next tick).
 
     Parameters
     ----------
-    stepper : Stepper
-        At tick 0, with the plan's first parameters (``compiled.switches[0]``).
-    compiled : CompiledPlan
-        The plan compiled for the stepper's model, plant and rate.
+    plan : Plan
+        The plan (its steps and suspenders).
+    channels : tuple of str
+        The columns of the loop's rows (the watch also sees the extra and the input channels after them).
     """
 
-    def __init__(self, stepper: Stepper, compiled: CompiledPlan) -> None:
-        self.stepper = stepper
-        self.compiled = compiled
-        self.plan: Plan = compiled.plan
-        self.channels = stepper.channels
+    def __init__(self, plan: Plan, channels: tuple[str, ...]) -> None:
+        self.plan = plan
         #: Values the caller may set between blocks for the input channels (``lateness_ms``, ...).
         self.inputs = {name: 0.0 for name in INPUT_CHANNELS}
-        self.watch = (Watch(self.plan.suspenders, self.channels + EXTRA_CHANNELS + INPUT_CHANNELS)
-                      if self.plan.suspenders else None)
+        self.watch = (Watch(plan.suspenders, tuple(channels) + EXTRA_CHANNELS + INPUT_CHANNELS)
+                      if plan.suspenders else None)
         self.plan_tick = 0
         self.status = "running"
         self.message = ""
@@ -93,11 +113,13 @@ class PlanRunner:
         #: Consecutive ticks held so far (0 when running).
         self.held_ticks = 0
         #: The run tick at which each plan step took effect (None: not yet).
-        self.step_run_ticks: list[int | None] = [None] * len(self.plan.steps)
-        self._switch = dict(compiled.switches)
-        self._next_switch = sorted(self._switch)
+        self.step_run_ticks: list[int | None] = [None] * len(plan.steps)
 
-    # -- state -------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Run time of the next tick (pauses included)."""
+        raise NotImplementedError
+
     @property
     def paused(self) -> bool:
         return self.user_paused or (self.watch is not None and self.watch.paused)
@@ -105,21 +127,6 @@ class PlanRunner:
     @property
     def done(self) -> bool:
         return self.status != "running"
-
-    @property
-    def t(self) -> float:
-        """Run time of the next tick (pauses included)."""
-        return self.stepper.t
-
-    @property
-    def plan_t(self) -> float:
-        """Plan time of the next tick (pauses excluded)."""
-        return self.plan_tick / self.compiled.rate
-
-    def step_times(self) -> list[float | None]:
-        """The run time at which each plan step took effect (for per-step metrics and alignment)."""
-        dt = self.stepper.dt
-        return [None if k is None else k * dt for k in self.step_run_ticks]
 
     def pause(self) -> dict[str, Any] | None:
         """Pause from the next tick on; the ``pause`` event, or None if it already was paused or is over."""
@@ -139,21 +146,10 @@ class PlanRunner:
         self.held_ticks = 0
         return dict(kind="resume", t=self.t, data=dict(by="user"))
 
-    # -- running -----------------------------------------------------------------------------------
-    def _mark_steps(self, k0: int, n: int, run0: int) -> None:
-        """The plan ran its ticks ``k0 .. k0 + n - 1`` from run tick ``run0``: note the steps that began there."""
-        for i, k in enumerate(self.compiled.step_ticks):
-            if k0 <= k < k0 + n and self.step_run_ticks[i] is None:
-                self.step_run_ticks[i] = run0 + k - k0
-
-    def _watched(self, rows: np.ndarray) -> np.ndarray:
-        """The columns the watch sees: the rows, the Stepper's extra channels, the inputs."""
-        inputs = np.broadcast_to(np.array([self.inputs[n] for n in INPUT_CHANNELS], dtype=float),
-                                 (rows.shape[0], len(INPUT_CHANNELS)))
-        return np.concatenate([rows, self.stepper.extra, inputs], axis=1)
-
-    def _events(self, trips: list[Trip], paused_before: bool) -> list[dict[str, Any]]:
-        """The run's events for the trips of one block (they all fall on its last tick)."""
+    def on_trips(self, trips: list[Trip], paused_before: bool) -> list[dict[str, Any]]:
+        """What the watch's trips and clears do: a ``suspender`` event for each trip, then an ``abort``
+        (the run ends: :attr:`status` ``aborted``) or a ``pause`` / ``resume`` event where the run's pause
+        changed; ``paused_before``: whether the ticks the trips fell in were held."""
         out = []
         for trip in trips:
             if trip.kind != "trip":
@@ -173,6 +169,56 @@ class PlanRunner:
             if not now:
                 self.held_ticks = 0
         return out
+
+
+class PlanRunner(PlanControl):
+    """One plan run on one Stepper (build it with :func:`softpneu.simulate.plan_runner`).
+
+    Parameters
+    ----------
+    stepper : Steps
+        At tick 0, with the plan's first parameters (``compiled.switches[0]``): a
+        :class:`softpneu.simulate.Stepper`.
+    compiled : CompiledPlan
+        The plan compiled for the stepper's model, plant and rate.
+    """
+
+    def __init__(self, stepper: Steps, compiled: CompiledPlan) -> None:
+        super().__init__(compiled.plan, stepper.channels)
+        self.stepper = stepper
+        self.compiled = compiled
+        self.channels = stepper.channels
+        self._switch = dict(compiled.switches)
+        self._next_switch = sorted(self._switch)
+
+    # -- state -------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Run time of the next tick (pauses included)."""
+        return self.stepper.t
+
+    @property
+    def plan_t(self) -> float:
+        """Plan time of the next tick (pauses excluded)."""
+        return self.plan_tick / self.compiled.rate
+
+    def step_times(self) -> list[float | None]:
+        """The run time at which each plan step took effect (for per-step metrics and alignment)."""
+        dt = self.stepper.dt
+        return [None if k is None else k * dt for k in self.step_run_ticks]
+
+    # -- running -----------------------------------------------------------------------------------
+    def _mark_steps(self, k0: int, n: int, run0: int) -> None:
+        """The plan ran its ticks ``k0 .. k0 + n - 1`` from run tick ``run0``: note the steps that began there."""
+        for i, k in enumerate(self.compiled.step_ticks):
+            if k0 <= k < k0 + n and self.step_run_ticks[i] is None:
+                self.step_run_ticks[i] = run0 + k - k0
+
+    def _watched(self, rows: np.ndarray) -> np.ndarray:
+        """The columns the watch sees: the rows, the Stepper's extra channels, the inputs."""
+        inputs = np.broadcast_to(np.array([self.inputs[n] for n in INPUT_CHANNELS], dtype=float),
+                                 (rows.shape[0], len(INPUT_CHANNELS)))
+        return np.concatenate([rows, self.stepper.extra, inputs], axis=1)
 
     def advance(self, n: int) -> Block:
         """Run up to ``n`` ticks (fewer when the run ends); their rows and the events in them."""
@@ -225,7 +271,7 @@ class PlanRunner:
                 self.status, self.message = "failed", st.message
                 break
             if trips:
-                events += self._events(trips, paused)
+                events += self.on_trips(trips, paused)
         if not self.done and self.plan_tick >= cp.nticks:
             self.status = "completed"
         width = len(self.channels)

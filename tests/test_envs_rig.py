@@ -8,9 +8,9 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
+from softpneu.server.store import Store
 
 import softpneu.envs as envs
-from softpneu.server.store import Store
 
 SP = 0.06  # rad: well below the twin's soft limit (3.0 bar)
 TRIP = 2.2  # bar: the episodes' own pressure limit, below a fully open valve's 2.9 bar
@@ -77,8 +77,10 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
 
 
 def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_path):
+    # the emulator runs in a process of its own (as the server's emulator rig): 250 ms, the server's emulator
+    # watchdog, so that a loaded machine's scheduling is not a stall; the agent below stalls for 1 s
     env = make(tmp_path, residual="idapbc", gains=IDAPBC, setpoint=SP, max_seconds=30.0,
-               emulator=dict(watchdog_ms=150, seed=3))
+               emulator=dict(watchdog_ms=250, seed=3))
     try:
         obs, info = env.reset(seed=0)
         emu = env.unwrapped._emu
