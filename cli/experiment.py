@@ -38,7 +38,7 @@ def _controllers(args: argparse.Namespace) -> list[dict[str, Any]]:
             raise CliError("--gain", f"{key}={value}: not a number") from None
         for t in targets:
             gains[t][name] = v
-    return [dict(name=n, gains=gains[n]) for n in names]
+    return [dict(controller=n, gains=gains[n]) for n in names]
 
 
 _FLAGS = {"plan": "PLAN", "controllers": "--controller", "trials": "--trials", "order": "--order", "seed": "--seed",
@@ -48,14 +48,14 @@ _FLAGS = {"plan": "PLAN", "controllers": "--controller", "trials": "--trials", "
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
-    from tqdm import tqdm
-
     from softpneu.server.config import LabConfig
     from softpneu.server.errors import FieldError
     from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
     from softpneu.server.manager import SessionManager
     from softpneu.server.rigs import default_rig_kinds
     from softpneu.server.store import Store, StoreError
+    from tqdm import tqdm
+
     from softpneu.plan import PlanError, load_plan
 
     try:

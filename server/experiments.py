@@ -21,9 +21,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
+from softpneu.controllers import Controller
+from softpneu.entry import law_and_model
 from softpneu.errors import InputError
+from softpneu.params import Params
 from softpneu.trials import rested, trial_schedule
 
 from .errors import FieldError
@@ -39,11 +42,42 @@ log = logging.getLogger("softpneu.experiments")
 
 
 class ControllerIn(BaseModel):
-    """One arm of an experiment: a controller with its gains (missing ones take the defaults)."""
+    """One arm of an experiment: a controller with its gains (missing ones take the defaults), named as a
+    session's (``controller``, ``gains``); ``name`` is the older spelling of ``controller``, still accepted."""
 
     model_config = ConfigDict(extra="forbid")
-    name: str
-    gains: dict[str, Any] = Field(default_factory=dict)
+    controller: str | None = Field(None, description="controller name, as a session's (see GET /api/controllers)")
+    name: str | None = Field(None, description="the older spelling of controller (give one of the two)")
+    gains: dict[str, Any] = Field(default_factory=dict, description="gains by name; missing ones take the defaults")
+
+    @model_validator(mode="after")
+    def _one_name(self) -> ControllerIn:
+        if (self.controller is None) == (self.name is None):
+            raise ValueError("give the arm's controller (or its older spelling, name), once")
+        return self
+
+    @property
+    def law(self) -> str:
+        """The arm's controller, whichever spelling the request used."""
+        return self.controller if self.controller is not None else str(self.name)
+
+    @property
+    def field(self) -> str:
+        """The request's own name for it (an error's ``loc`` ends with it)."""
+        return "controller" if self.controller is not None else "name"
+
+    def stored(self) -> dict[str, Any]:
+        """As the ``experiments`` table keeps it: both spellings, for readers of either."""
+        return dict(controller=self.law, name=self.law, gains=dict(self.gains))
+
+
+def _arm(item: Any, plant: Any) -> Any:
+    """An arm given as a law's name or as a :class:`~softpneu.controllers.Controller` (the Python API's
+    convention, :func:`softpneu.entry.law_and_model`), as the body's ``{"controller", "gains"}``."""
+    if isinstance(item, str) or isinstance(item, Controller):
+        law, _ = law_and_model(item, None, plant=plant if isinstance(plant, str) else None)
+        return dict(controller=law.name, gains=dict(law.gains) if isinstance(item, Controller) else {})
+    return item
 
 
 class ExperimentIn(BaseModel):
@@ -65,6 +99,21 @@ class ExperimentIn(BaseModel):
         30.0, description="longest rest between trials on a hardware rig (s)")
     name: Annotated[str, StringConstraints(max_length=200)] = ""
     notes: Annotated[str, StringConstraints(max_length=20_000)] = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _python_objects(cls, data: Any) -> Any:
+        """From Python: arms as names or Controllers, the model as Params (its values as the overrides)."""
+        if isinstance(data, dict):
+            data = dict(data)
+            if isinstance(data.get("controllers"), list):
+                laws = [c for c in data["controllers"] if isinstance(c, Controller)]
+                if laws and "plant" not in data:  # Controllers carry their plant
+                    data["plant"] = laws[0].spec.plant
+                data["controllers"] = [_arm(c, data.get("plant")) for c in data["controllers"]]
+            if isinstance(data.get("params"), Params):
+                data["params"] = data["params"].as_dict()
+        return data
 
 
 @dataclass
@@ -103,12 +152,12 @@ class Experiment:
                     current_paused=bool(s is not None and s.paused))
 
 
-def _arm_loc(exc: FieldError, arm: int) -> FieldError:
+def _arm_loc(exc: FieldError, arm: int, field: str = "controller") -> FieldError:
     """A trial spec's error, moved to where it sits in the experiment's body."""
     loc = list(exc.loc)
     if loc[:2] == ["body", "gains"] or loc[:2] == ["body", "controller"]:
         rest = loc[2:] if loc[1] == "gains" else []
-        loc = ["body", "controllers", arm, "gains" if loc[1] == "gains" else "name", *rest]
+        loc = ["body", "controllers", arm, "gains" if loc[1] == "gains" else field, *rest]
     return type(exc)(tuple(loc), exc.msg)
 
 
@@ -123,7 +172,7 @@ def build_experiment(body: ExperimentIn, rigs: RigKinds) -> Experiment:
         try:
             specs.append(build_spec(spec_request(body, i, realtime), rigs))
         except FieldError as exc:
-            raise _arm_loc(exc, i) from None
+            raise _arm_loc(exc, i, body.controllers[i].field) from None
     try:
         schedule = trial_schedule(len(specs), body.trials, body.order, body.seed)
     except InputError as exc:
@@ -145,7 +194,7 @@ class Experiments:
         """Create the experiment's row and run its trials in a thread; returns at once."""
         b = exp.request
         exp.id = self.store.create_experiment(
-            name=b.name, plan=b.plan, controllers=[c.model_dump() for c in b.controllers], rig=b.rig,
+            name=b.name, plan=b.plan, controllers=[c.stored() for c in b.controllers], rig=b.rig,
             trials=b.trials, order=b.order, seed=b.seed, rest=b.rest, notes=b.notes)
         with self._lock:
             self._running[exp.id] = exp
@@ -223,6 +272,6 @@ class Experiments:
 def spec_request(body: ExperimentIn, arm: int, realtime: bool) -> dict[str, Any]:
     """The session request of one trial of ``arm``."""
     a = body.controllers[arm]
-    return dict(rig=body.rig, plant=body.plant, controller=a.name, gains=a.gains, plan=body.plan,
+    return dict(rig=body.rig, plant=body.plant, controller=a.law, gains=a.gains, plan=body.plan,
                 preset=body.preset, params=body.params, rate=body.rate, realtime=realtime,
                 tags=["experiment"], notes=body.notes)

@@ -32,8 +32,9 @@ import numpy as np
 
 from . import layout as L
 from .controllers import Controller
+from .entry import law_and_model
 from .errors import InputError
-from .params import Params, preset
+from .params import Params
 from .plant import actuate, advance
 from .simulate import prepare
 from .stability import LocalAnalysis, StabilityError, _Loop, linearise
@@ -96,21 +97,22 @@ def _setpoint(setpoint: Any) -> tuple[float, float]:
     return sp
 
 
-def linear_loop(controller: str = "idapbc", plant: str = "planar", setpoint: Any = 0.5, rate: float = 1000.0,
-                gains: Mapping[str, float] | None = None, params: Params | None = None, *,
+def linear_loop(controller: str | Controller = "idapbc", plant: str | None = None, setpoint: Any = 0.5,
+                rate: float = 1000.0, gains: Mapping[str, float] | None = None, params: Params | str | None = None, *,
                 integrator: str = "ros2") -> LinearLoop:
     """The matrices of :func:`linearize` (no python-control needed).
 
     Parameters
     ----------
     controller, plant, gains
-        The law (:class:`~softpneu.controllers.Controller`); missing gains take the paper's values.
+        The law: its name (on ``plant``, default planar, with ``gains``; missing ones take the paper's
+        values) or a :class:`~softpneu.controllers.Controller` (:func:`softpneu.entry.law_and_model`).
     setpoint : float or (theta*, gamma*)
         The equilibrium to linearise at (a number is ``theta*`` with ``gamma* = 0``).
     rate : float
         Control rate in Hz; the model's period is ``1/rate``.
-    params : Params, optional
-        The model (default ``paper-sim``, as ``softpneu check``).
+    params : Params or str, optional
+        The model or a preset's name (default ``paper-sim``, as ``softpneu check``).
     integrator : {"ros2", "rk4"}
         The plant's integrator over one control period (as for :func:`softpneu.simulate.simulate`).
 
@@ -118,8 +120,8 @@ def linear_loop(controller: str = "idapbc", plant: str = "planar", setpoint: Any
     -------
     LinearLoop
     """
-    ctrl = Controller(controller, plant, gains)
-    params = preset("paper-sim") if params is None else params
+    ctrl, params = law_and_model(controller, params, plant=plant, gains=gains)
+    plant = ctrl.spec.plant
     sp = _setpoint(setpoint)
     la = linearise(ctrl, params, sp, rate=rate, integrator=integrator)
     # the same map as linearise's (its parameters prepared the same way), to differentiate in r
@@ -174,25 +176,26 @@ def linear_loop(controller: str = "idapbc", plant: str = "planar", setpoint: Any
                       x0=X[keep].copy(), r0=r0, y0=y0, analysis=la, loop=loop, X=X, keep=keep)
 
 
-def linearize(controller: str = "idapbc", plant: str = "planar", setpoint: Any = 0.5, rate: float = 1000.0,
-              gains: Mapping[str, float] | None = None, params: Params | None = None, *,
+def linearize(controller: str | Controller = "idapbc", plant: str | None = None, setpoint: Any = 0.5,
+              rate: float = 1000.0, gains: Mapping[str, float] | None = None, params: Params | str | None = None, *,
               integrator: str = "ros2") -> Any:
     """The discrete closed loop of ``softpneu check`` as a ``control.StateSpace``.
 
     Parameters
     ----------
-    controller : str
-        ``idapbc`` (law (16), or (63) on the spatial plant), ``backstepping``, ``pid``, ``smc``, ``regulator``.
-    plant : {"planar", "spatial"}
-        The plant: one chamber (4) or two (48).
+    controller : str or Controller
+        ``idapbc`` (law (16), or (63) on the spatial plant), ``backstepping``, ``pid``, ``smc``, ``regulator``;
+        or a :class:`~softpneu.controllers.Controller` (its plant and gains with it).
+    plant : {"planar", "spatial"}, optional
+        The plant of a law given by name: one chamber (4) or two (48); default planar.
     setpoint : float or (theta*, gamma*)
         The equilibrium (a number is ``theta*``).
     rate : float
         Control rate in Hz; the system's ``dt`` is ``1/rate``.
     gains : mapping, optional
-        Gains; missing ones take the paper's values.
-    params : Params, optional
-        The model (default ``paper-sim``).
+        Gains; missing ones take the paper's values (or a Controller's own).
+    params : Params or str, optional
+        The model or a preset's name (default ``paper-sim``).
     integrator : {"ros2", "rk4"}
         The plant's integrator over one control period (as for :func:`softpneu.simulate.simulate`).
 
@@ -203,18 +206,20 @@ def linearize(controller: str = "idapbc", plant: str = "planar", setpoint: Any =
         components ``check`` keeps; all in deviations from the equilibrium. Its poles are
         ``check``'s eigenvalues.
     """
+    ctrl, params = law_and_model(controller, params, plant=plant, gains=gains)
     control = _control()
-    lin = linear_loop(controller, plant, setpoint, rate, gains, params, integrator=integrator)
+    lin = linear_loop(ctrl, None, setpoint, rate, None, params, integrator=integrator)
     return control.ss(lin.A, lin.B, lin.C, lin.D, lin.dt, inputs=list(INPUTS), outputs=list(OUTPUTS),
-                      states=[_state_name(s) for s in lin.states], name=f"{controller}-{plant}")
+                      states=[_state_name(s) for s in lin.states], name=f"{ctrl.name}-{ctrl.spec.plant}")
 
 
 def _state_name(label: str) -> str:
     return label.replace("[", "_").replace("]", "")  # python-control wants identifiers-ish names
 
 
-def loop_at_command(controller: str = "idapbc", plant: str = "planar", setpoint: Any = 0.5, rate: float = 1000.0,
-                    gains: Mapping[str, float] | None = None, params: Params | None = None, *,
+def loop_at_command(controller: str | Controller = "idapbc", plant: str | None = None, setpoint: Any = 0.5,
+                    rate: float = 1000.0, gains: Mapping[str, float] | None = None,
+                    params: Params | str | None = None, *,
                     channel: str = "u1", integrator: str = "ros2") -> Any:
     """The loop broken at the command of one chamber: the loop transfer ``L`` for margins.
 
@@ -235,8 +240,10 @@ def loop_at_command(controller: str = "idapbc", plant: str = "planar", setpoint:
     control.StateSpace
         SISO, input ``v_<channel>``, output ``L_<channel>``, ``dt = 1/rate``.
     """
+    ctrl, params = law_and_model(controller, params, plant=plant, gains=gains)
+    plant = ctrl.spec.plant
     control = _control()
-    lin = linear_loop(controller, plant, setpoint, rate, gains, params, integrator=integrator)
+    lin = linear_loop(ctrl, None, setpoint, rate, None, params, integrator=integrator)
     loop, X, keep = lin.loop, lin.X, lin.keep
     chans = ("u1", "u2")[: loop.nch]
     if channel not in chans:

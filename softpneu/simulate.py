@@ -10,7 +10,7 @@ real time is a property of the clock that paces it, not of the loop.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -20,6 +20,7 @@ from . import layout as L
 from .channels import BASE_CHANNELS, EXTRA_CHANNELS
 from .controllers import Controller
 from .controllers._dispatch import ctrl_init
+from .entry import law_and_model
 from .equilibrium import check_setpoint
 from .errors import InputError
 from .params import Params
@@ -104,12 +105,13 @@ def prepare(controller: Controller, params: Params, plant: str) -> Params:
 
 
 def simulate(
-    params: Params,
-    controller: Controller,
+    params: Params | str,
+    controller: Controller | str,
     setpoint: tuple[float, float] | None = None,
     duration: float = 10.0,
     *,
     plant: str | None = None,
+    gains: Mapping[str, float] | None = None,
     rate: float = 1000.0,
     schedule: Schedule | None = None,
     integrator: str = "ros2",
@@ -121,10 +123,11 @@ def simulate(
 
     Parameters
     ----------
-    params : Params
-        The model (and actuator and disturbances).
-    controller : Controller
-        The law with its gains; its plant decides planar or spatial.
+    params : Params or str
+        The model (and actuator and disturbances), or a preset's name.
+    controller : Controller or str
+        The law with its gains (its plant decides planar or spatial), or a law's name (on ``plant``,
+        default planar, with ``gains``).
     setpoint : (theta*, gamma*)
         Constant setpoint (or give ``schedule`` for changes during the run).
     duration : float
@@ -136,6 +139,8 @@ def simulate(
         sub-stepped to the fastest mechanical mode (accurate, slower, see docs/model.md).
     plant : {'planar', 'spatial'}, optional
         Must agree with the controller's plant when given.
+    gains : mapping, optional
+        Gains by name (over the law's defaults, or a Controller's own).
     schedule : Schedule, optional
         Setpoint changes during the run (instead of ``setpoint``).
     substeps : int, optional
@@ -149,6 +154,7 @@ def simulate(
         ``status`` may then be ``"aborted"``; ``meta`` holds the ``plan``, its ``events`` (trips, pauses,
         resumes) and ``step_times`` (the run time each step began).
     """
+    controller, params = law_and_model(controller, params, plant=plant, gains=gains)
     if plan is not None:
         return _simulate_plan(params, controller, plan, plant=plant, rate=rate, integrator=integrator,
                               substeps=substeps, check=check, setpoint=setpoint, schedule=schedule)
@@ -175,7 +181,7 @@ def simulate(
         integrator=integrator, meta=dict(substeps=st.substeps, final_state=st.state))
 
 
-def plan_runner(params: Params, controller: Controller, plan: Plan, *, plant: str | None = None,
+def plan_runner(params: Params | str, controller: Controller | str, plan: Plan, *, plant: str | None = None,
                 rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
                 check: bool = True) -> PlanRunner:
     """A :class:`~softpneu.plan_runner.PlanRunner` of ``plan`` on a new :class:`Stepper`.
@@ -197,6 +203,7 @@ def plan_runner(params: Params, controller: Controller, plan: Plan, *, plant: st
     from .plan import compile_plan
     from .plan_runner import PlanRunner
 
+    controller, params = law_and_model(controller, params, plant=plant)
     plant = plant or controller.spec.plant
     _check_settings(rate, integrator)
     cp = compile_plan(plan, prepare(controller, params, plant), plant == "spatial", rate,

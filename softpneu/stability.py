@@ -37,6 +37,7 @@ from . import layout as L
 from .controllers import Controller, controller_spec
 from .controllers import _dispatch as D
 from .controllers._dispatch import ctrl_init, ctrl_step
+from .entry import law_and_model
 from .equilibrium import THETA_MAX, SetpointError, check_setpoint
 from .errors import InputError
 from .model import h_of_theta, mass_matrix, orientation
@@ -1013,7 +1014,7 @@ def _modes(lam: np.ndarray, dt: float) -> list[Mode]:
     return sorted(out, key=lambda m: -abs(m.eigenvalue))
 
 
-def linearise(controller: Controller, params: Params, setpoint: tuple[float, float] = (0.5, 0.0), *,
+def linearise(controller: Controller | str, params: Params | str, setpoint: tuple[float, float] = (0.5, 0.0), *,
               rate: float = 1000.0, integrator: str = "ros2", substeps: int | None = None,
               rel_step: float = 1e-5, tol: float = 1e-11, settle: float = 60.0, max_newton: int = 12) -> LocalAnalysis:
     """Linearise the discrete closed loop at the equilibrium of ``setpoint``.
@@ -1035,10 +1036,11 @@ def linearise(controller: Controller, params: Params, setpoint: tuple[float, flo
 
     Parameters
     ----------
-    controller : Controller
-        The law with its gains; its plant decides planar or spatial.
-    params : Params
-        The model. The time-varying disturbance sigma is switched off (the map must be autonomous).
+    controller : Controller or str
+        The law with its gains (its plant decides planar or spatial), or a law's name (planar, its defaults).
+    params : Params or str
+        The model or a preset's name. The time-varying disturbance sigma is switched off (the map must be
+        autonomous).
     setpoint : (theta*, gamma*)
         The equilibrium to linearise at.
     rate : float
@@ -1060,6 +1062,7 @@ def linearise(controller: Controller, params: Params, setpoint: tuple[float, flo
     -------
     LocalAnalysis
     """
+    controller, params = law_and_model(controller, params)
     plant = controller.spec.plant
     spatial = plant == "spatial"
     if integrator not in INTEGRATORS:
@@ -1202,8 +1205,8 @@ _LAW_MATRICES = {
 }
 
 
-def check(controller_name: str, plant: str = "planar", gains: Mapping[str, float] | None = None,
-          params: Params | None = None, sigma0: float = 0.0, c1: float | None = None, c2: float | None = None,
+def check(controller_name: str | Controller, plant: str | None = None, gains: Mapping[str, float] | None = None,
+          params: Params | str | None = None, sigma0: float = 0.0, c1: float | None = None, c2: float | None = None,
           setpoint: tuple[float, float] = (0.5, 0.0), local: bool = True) -> StabilityReport:
     """The paper's stability conditions for a law and its gains, and the local analysis.
 
@@ -1214,13 +1217,15 @@ def check(controller_name: str, plant: str = "planar", gains: Mapping[str, float
 
     Parameters
     ----------
-    controller_name : str
-        ``idapbc``, ``backstepping``, ``pid``, ``smc`` or ``regulator``.
-    plant : {"planar", "spatial"}
+    controller_name : str or Controller
+        ``idapbc``, ``backstepping``, ``pid``, ``smc`` or ``regulator``; or a
+        :class:`~softpneu.controllers.Controller` (its plant and gains with it).
+    plant : {"planar", "spatial"}, optional
+        The plant of a law given by name (default planar).
     gains : mapping, optional
-        Gains; missing ones take the paper's values.
-    params : Params, optional
-        The model (default ``paper-sim``).
+        Gains; missing ones take the paper's values (or a Controller's own).
+    params : Params or str, optional
+        The model or a preset's name (default ``paper-sim``).
     sigma0 : float
         Bound of the time-varying disturbance in ``|sigma| <= sigma0 |q'|``.
     c1, c2 : float, optional
@@ -1235,8 +1240,8 @@ def check(controller_name: str, plant: str = "planar", gains: Mapping[str, float
     StabilityReport
         ``.holds`` is true when all of the paper's conditions hold.
     """
-    ctrl = Controller(controller_name, plant, gains)
-    params = preset("paper-sim") if params is None else params
+    ctrl, params = law_and_model(controller_name, params, plant=plant, gains=gains)
+    plant = ctrl.spec.plant
     s0 = _check_sigma0(sigma0)
     th = _check_theta(float(setpoint[0]))
     eqs = _LAW_MATRICES.get((ctrl.name, plant), ())

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import layout as L
 from ..controllers import Controller
+from ..entry import law_and_model
 from ..pneumatics import servo_target
 
 __all__ = ["ControllerPolicy"]
@@ -28,13 +29,14 @@ class ControllerPolicy:
     env : PneuEnv or RigEnv
         The unwrapped environment (``env.unwrapped``): its options give the plant, the period and
         the observation's layout; its episode counter tells the policy when to start its law afresh.
-    name : str
-        ``idapbc``, ``backstepping``, ``pid``, ``smc`` (and ``regulator`` on a regulator plant).
+    name : str or Controller
+        ``idapbc``, ``backstepping``, ``pid``, ``smc`` (and ``regulator`` on a regulator plant), or a
+        :class:`~softpneu.controllers.Controller` for the env's plant (the policy steps a copy of it).
     gains : mapping, optional
-        The law's gains (missing ones: the paper's).
+        The law's gains (missing ones: the paper's, or a Controller's own).
     """
 
-    def __init__(self, env: Any, name: str, gains: Mapping[str, float] | None = None) -> None:
+    def __init__(self, env: Any, name: str | Controller, gains: Mapping[str, float] | None = None) -> None:
         task = getattr(env, "task", None)
         if task is None:
             raise ValueError("env: give a softpneu environment (env.unwrapped)")
@@ -43,9 +45,10 @@ class ControllerPolicy:
                              "whole command")
         self.env = env
         self.task = task
-        self.controller = Controller(name, task.plant, gains)
+        law, _ = law_and_model(name, task.params, plant=task.plant, gains=gains)
+        self.controller = Controller(law.name, law.spec.plant, law.gains)  # its own state: the env's episodes
         if (self.controller.spec.command == "pressure") != (task.params.actuator == "regulator"):
-            raise ValueError(f"name: {name} commands a {self.controller.spec.command}; the env's actuator is "
+            raise ValueError(f"name: {law.name} commands a {self.controller.spec.command}; the env's actuator is "
                              f"{task.params.actuator}")
         self.dt = task.ticks_per_step / task.rate
         self._par = task.par
