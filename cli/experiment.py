@@ -38,7 +38,7 @@ def _controllers(args: argparse.Namespace) -> list[dict[str, Any]]:
             raise CliError("--gain", f"{key}={value}: not a number") from None
         for t in targets:
             gains[t][name] = v
-    return [dict(name=n, gains=gains[n]) for n in names]
+    return [dict(controller=n, gains=gains[n]) for n in names]
 
 
 _FLAGS = {"plan": "PLAN", "controllers": "--controller", "trials": "--trials", "order": "--order", "seed": "--seed",
