@@ -72,7 +72,8 @@ class SessionManager:
             if spec.kind.prepare is not None:
                 spec.rig_options = spec.kind.prepare(spec)
             try:
-                sid = self.store.create_run(status="running", provenance=provenance(), **spec.run_row(), **row)
+                prov = provenance(law=(spec.controller.name, spec.plant))  # the law's file and sha256, or package
+                sid = self.store.create_run(status="running", provenance=prov, **spec.run_row(), **row)
             except BaseException:
                 if spec.kind.release is not None:
                     spec.kind.release(spec)

@@ -71,8 +71,12 @@ def git_state(root: str = ROOT) -> dict[str, Any] | None:
     return dict(commit=commit, dirty=None if status is None else bool(status))
 
 
-def provenance(root: str = ROOT) -> dict[str, Any]:
+def provenance(root: str = ROOT, law: tuple[str, str] | None = None) -> dict[str, Any]:
     """Everything a run records about what produced it.
+
+    ``law``: the run's ``(controller, plant)``; its source is recorded under ``law``
+    (:func:`softpneu.laws.law_provenance`: the law file's path and sha256, the providing package
+    and its version, or the softpneu module of a paper law).
 
     Returns
     -------
@@ -80,4 +84,9 @@ def provenance(root: str = ROOT) -> dict[str, Any]:
         ``softpneu, python, numpy, numba`` (versions), ``git`` (:func:`git_state`, or ``None``),
         ``host`` (the machine's name) and ``platform``.
     """
-    return dict(package_versions(), git=git_state(root), host=platform.node(), platform=platform.platform())
+    out = dict(package_versions(), git=git_state(root), host=platform.node(), platform=platform.platform())
+    if law is not None:
+        from softpneu.laws import law_provenance
+
+        out["law"] = law_provenance(*law)
+    return out

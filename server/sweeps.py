@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
+from softpneu import laws
 from softpneu.design import Design, DesignError, design_from_spec, evaluate
 
 from .store import jsonsafe, now_iso
@@ -442,6 +443,13 @@ def _run_local(sdb: SweepDB, design: Design, sweep_id: int, todo: list, threads:
             progress(sdb.get(sweep_id) or {})
 
 
+def _evaluate_with_laws(carried: dict, design: Design, part: list, **kw: Any) -> list:
+    """:func:`evaluate` on a Dask worker, after registering the laws of the sweep's process there (their
+    files travel along: :func:`softpneu.laws.ensure`; a package's law needs the package installed)."""
+    laws.ensure(carried)
+    return evaluate(design, part, **kw)
+
+
 def _run_dask(sdb: SweepDB, design: Design, sweep_id: int, todo: list, scheduler: str, chunk: int,
               every: int | None, progress: Callable | None, connect_timeout: float) -> None:
     try:
@@ -456,7 +464,8 @@ def _run_dask(sdb: SweepDB, design: Design, sweep_id: int, todo: list, scheduler
         futures = {}
         for j, part in enumerate(parts):
             # pure=False: a resubmitted chunk is a new task, not the lost one's key
-            fut = client.submit(evaluate, design, part, parallel=False, samples_every=every, pure=False)
+            fut = client.submit(_evaluate_with_laws, laws.carried(), design, part, parallel=False,
+                                samples_every=every, pure=False)
             futures[fut] = j
         ac = as_completed(list(futures))
         last = time.perf_counter()
@@ -468,7 +477,8 @@ def _run_dask(sdb: SweepDB, design: Design, sweep_id: int, todo: list, scheduler
                 lost[j] += 1
                 if lost[j] <= MAX_LOST:
                     log.warning("chunk %d of sweep %s: its workers died (%s); submitting it again", j, sweep_id, exc)
-                    new = client.submit(evaluate, design, parts[j], parallel=False, samples_every=every, pure=False)
+                    new = client.submit(_evaluate_with_laws, laws.carried(), design, parts[j], parallel=False,
+                                        samples_every=every, pure=False)
                     futures[new] = j
                     ac.add(new)
                     continue
@@ -501,6 +511,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .presets import load_presets
 
     load_presets(args.db)
+    try:
+        laws.load_entry_points()
+        laws.load_env()  # the server's --law-file and SOFTPNEU_LAW_FILES
+    except laws.LawError as exc:
+        print(f"sweep {args.id}: {exc}", file=sys.stderr)
+        return 2
     try:
         run_sweep(args.db, args.id, scheduler=args.scheduler, threads=args.threads, chunk=args.chunk,
                   retry_failed=args.retry_failed)

@@ -26,7 +26,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,7 +38,8 @@ from .errors import InputError
 
 __all__ = ["Gain", "Law", "LawError", "ControllerSpec", "ControllerError", "GainError", "PLANTS", "COMMANDS",
            "CONTROLLERS", "ENTRY_POINT_GROUP", "ENV_VAR", "register", "get", "law_names", "load_file",
-           "load_files", "load_entry_points", "load_env", "loaded_files", "law_provenance"]
+           "load_files", "load_entry_points", "load_env", "loaded_files", "law_provenance", "carried", "ensure",
+           "env_paths"]
 
 PLANTS = ("planar", "spatial")
 #: What a law's ``u`` is: a flow (kg/s) to each chamber, an absolute pressure (the digital
@@ -348,7 +349,8 @@ def _numba_message(exc: BaseException) -> str:
     """Numba's message in one line: the first line of its reason and the file:line it points at."""
     text = str(exc)
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    head = next((ln for ln in lines if not ln.startswith(("During:", "File", "^", ">"))), type(exc).__name__)
+    head = next((ln for ln in lines if not ln.startswith(("Failed in", "During:", "File", "^", ">", "<"))),
+                type(exc).__name__)
     loc = re.findall(r'File "([^"]+)", line (\d+)', text)
     where = f" (at {Path(loc[-1][0]).name}:{loc[-1][1]})" if loc else ""
     return f"numba cannot compile it: {head}{where}"
@@ -547,6 +549,58 @@ def _law_from(name: str, plant: str, origin: dict[str, Any], source: bytes | Non
     return get(name, plant)
 
 
+def carried() -> dict[str, Any]:
+    """What another process needs to register this one's laws: each law file's path, sha256 and text,
+    and the packages that provided laws (for :func:`ensure`, e.g. on a Dask worker)."""
+    files = []
+    for path, digest in _FILES.items():
+        try:
+            files.append((path, digest, Path(path).read_bytes()))
+        except OSError:
+            files.append((path, digest, None))
+    packages = sorted({(law.origin["package"], law.origin.get("version", "")) for law in _LAWS.values()
+                       if "package" in law.origin})
+    return dict(files=files, packages=packages)
+
+
+def ensure(blob: Mapping[str, Any]) -> None:
+    """Register the laws of :func:`carried` in this process: each file from its path if it holds the same
+    sha256, else from the carried text; a package's laws from its entry points, or a LawError saying
+    which package (and version) to install here."""
+    _paper()
+    for path, digest, source in blob.get("files", ()):
+        if path in _FILES and _FILES[path] == digest:
+            continue
+        p = Path(path)
+        if p.is_file() and _sha256(p) == digest:
+            load_file(p, compile_check=False)
+            continue
+        name = next((n for (n, _), law in _LAWS.items() if law.origin.get("sha256") == digest), None)
+        if name is not None:
+            continue
+        if source is None or hashlib.sha256(source).hexdigest() != digest:
+            raise LawError(path, "", "file", f"this process has no copy of the law file (sha256 {digest}): make it "
+                           "available at that path")
+        import tempfile
+
+        d = Path(tempfile.gettempdir()) / "softpneu-law-files" / digest[:16]
+        d.mkdir(parents=True, exist_ok=True)
+        copy = d / p.name
+        if not copy.is_file():
+            copy.write_bytes(source)
+        load_file(copy, compile_check=False)
+    have = {(law.origin.get("package"), law.origin.get("version", "")) for law in _LAWS.values()}
+    missing = [pv for pv in blob.get("packages", ()) if tuple(pv) not in have]
+    if missing:
+        load_entry_points(compile_check=False)
+        have = {(law.origin.get("package"), law.origin.get("version", "")) for law in _LAWS.values()}
+        missing = [pv for pv in missing if tuple(pv) not in have]
+    if missing:
+        pkgs = ", ".join(f"{n}=={v}" if v else n for n, v in missing)
+        raise LawError(pkgs, "", "package", f"install {pkgs} in this environment (it provides laws through the "
+                       f"{ENTRY_POINT_GROUP!r} entry points)")
+
+
 def loaded_files() -> dict[str, str]:
     """The law files this process loaded: ``{resolved path: sha256}``."""
     return dict(_FILES)
@@ -557,9 +611,3 @@ def law_provenance(name: str, plant: str) -> dict[str, Any]:
     "version"}`` or ``{"law", "module"}`` for the paper's laws."""
     law = get(name, plant)
     return {"law": name, **law.origin}
-
-
-def paper_law(name: str, plants: tuple[str, ...], gains: tuple[Gain, ...], estimates: tuple[str, ...],
-              state: int, init: Callable, step: Callable, doc: str, equation: str, **kw: Any) -> Law:
-    """A law of the paper (its origin is the softpneu module that holds it)."""
-    return Law(name, plants, gains, estimates, state, init=init, step=step, doc=doc, equation=equation, **kw)

@@ -85,8 +85,7 @@ def fingerprint(law: Law) -> str:
     """sha256 of the package's kernels and of the files that define ``law``'s kernels."""
     h = hashlib.sha256(_package_digest().encode())
     h.update(law.name.encode())
-    for f in _law_files(law):
-        h.update(f.encode())
+    for f in _law_files(law):  # the files' text, not their paths: a copy elsewhere shares the compiled loop
         try:
             h.update(Path(f).read_bytes())
         except OSError:

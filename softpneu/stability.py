@@ -1266,7 +1266,12 @@ def check(controller_name: str, plant: str = "planar", gains: Mapping[str, float
         if plant == "spatial":
             notes.append("Proposition 3 also needs k_I > rho_1 (Assumption 6), a constant the paper leaves open")
     else:
-        notes.append(f"the paper states no stability condition for {ctrl.name} {ctrl.spec.equation}")
+        if str(ctrl.law.origin.get("module", "")).startswith("softpneu."):
+            notes.append(f"the paper states no stability condition for {ctrl.name} {ctrl.spec.equation}")
+        else:  # a law of a file or a package: only the numerical linearisation applies
+            notes.append(f"{ctrl.name} is not a law of the paper: the paper's sufficient conditions (Propositions "
+                         "1-3, for idapbc and backstepping) do not apply to it; the local analysis is the numerical "
+                         "linearisation of its loop")
     loc = None
     if local:
         try:
