@@ -183,11 +183,17 @@ class RigEnv(gym.Env):
         if self.law is not None:
             self.law.reset(task.par, self._y)
             self._est = np.zeros(len(self.law.estimate_names))
+        # who made the run: the residual's law, the law of a ControllerPolicy driving the env (``agent``), or
+        # an agent of the env's action mode (the command itself)
+        agent = getattr(self, "agent", None) or {}
+        name = self.law.name if self.law else agent.get("controller", "agent")
+        gains = dict(self.law.gains) if self.law else dict(agent.get("gains", {}))
+        mode = "action:residual" if self.law else ("action:native" if not agent else "policy:ControllerPolicy")
         self.run_id = self.store.create_run(
-            rig=self.kind, plant=task.plant, controller=self.law.name if self.law else "openloop",
-            gains=dict(self.law.gains) if self.law else {}, setpoint=dict(theta=sp[0], gamma=sp[1]),
+            rig=self.kind, plant=task.plant, controller=name,
+            gains=gains, setpoint=dict(theta=sp[0], gamma=sp[1]),
             parameters=task.params.as_dict(), preset=task.preset, scenario="gym", rate=task.rate,
-            duration=task.max_seconds, realtime=True, status="running", tags=["gym", "softpneu/Rig-v0"],
+            duration=task.max_seconds, realtime=True, status="running", tags=["gym", "softpneu/Rig-v0", mode],
             notes="", channels=list(self.channels), rig_info=self.rig.describe(), started=now_iso())
         self.store.add_event(self.run_id, 0.0, "start", dict(options=task.options(), settled=settled))
         self.rig.arm()

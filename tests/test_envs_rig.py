@@ -64,7 +64,8 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
     store = Store.open_direct(str(tmp_path / "experiments.db"))
     run = store.get_run(first)
     assert run["status"] == "completed" and run["rig"] == "emulator" and run["scenario"] == "gym"
-    assert run["controller"] == "openloop" and run["ticks"] == 1600 == store.sample_count(first)
+    assert run["controller"] == "idapbc" and run["ticks"] == 1600 == store.sample_count(first)  # the policy's law
+    assert "policy:ControllerPolicy" in run["tags"] and run["gains"] == dict(policy.controller.gains)
     assert run["rig_info"]["kind"] == "serial" and run["rig_info"]["device"]["protocol"] == 1
     rows = store.samples(first, ["t", "theta_ref", "u1"])
     np.testing.assert_allclose(rows[:, 0], np.arange(1600) / 200.0, atol=1e-12)

@@ -48,6 +48,8 @@ class ControllerPolicy:
             raise ValueError(f"name: {name} commands a {self.controller.spec.command}; the env's actuator is "
                              f"{task.params.actuator}")
         self.dt = task.ticks_per_step / task.rate
+        # who drives the env's episodes: a rig env stores the law's name and gains with its runs
+        env.agent = dict(controller=self.controller.name, gains=dict(self.controller.gains))
         self._par = task.par
         self._episode: int | None = None
         self._index = {n: i for i, n in enumerate(task.obs_names)}
