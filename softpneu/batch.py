@@ -4,7 +4,7 @@
 spatial) and the control law; their parameters, gains and setpoints may differ (even
 the number of links ``n``). A numba ``prange`` kernel gives each run to a thread; each
 run executes exactly the tick of :func:`softpneu.simulate.run_loop` (the same
-``measure``, ``ctrl_step``, ``actuate`` and ``advance`` kernels, in the same order), so a
+``measure``, the law's ``step``, ``actuate`` and ``advance`` kernels, in the same order), so a
 run of the batch reproduces :func:`~softpneu.simulate.simulate` bit for bit. Only every
 ``decimate``-th sample is kept, which keeps memory at ``R * ticks / decimate`` rows.
 

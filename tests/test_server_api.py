@@ -375,8 +375,11 @@ def test_the_kernel_warm_up_loads_the_loop_and_a_failure_is_only_logged(monkeypa
     import softpneu.server.api.main as main
     import softpneu.simulate as sim
 
+    from softpneu import laws
+    from softpneu.specialise import kernels
+
     main.warm_kernels()  # compiles or loads the planar and 3D loops; raises nothing
-    assert sim.run_chunk.signatures, "the compiled loop was not loaded"
+    assert kernels(laws.get("idapbc", "planar"), False, 3).run_chunk.signatures, "the compiled loop was not loaded"
 
     def broken(*args, **kwargs):
         raise RuntimeError("no compiler today")
