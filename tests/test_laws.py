@@ -74,3 +74,11 @@ def test_a_bad_law_is_refused_naming_the_file_and_the_field(tmp_path, fault):
     if fault == "numba":
         assert "undefined_name" in msg and "numba" in msg and "bad_numba.py:" in msg
     assert all(s.law.origin.get("file") != str(path.resolve()) for s in CONTROLLERS.values())  # nothing registered
+
+
+def test_check_linearises_a_file_law_and_says_the_paper_conditions_do_not_apply(law_file):
+    from softpneu.stability import check
+
+    report = check("pi_theta", "planar", setpoint=(0.4, 0.0))
+    assert not report.conditions and any("not a law of the paper" in n for n in report.notes)
+    assert report.local is not None and report.local.stable and report.local.spectral_radius < 1.0
