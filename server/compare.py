@@ -13,7 +13,8 @@ import numpy as np
 from .errors import FieldError, NotFound
 from .store import Store, float_list, jsonsafe
 
-__all__ = ["build_comparison", "differing", "metrics_side_by_side", "samples_csv", "settings_of", "MAX_COMPARE",
+__all__ = ["build_comparison", "json_bytes", "differing", "metrics_side_by_side", "samples_csv", "settings_of",
+           "MAX_COMPARE",
            "MAX_ID"]
 
 MAX_ID = 2**62
@@ -72,14 +73,16 @@ def step_times(store: Store, run: dict[str, Any]) -> list[float]:
 
 
 def build_comparison(store: Store, runs: str, channels: str | None, align: str, dt: float | None,
-                     step: int = 1) -> dict[str, Any]:
+                     step: int = 1, arrays: bool = False) -> dict[str, Any]:
     """Runs on a common time base, metrics side by side and the settings that differ (GET /api/compare).
 
     Each run's series are read decimated in SQL: every ``floor(dt * rate)``-th sample, phased so
     that the sample at the run's offset (its first setpoint change for ``align=setpoint``, its step
     ``step`` for ``align=step``: :func:`step_times`) is one of
     them, then linearly interpolated onto the common base. The answer is JSON-ready (series are
-    lists with ``None`` for NaN) and built without any per-value Python work but the lists.
+    lists with ``None`` for NaN) and built without any per-value Python work but the lists;
+    ``arrays=True``: ``t`` and the series as float64 numpy arrays instead (NaN where a list has
+    ``None``), for a serializer that writes arrays itself (:func:`json_bytes`).
     """
     ids: list[int] = []
     for part in runs.split(","):
@@ -150,7 +153,7 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
             ok = np.isfinite(y) & np.isfinite(t)
             vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
             vals[outside] = np.nan
-            s[c] = float_list(vals)
+            s[c] = vals if arrays else float_list(vals)
         series[str(r["id"])] = s
     summary = [dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"), gains=r.get("gains"),
                     setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),
@@ -158,6 +161,14 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
                     metrics=r.get("metrics"), t0=o) for r, o in zip(recs, offsets, strict=True)]
     out = jsonsafe(dict(runs=summary, align=align, dt=base, channels=want, metrics=metrics_side_by_side(recs),
                         differ=differing(recs)))
-    out["t"] = float_list(tb)
+    out["t"] = tb if arrays else float_list(tb)
     out["series"] = series
     return out
+
+
+def json_bytes(obj: Any) -> bytes:
+    """JSON of data that may hold float64 numpy arrays (NaN and +-inf as null), written by orjson: a
+    comparison of 10 runs at full rate is a million numbers, which the json module takes 25x longer on."""
+    import orjson
+
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)

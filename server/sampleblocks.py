@@ -127,7 +127,11 @@ def write_blocks(conn: sqlite3.Connection, run_id: int, k: int, cols: Sequence[s
     others = [c for c in cols if c not in DECIMATED_COLUMNS]
     if others:
         idx = [cols.index(c) for c in others]
-        extra = [json.dumps(dict(zip(others, vals, strict=True))) for vals in float_list(dec[:, idx])]
+        vals = dec[:, idx]
+        fmt = "{" + ", ".join(f'"{c}": %r' for c in others) + "}"  # a finite float's repr is JSON
+        extra = [fmt % tuple(r) for r in vals.tolist()]
+        for i in np.flatnonzero(np.isnan(vals).any(axis=1)).tolist():  # NaN: null
+            extra[i] = json.dumps(dict(zip(others, float_list(vals[i]), strict=True)))
     else:
         extra = [None] * dec.shape[0]
     lo = sample_rowid(run_id)

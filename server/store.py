@@ -455,7 +455,12 @@ class Store:
         fields.setdefault("ended", now_iso())
         self.update_run(run_id, status=status, error=error, **fields)
         if not self._direct:
-            self._submit(lambda db: compact_blocks(db.conn, run_id), wait=False)
+            self._submit(lambda db: self._ended_run(db, run_id), wait=False)
+
+    def _ended_run(self, db: sqlite_utils.Database, run_id: int) -> None:
+        """Writer thread, after a run's last samples: compact its blocks, forget its next index."""
+        self._next.pop(run_id, None)
+        compact_blocks(db.conn, run_id)
 
     def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list) -> None:
         """Queue sample rows (one per tick, columns in ``channels`` order); written in batches.

@@ -49,7 +49,8 @@ class Client:
 
     def __init__(self, url: str, token: str | None = None, timeout: float = 600.0) -> None:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
-        self.http = httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=timeout)
+        self._settings = dict(base_url=url.rstrip("/"), headers=headers, timeout=timeout)
+        self.http = httpx.Client(**self._settings)
 
     def __enter__(self) -> Client:
         return self
@@ -82,7 +83,11 @@ class Client:
             params: dict[str, Any] = {"format": "npz", "every": every}
             if channels is not None:
                 params["channels"] = ",".join(channels)
-            r = self.http.get(f"/api/runs/{rid}/samples", params=params)
+            if self.http.is_closed:  # a Run outlives the with-block of its client: one request of its own
+                with httpx.Client(**self._settings) as http:
+                    r = http.get(f"/api/runs/{rid}/samples", params=params)
+            else:
+                r = self.http.get(f"/api/runs/{rid}/samples", params=params)
             if r.status_code >= 400:
                 raise ClientError(r.status_code, r.text)
             arrays, _, _ = read_npz(r.content)
@@ -106,7 +111,7 @@ class Client:
 
     def experiment(self, body: dict[str, Any], poll: float = 0.5) -> list[Run]:
         """Run an experiment (the body of ``POST /api/experiments``), wait until it has ended; its trials'
-        runs in trial order (its rest runs between trials are not among them)."""
+        runs by trial index (each controller's from 0), then in the order they ran (not the rests)."""
         exp = self._json("POST", "/api/experiments", json=dict(body))
         eid = int(exp["id"])
         while exp.get("status") in _WAITING:

@@ -35,7 +35,7 @@ def test_a_session_and_an_experiment_come_back_as_runs_equal_to_the_store(server
                              "realtime": False})
         assert run.status == "completed" and run.row["samples"] == 1000 and run.metrics["theta_iae"] > 0
         trials = c.experiment({"plan": PLAN, "controllers": [{"name": "pid"}, {"name": "idapbc"}], "trials": 1})
-        assert [r.row["trial"] for r in trials] == [0, 1] and {r.row["controller"] for r in trials} == {"pid", "idapbc"}
+        assert [(r.row["trial"], r.row["controller"]) for r in trials] == [(0, "pid"), (0, "idapbc")]
         store = Store.open_direct(db)
         for remote in [run, *trials]:
             local = store.run(remote.id)

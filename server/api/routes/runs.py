@@ -5,14 +5,15 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, Query
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
-from softpneu.server.compare import MAX_ID, build_comparison, samples_csv
+from softpneu.server.compare import MAX_ID, build_comparison, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
 from softpneu.server.spec import Tag
-from softpneu.server.store import RUN_STATUSES, float_list, jsonsafe
+from softpneu.server.store import RUN_STATUSES, jsonsafe
 
 __all__ = ["router"]
 
@@ -129,8 +130,9 @@ def run_samples(
     if format == "csv":
         return Response(samples_csv(data, chans), media_type="text/csv",
                         headers={"Content-Disposition": f'attachment; filename="run-{id}.csv"'})
-    return JSONResponse(dict(run=id, channels=chans, every=every, count=int(data.shape[0]),
-                             samples={c: float_list(data[:, i]) for i, c in enumerate(chans)}))
+    return Response(json_bytes(dict(run=id, channels=chans, every=every, count=int(data.shape[0]),
+                                    samples={c: np.ascontiguousarray(data[:, i]) for i, c in enumerate(chans)})),
+                    media_type="application/json")
 
 
 @router.get("/api/compare")
@@ -146,4 +148,5 @@ def compare(
 ) -> dict[str, Any]:
     """Several runs on a common time base (since start, the first setpoint change or a chosen plan step),
     their metrics side by side and the settings that differ between them."""
-    return JSONResponse(build_comparison(store, runs, channels, align, dt, step))
+    return Response(json_bytes(build_comparison(store, runs, channels, align, dt, step, arrays=True)),
+                    media_type="application/json")
