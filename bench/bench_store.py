@@ -243,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--old-tree", type=Path, default=Path("/tmp/store-old"), help="a checkout of commit 20a4250")
     ap.add_argument("--figs", type=Path, default=None, help=".npz cache of the Fig. 2-5 runs")
     ap.add_argument("--repeat", type=int, default=None)
+    ap.add_argument("--sections", default="1,2,3,4,5", help="which tables (comma-separated numbers)")
     args = ap.parse_args(argv)
     seconds = 10.0 if args.quick else 60.0
     n = int(seconds * 1000)
@@ -253,20 +254,22 @@ def main(argv: list[str] | None = None) -> int:
     out.append(f"\n{platform.python_implementation()} {platform.python_version()}, SQLite {sqlite3.sqlite_version}, "
                f"{os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.1f}\n")
 
-    figs = fig_runs(args.figs)
-    out += ["\n### 1. Codec on the Fig. 2-5 runs (per channel, blocks of 20 000 samples, one core)\n"]
-    out += codec_table(figs)
-    out.flush()
+    sections = {int(x) for x in args.sections.split(",")}
+    figs = fig_runs(args.figs) if sections & {1, 3} else []
+    if 1 in sections:
+        out += ["\n### 1. Codec on the Fig. 2-5 runs (per channel, blocks of 20 000 samples, one core)\n"]
+        out += codec_table(figs)
+        out.flush()
 
     with tempfile.TemporaryDirectory(prefix="softpneu-bench-store-") as tmp:
         # 2. ingest
         res: dict[tuple[str, int], list[dict]] = {}
-        for r in range(rep):
+        for r in range(rep if 2 in sections else 0):
             for chunk in (100, 4096):
                 for name, cls in stores.items():
                     res.setdefault((name, chunk), []).append(
                         ingest(cls, str(Path(tmp) / f"ing-{r}-{chunk}-{cls.__module__}.db"), min(n, 60_000), chunk))
-        out += ["\n### 2. Ingest through the writer thread (2 runs x 12 channels at once)\n",
+        out += [] if 2 not in sections else ["\n### 2. Ingest through the writer thread (2 runs x 12 channels at once)\n",
                 "| chunk (rows) | code | samples/s | producer cost a chunk (us) | write errors |",
                 "| --- | --- | --- | --- | --- |"]
         for (name, chunk), rs in res.items():
@@ -275,10 +278,11 @@ def main(argv: list[str] | None = None) -> int:
         out.flush()
 
         # 3. size
-        noisy = noisy_run(seconds)
-        out += ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
+        noisy = noisy_run(seconds) if 3 in sections else None
+        out += [] if 3 not in sections else ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
                 "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
-        for label, runs in (("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy])):
+        for label, runs in (("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy])) \
+                if 3 in sections else ():
             total = sum(d.shape[0] for _, d in runs)
             for name, cls in stores.items():
                 p = str(Path(tmp) / f"size-{label[:4]}-{cls.__module__}.db")
@@ -287,41 +291,58 @@ def main(argv: list[str] | None = None) -> int:
         out.flush()
 
         # 4. reads of 10 runs x 60 s
-        ten = [(list(CHANNELS), fake_run(n, s)) for s in range(10)]
-        files = {}
-        for name, cls in stores.items():
-            files[name] = str(Path(tmp) / f"ten-{cls.__module__}.db")
-            files[name + " ids"] = write_runs(cls, files[name], ten)
-        direct = {"today (20a4250)": Old(files["today (20a4250)"]), "new": Store.open_direct(files["new"])}
-        direct["today (20a4250)"]._direct = True  # its reads need no writer
-        reads: dict[str, list[float]] = {k: [] for k in stores}
-        for _ in range(rep + 2):
+        if 4 in sections or 5 in sections:
+            ten = [(list(CHANNELS), fake_run(n, s)) for s in range(10)]
+            files: dict = {}
+            for name, cls in stores.items():
+                files[name] = str(Path(tmp) / f"ten-{cls.__module__}.db")
+                files[name + " ids"] = write_runs(cls, files[name], ten)
+        if 4 in sections:
+            direct = {"today (20a4250)": Old(files["today (20a4250)"]), "new": Store.open_direct(files["new"])}
+            direct["today (20a4250)"]._direct = True  # its reads need no writer
+            reads: dict[str, list[float]] = {k: [] for k in stores}
+            for _ in range(rep + 2):
+                for name in stores:
+                    s, ids = direct[name], files[name + " ids"]
+                    t0 = time.perf_counter()
+                    got = [s.samples(i, list(CHANNELS)) for i in ids]
+                    reads[name].append((time.perf_counter() - t0) * 1e3)
+                    assert sum(g.shape[0] for g in got) == 10 * n
+            out += [f"\n### 4. Reads of 10 runs x {seconds:g} s at 1 kHz ({10 * n} samples x 12 channels)\n",
+                    "| what | code | median (ms) | min (ms) | repeats |", "| --- | --- | --- | --- | --- |"]
             for name in stores:
-                s, ids = direct[name], files[name + " ids"]
-                t0 = time.perf_counter()
-                got = [s.samples(i, list(CHANNELS)) for i in ids]
-                reads[name].append((time.perf_counter() - t0) * 1e3)
-                assert sum(g.shape[0] for g in got) == 10 * n
-        http_ms: dict[str, list[float]] = {k: [] for k in stores}
+                out.append(f"| every sample, store API (`Store.samples`) | {name} | {med(reads[name]):.0f} | "
+                           f"{min(reads[name]):.0f} | {len(reads[name])} |")
+            out.flush()
+        if not sections & {4, 5}:
+            return 0
         servers = {"today (20a4250)": Server(files["today (20a4250)"], args.old_tree).__enter__(),
                    "new": Server(files["new"]).__enter__()}
         try:
-            for r in range(rep + 1):
-                for name, srv in servers.items():
-                    q = ",".join(map(str, files[name + " ids"]))
-                    t0 = time.perf_counter()
-                    resp = httpx.get(srv.url + "/api/compare", params={"runs": q, "dt": 0.001}, timeout=600)
-                    resp.raise_for_status()
-                    if r:  # the first call of each warms up
+            if 4 in sections:
+                http_ms: dict[str, list[float]] = {k: [] for k in stores}
+                for name, srv in servers.items():  # warm up: the default base (2001 points)
+                    httpx.get(srv.url + "/api/compare", params={"runs": ",".join(map(str, files[name + " ids"]))},
+                              timeout=3000).raise_for_status()
+                for _ in range(rep):
+                    for name, srv in servers.items():
+                        q = ",".join(map(str, files[name + " ids"]))
+                        t0 = time.perf_counter()
+                        resp = httpx.get(srv.url + "/api/compare", params={"runs": q, "dt": 0.001}, timeout=3000)
+                        resp.raise_for_status()
                         http_ms[name].append((time.perf_counter() - t0) * 1e3)
+                for name in stores:
+                    out.append(f"| `GET /api/compare?dt=0.001` (HTTP) | {name} | {med(http_ms[name]):.0f} | "
+                               f"{min(http_ms[name]):.0f} | {len(http_ms[name])} |")
+                out.flush()
             # 5. a scripted 200 s run over REST
             body = dict(controller="idapbc", setpoint={"theta": 0.5}, duration=200.0 if not args.quick else 50.0,
                         realtime=False, wait=True)
             rest: dict[str, list[float]] = {k: [] for k in stores}
-            for _ in range(rep):
+            for _ in range(rep if 5 in sections else 0):
                 for name, srv in servers.items():
                     t0 = time.perf_counter()
-                    resp = httpx.post(srv.url + "/api/sessions", json=body, timeout=600)
+                    resp = httpx.post(srv.url + "/api/sessions", json=body, timeout=3000)
                     wall = time.perf_counter() - t0
                     assert resp.status_code == 201 and resp.json()["status"] == "completed", resp.text
                     rid = resp.json()["id"]
@@ -330,18 +351,11 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             for srv in servers.values():
                 srv.__exit__()
-        out += [f"\n### 4. Reads of 10 runs x {seconds:g} s at 1 kHz ({10 * n} samples x 12 channels)\n",
-                "| what | code | median (ms) | min (ms) |", "| --- | --- | --- | --- |"]
-        for name in stores:
-            out.append(f"| every sample, store API (`Store.samples`) | {name} | {med(reads[name]):.0f} | "
-                       f"{min(reads[name]):.0f} |")
-        for name in stores:
-            out.append(f"| `GET /api/compare?dt=0.001` (HTTP) | {name} | {med(http_ms[name]):.0f} | "
-                       f"{min(http_ms[name]):.0f} |")
-        out += [f"\n### 5. A scripted {body['duration']:g} s run over REST (`realtime: false, wait: true`), stored\n",
-                "| code | x real time (median) | min | max |", "| --- | --- | --- | --- |"]
-        for name in stores:
-            out.append(f"| {name} | {med(rest[name]):.0f} | {min(rest[name]):.0f} | {max(rest[name]):.0f} |")
+        if 5 in sections:
+            out += [f"\n### 5. A scripted {body['duration']:g} s run over REST (`realtime: false, wait: true`), "
+                    "stored\n", "| code | x real time (median) | min | max |", "| --- | --- | --- | --- |"]
+            for name in stores:
+                out.append(f"| {name} | {med(rest[name]):.0f} | {min(rest[name]):.0f} | {max(rest[name]):.0f} |")
     out.append(f"\nload average at the end {os.getloadavg()[0]:.1f}; blocks of {chunks.BLOCK_ROWS} samples, "
                f"codec {chunks.CODEC}")
     out.flush()

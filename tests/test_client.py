@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import sys
 
 import numpy as np
 import pytest
@@ -58,7 +59,7 @@ def test_a_session_and_an_experiment_come_back_as_runs_equal_to_the_store(server
     assert err.value.status == 401
 
 
-def test_samples_as_npz_and_parquet_carry_the_run(server):
+def test_samples_as_npz_and_parquet_carry_the_run(server, monkeypatch):
     import pyarrow.parquet as pq
 
     url, db = server
@@ -79,3 +80,6 @@ def test_samples_as_npz_and_parquet_carry_the_run(server):
         assert list(arrays) == ["t", "theta"] and row["id"] == run.id and events == run.events
         r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "mcap"})
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "format"]
+        monkeypatch.setitem(sys.modules, "pyarrow", None)  # a server without the parquet extra
+        r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "parquet"})
+        assert r.status_code == 422 and "pip install 'softpneu[parquet]'" in r.json()["detail"][0]["msg"]
