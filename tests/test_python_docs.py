@@ -34,6 +34,8 @@ ENTRY_POINTS = {
     "softpneu.server.sweeps": ["run_sweep"],
     "softpneu.server.identify_run": ["identify_stored_run"],
     "softpneu.server.reproduce_rig": ["EmulatorRunner", "step_test"],
+    "softpneu.server.run": ["Run"],
+    "softpneu.client": ["Client"],
 }
 
 
