@@ -18,6 +18,7 @@ trial starts from a fresh plant at rest, so there is nothing to wait for.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -226,16 +227,17 @@ class Experiments:
         s.wait()
 
 
+def _prepare_rest(prepare: Any, rest: float, spec: SessionSpec) -> dict[str, Any]:
+    """A rest run's rig options: its venting wait lasts up to ``rest`` s, and it never tares."""
+    opts = prepare(spec)
+    if "config" in opts:
+        opts = dict(opts, config=dict(opts["config"], tare_samples=0, rest_timeout_s=float(rest)))
+    return opts
+
+
 def _resting(prepare: Any, rest: float) -> Any:
-    """A rig kind's ``prepare`` for a rest run: its venting wait lasts up to ``rest`` s, and it never tares."""
-
-    def prepare_rest(spec: SessionSpec) -> dict[str, Any]:
-        opts = prepare(spec)
-        if "config" in opts:
-            opts = dict(opts, config=dict(opts["config"], tare_samples=0, rest_timeout_s=float(rest)))
-        return opts
-
-    return prepare_rest
+    """A rig kind's ``prepare`` for a rest run (module-level and partial: the kind goes to the loop process)."""
+    return functools.partial(_prepare_rest, prepare, rest)
 
 
 def spec_request(body: ExperimentIn, arm: int, realtime: bool) -> dict[str, Any]:

@@ -26,14 +26,15 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
-
 from softpneu.hardware.rigconfig import RigConfig, RigConfigError
 from softpneu.hardware.rigconfig import load as load_config
 from softpneu.hardware.serialrig import SerialRig
+
 from softpneu.equilibrium import equilibrium
 
 from .config import ServerConfig
@@ -175,11 +176,17 @@ class EmulatorProcess:
 
 
 class _Emulators:
-    """One emulator per plant kind, started on first use, stopped at exit."""
+    """One emulator per plant kind, started on first use, stopped at exit.
+
+    The emulators are started from one thread of their own that lives as long as the server: the
+    child's death signal (``_die_with_parent``, Linux's PR_SET_PDEATHSIG) follows the *thread* that
+    started it, and a request's worker thread is retired by the server's thread pool after 10 s idle,
+    which killed an emulator started from one (its device gone in the middle of a session)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._by_kind: dict[bool, EmulatorProcess] = {}
+        self._starter = ThreadPoolExecutor(1, thread_name_prefix="softpneu-emulators")
         atexit.register(self.stop_all)
 
     def get(self, spatial: bool, watchdog_ms: int = 250) -> EmulatorProcess:
@@ -189,7 +196,7 @@ class _Emulators:
                 if emu is not None:
                     emu.stop()
                 emu = EmulatorProcess(spatial, watchdog_ms=watchdog_ms)
-                emu.start()
+                self._starter.submit(emu.start).result()
                 self._by_kind[spatial] = emu
             return emu
 
