@@ -61,6 +61,7 @@ def _wait_rows(page, want: list[int] | set[int], timeout=5.0) -> list[int]:
 # -- panel inputs and plots ----------------------------------------------------------------------------------
 def test_rig_tip_mass_gamma_and_estimate_plots(page, live):
     _, http = live
+    page.evaluate("location.hash = '#/live'")  # the 3D view's place
     assert page.is_hidden("#view3d-frame") and page.is_visible("#view3d-show")  # ?view3d=0
     rigs = http.get("/api/presets").json()["rigs"]
     assert page.eval_on_selector_all("#rig option", "os => os.map(o => o.value)") == rigs
