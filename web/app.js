@@ -544,7 +544,7 @@
   function showIdentify(ev) {
     let p = $("run-view-identify");
     if (!p) { p = document.createElement("p"); p.id = "run-view-identify"; p.className = "muted"; $("run-view-events").after(p); }
-    const d = ev && ev.data, g = (v) => (typeof v === "number" ? v.toPrecision(4) : "–");
+    const d = ev && ev.data, g = (v) => (typeof v === "number" ? v.toExponential(4) : "–");
     p.textContent = !d ? "" : `identify: ${d.status} · ` + (d.estimates || []).map((e) => `${e.name} ${g(e.estimate)} `
       + (e.interval ? `[${g(e.interval[0])}, ${g(e.interval[1])}]` : "(no interval)")).join(" · ")
       + ` · ${d.interval_method || ""} · coverage check ${d.coverage && d.coverage.applies ? "applies" : "does not apply"}`;
