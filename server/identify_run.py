@@ -35,7 +35,7 @@ def load_run(db_path: str, run_id: int) -> tuple[dict[str, Any], dict[str, np.nd
         raise NotFound(("path", "id"), f"no run {run_id}")
     if run["status"] == "running":
         raise Conflict(("path", "id"), f"run {run_id} is still running")
-    chans = [c for c in ("t", "theta", "gamma", "P1", "P2", "u1", "u2", "theta_ref", "gamma_ref")
+    chans = [c for c in ("t", "theta", "gamma", "P1", "P2", "u1", "u2", "theta_ref", "gamma_ref", "t_device")
              if c in (run.get("channels") or [])]
     if "u1" not in chans or "theta" not in chans:
         raise Conflict(("path", "id"), f"run {run_id} has no recorded commands u1, u2 and theta")
@@ -103,7 +103,8 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
     report = res.as_dict()
     report.update(run=run_id, controller=run["controller"], plant=run["plant"], every=every, seconds=n / rate,
                   method="open-loop replay of the recorded commands", params_fitted=res.params,
-                  replay=dict(device_step=kw.get("device_step"), tick_times=kw.get("t") is not None,
+                  replay=dict(device_step=kw.get("device_step"),
+                              tick_times=None if kw.get("t") is None else ("device" if "t_device" in s else "host"),
                               tracker_hold=kw.get("hold") is not None, tare_std=kw.get("offset_std")))
     if compare and res.params is not None:
         report["comparison"] = _compare(run, {k: v[:n] for k, v in s.items()}, params, res.params)
@@ -120,14 +121,21 @@ def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured
 
     - A device (emulator, serial rig): its servo moves and its plant integrates within the tick, in
       1 ms steps (the replay held the servo for the 50 Hz tick and took one step: -0.6 %); the commands
-      are held for the recorded tick periods (``t``, not ``k / rate``); each pressure carries the
+      are held for the recorded tick periods (the device's ``t_device`` where the run has it, else the
+      host's ``t``; not ``k / rate``); each pressure carries the
       constant error of the tare measured at open (its noise over the square root of the readings).
     - The sim rig with a tracker rate: theta and gamma are held between the tracker's samples.
     """
     kw: dict[str, Any] = {}
     if run.get("rig") in ("serial", "emulator"):
         kw["device_step"] = DEVICE_STEP_S
-        if "t" in s and n > 0 and np.all(np.isfinite(s["t"][:n])):
+        tdev = s.get("t_device")
+        if tdev is not None and n > 0 and np.all(np.isfinite(tdev[:n])):
+            # the device's clock (a step test records it): when it applied each command
+            t = np.asarray(tdev[:n], float).copy()
+            wraps = np.cumsum(np.r_[0.0, np.diff(t) < -1000.0]) * (2 ** 32 * 1e-6)  # t_us is mod 2^32
+            kw["t"] = t + wraps - t[0]
+        elif "t" in s and n > 0 and np.all(np.isfinite(s["t"][:n])):  # the host's clock at each read
             kw["t"] = np.asarray(s["t"][:n], float) - float(s["t"][0])
         from softpneu.hardware.rigconfig import RigConfig
 

@@ -122,6 +122,8 @@ class EmulatorRunner:
         spatial = case.plant == "spatial"
         ctrl = ctrl or case.make_controller()
         channels = BASE_CHANNELS + tuple(ctrl.estimate_names) + ("servo1", "servo2")
+        if commands is not None:  # a step test: when the device applied each command, by its own clock
+            channels += ("t_device",)
         rid = self.store.create_run(
             rig="emulator", plant=case.plant, controller=ctrl.name, gains=dict(ctrl.gains),
             setpoint=dict(theta=case.setpoint[0], gamma=case.setpoint[1]), parameters=case.params.as_dict(),
@@ -168,6 +170,11 @@ class EmulatorRunner:
                 row, cmd = loop.tick((k - last) / self.rate if last is not None else 1.0 / self.rate)
                 last = k
                 servo = [(c - cfg.servo_min_us) / span for c in cmd[:2]] + [0.0] * (2 - len(cmd[:2]))
+                if commands is not None:
+                    # the STATE that answered this command: its t_us is the device time at which the device
+                    # took the pressure and applied the command (the replay's tick time, identify_run)
+                    st = rig.state_msg
+                    servo.append(st.t_us * 1e-6 if st is not None else math.nan)
                 rows.append(np.concatenate([row, servo]))
                 if len(rows) % 200 == 0:
                     self.store.add_samples(rid, channels, np.array(rows[-200:]))
@@ -207,7 +214,10 @@ def step_test(store_path: str, levels: tuple[float, ...] = STEP_LEVELS, hold_s: 
     """An ``openloop`` step test of the twin on the emulator: servo positions ``levels``, each held ``hold_s``.
 
     Stored as a run (controller ``openloop``, the servo position in ``u1``) for ``softpneu identify``:
-    the pressure's steps and approaches carry the valve's conductance and the exhaust orifice.
+    the pressure's steps and approaches carry the valve's conductance and the exhaust orifice. The run
+    also records ``t_device``: the device's own time (s, mod 2^32 us) of the STATE that answered each
+    command, when the device read the pressure and applied the command; the replay holds each command
+    for the device's period, not the host's (a loaded host's read-to-arrival delay varies by milliseconds).
 
     Parameters
     ----------

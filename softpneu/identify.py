@@ -581,7 +581,7 @@ _XTOL = 1e-8
 #: parameter (tests/test_identify_coverage.py on the sim rig on virtual time; bench/bench_identify_coverage.py
 #: on the emulator in real time). Filled from those runs; docs/experiments.md has the tables.
 COVERAGE = dict(
-    sim_rig=dict(valve_C0="not measured", exhaust_C="not measured", where="tests/test_identify_coverage.py"),
+    sim_rig=dict(valve_C0="19/20", exhaust_C="19/20", where="tests/test_identify_coverage.py"),
     emulator=dict(valve_C0="not measured", exhaust_C="not measured", where="bench/bench_identify_coverage.py"),
 )
 

@@ -172,3 +172,34 @@ def test_the_hac_sandwich_is_the_white_formula_for_white_residuals():
     white = (r @ r / (n - 2)) * np.linalg.inv(J.T @ J)
     np.testing.assert_allclose(np.diag(cov), np.diag(white), rtol=0.25)
     assert info["bandwidth"][0] <= 3
+
+
+# -- the replay of a device run is the device's own plant ----------------------------------------------
+def test_the_replay_of_a_device_is_the_emulators_own_plant():
+    from softpneu.hardware.emulator import Emulator
+
+    from softpneu import layout as L
+
+    twin = preset("prototype")
+    rate = 50.0
+    u = np.zeros((400, 2))
+    u[:, 0] = np.repeat([0.3, 1.0, 0.6, 0.15], 100)
+    rng = np.random.default_rng(0)
+    t = np.cumsum(np.r_[0.0, 1 / rate + rng.uniform(-4e-3, 4e-3, u.shape[0] - 1)])  # jittered ticks
+    emu = Emulator(seed=1, pressure_noise_bar=0.0)  # its plant, servo and sensor, on virtual time
+    P = np.empty(u.shape[0])
+    for k in range(u.shape[0]):
+        emu._advance_to(t[k])
+        P[k] = emu._measure()[L.Y_P1]  # what the STATE answering command k reads, before applying it
+        emu.logic.servo_us[0] = int(round(750 + 1500 * u[k, 0]))
+    new = replay(twin, "planar", u, rate, native=True, device_step=1e-3, t=t)[:, 2]
+    old = replay(twin, "planar", u, rate, native=True)[:, 2]
+    np.testing.assert_allclose(new, P, atol=1e-9)
+    assert np.abs(old - P).max() > 3e-3  # the tick-held servo, one step per tick: the emulator's -0.6 % bias
+
+
+def test_replay_on_the_nominal_tick_times_is_the_replay_without_times(step_data):
+    twin, u, _ = step_data
+    a = replay(twin, "planar", u, 50.0, native=True, device_step=1e-3)
+    b = replay(twin, "planar", u, 50.0, native=True, device_step=1e-3, t=np.arange(u.shape[0]) / 50.0)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
