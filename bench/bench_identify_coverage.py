@@ -7,7 +7,10 @@ counts how often the truth is inside the reported interval. Side by side on the 
 as it was before issue 20 (servo held for the tick, one integrator step per tick, nominal tick
 times, no tare term), to show what the device's own plant changed.
 
-    python bench/bench_identify_coverage.py [--seeds 20] [--hold 3] [--db FILE] [--channels P1]
+    python bench/bench_identify_coverage.py [--seeds 20] [--hold 3] [--db FILE] [--channels P1] [--reuse]
+
+``--reuse`` runs nothing and identifies again every completed step test already in ``--db`` (the
+runs of an earlier call: real-time runs are the slow part).
 
 A run the loaded machine stalled (a tick more than 200 ms late) fails and is repeated (``step_test``'s
 attempts); a seed whose attempts all failed is reported and left out of the counts.
@@ -44,12 +47,21 @@ def _old_replay_fit(db: str, rid: int, start: dict[str, float], channels: str) -
     return {k: v for k, v in res.estimate.items() if v is not None}
 
 
+def _completed(db: str) -> list[int]:
+    import sqlite3
+
+    with sqlite3.connect(db) as conn:
+        rows = conn.execute("SELECT id FROM runs WHERE status = 'completed' AND controller = 'openloop' ORDER BY id")
+        return [int(r[0]) for r in rows]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--hold", type=float, default=3.0, help="seconds at each servo level")
     ap.add_argument("--db", default=None)
     ap.add_argument("--channels", default="P1")
+    ap.add_argument("--reuse", action="store_true", help="identify the completed step tests already in --db")
     args = ap.parse_args()
     from softpneu.server.identify_run import identify_stored_run
     from softpneu.server.reproduce_rig import STEP_LEVELS, step_test
@@ -63,8 +75,13 @@ def main() -> int:
     print(f"{args.seeds} step tests on the emulator, real time, {args.hold:g} s per level, channels {args.channels}")
     print(f"{'seed':>4s} {'valve_C0 (new)':>30s} {'exhaust_C (new)':>30s} {'old replay: valve, exhaust':>30s}")
     t0 = time.monotonic()
-    for seed in range(args.seeds):
-        rid = step_test(db, levels=STEP_LEVELS, hold_s=args.hold, seed=100 + seed)
+    if args.reuse:
+        todo = list(enumerate(_completed(db)))
+    else:
+        todo = [(seed, None) for seed in range(args.seeds)]
+    for seed, rid in todo:
+        if rid is None:
+            rid = step_test(db, levels=STEP_LEVELS, hold_s=args.hold, seed=100 + seed)
         run = Store.open_direct(db).get_run(rid)
         if run["status"] != "completed":
             print(f"{seed:4d} run {rid} {run['status']}: {run.get('error')} (left out)", flush=True)

@@ -115,7 +115,7 @@ def identify_stored_run(db_path: str, run_id: int, names: Sequence[str], *, chan
 DEVICE_STEP_S = 1e-3
 
 
-def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured: Mapping[str, np.ndarray],
+def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured: dict[str, np.ndarray],
                    n: int, rate: float) -> dict[str, Any]:
     """What the replay must do as the run's rig did (docs/experiments.md, "the emulator's bias").
 
@@ -135,6 +135,14 @@ def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured
             t = np.asarray(tdev[:n], float).copy()
             wraps = np.cumsum(np.r_[0.0, np.diff(t) < -1000.0]) * (2 ** 32 * 1e-6)  # t_us is mod 2^32
             kw["t"] = t + wraps - t[0]
+            # a device time that repeats: that command's answer was lost, and the next sample holds the
+            # pressure of the answer before it (a stale reading the replay has a tick earlier): left out
+            stale = np.r_[False, np.diff(t) <= 0]
+            for c, v in measured.items():
+                if c.startswith("P") and stale.any():
+                    v = np.array(v, dtype=float)
+                    v[stale[:v.size]] = np.nan
+                    measured[c] = v
         elif "t" in s and n > 0 and np.all(np.isfinite(s["t"][:n])):  # the host's clock at each read
             kw["t"] = np.asarray(s["t"][:n], float) - float(s["t"][0])
         from softpneu.hardware.rigconfig import RigConfig

@@ -149,20 +149,26 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     out = np.full((ucmd.shape[0], 4), np.nan)
     dts = tick_periods(t, ucmd.shape[0], rate)
     ts = np.arange(ucmd.shape[0]) * (1.0 / rate) if t is None else np.concatenate([[0.0], np.cumsum(dts)[:-1]])
+    # (with t: the recorded times themselves where they are finite, as cumsum of their differences)
     step = 0.0 if device_step is None else float(device_step)
     _replay_kernel(x, par, ucmd, ts, dts, INTEGRATORS.index(integrator), out, bool(native), step)
     return out
 
 
 def tick_periods(t: np.ndarray | None, n: int, rate: float) -> np.ndarray:
-    """How long each of ``n`` commands was held: the differences of the tick times ``t`` (the last,
-    and any that is not positive and finite, the nominal ``1 / rate``); ``1 / rate`` each without ``t``."""
+    """How long each of ``n`` commands was held: the differences of the tick times ``t``.
+
+    A difference of zero (or below) is a command the device applied at the same instant as the next
+    (its answer was lost and both frames were handled together: a device clock repeats): it was held
+    for no time. A non-finite one, and the last command, take the nominal ``1 / rate``; so does every
+    command without ``t``.
+    """
     dts = np.full(n, 1.0 / rate)
     if t is not None:
         t = np.asarray(t, dtype=float)[:n]
         d = np.diff(t)
-        ok = np.isfinite(d) & (d > 0)
-        dts[:d.size][ok] = d[ok]
+        ok = np.isfinite(d)
+        dts[:d.size][ok] = np.maximum(d[ok], 0.0)
     return dts
 
 
