@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from livesupport import running_server
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -12,9 +11,8 @@ BODY = {"setpoint": {"theta": 0.5}, "duration": 0.5, "realtime": False, "wait": 
 
 
 @pytest.fixture(scope="module")
-def port(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("auth") / "experiments.db"), allowed_hosts=("rig-pc.lab",)) as p:
-        yield p
+def port(live_server):
+    return live_server(allowed_hosts=("rig-pc.lab",)).port
 
 
 def test_a_foreign_host_header_is_refused_and_starts_nothing(port):

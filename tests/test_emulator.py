@@ -76,6 +76,7 @@ def host(emu):
     h.close()
 
 
+@pytest.mark.realtime
 def test_handshake_reports_the_configuration(host, emu):
     info = host.ask(P.Hello)
     assert isinstance(info, P.Info)
@@ -90,6 +91,7 @@ def test_handshake_reports_the_configuration(host, emu):
     assert isinstance(nack, P.NackMsg) and nack.reason == P.Nack.VERSION
 
 
+@pytest.mark.realtime
 def test_boot_is_safe_until_armed(host, emu):
     st = host.ask(P.Disarm)
     assert isinstance(st, P.State)
@@ -110,6 +112,7 @@ def slow_watchdog_host():
         h.close()
 
 
+@pytest.mark.realtime
 def test_arm_and_commands_open_the_valve_and_the_pressure_rises(slow_watchdog_host):
     host, emu = slow_watchdog_host
     st = host.ask(P.Arm)
@@ -136,6 +139,7 @@ def test_arm_and_commands_open_the_valve_and_the_pressure_rises(slow_watchdog_ho
     assert st.t_us > first.t_us  # the round trip's latency is measured in bench/bench_rig.py, not here
 
 
+@pytest.mark.realtime
 def test_watchdog_closes_the_valves_when_commands_stop(host, emu):
     host.ask(P.Arm)
     for _ in range(10):
@@ -158,6 +162,7 @@ def test_watchdog_closes_the_valves_when_commands_stop(host, emu):
     assert st.armed and not st.flags & P.Flag.WATCHDOG
 
 
+@pytest.mark.realtime
 def test_overpressure_trips_latches_and_clears_below_the_limit_over_tcp():
     with Emulator(seed=3, hard_limit_bar=1.5) as emu:
         port = emu.start_tcp()
@@ -193,6 +198,7 @@ def test_overpressure_trips_latches_and_clears_below_the_limit_over_tcp():
             host.close()
 
 
+@pytest.mark.realtime
 def test_corrupt_bytes_are_counted_and_good_frames_still_answered():
     with Emulator(seed=11, corrupt=0.01) as emu:
         host = Host(emu.start_pty())
@@ -217,6 +223,7 @@ def test_corrupt_bytes_are_counted_and_good_frames_still_answered():
             host.close()
 
 
+@pytest.mark.realtime
 def test_shared_vectors_bad_frames_are_rejected_and_crc_intact_ones_nacked(host, emu):
     before = 0
     for line in P.VECTORS.read_text().splitlines():
@@ -241,12 +248,14 @@ def test_shared_vectors_bad_frames_are_rejected_and_crc_intact_ones_nacked(host,
     assert all(isinstance(m, P.NackMsg) for m in got)
 
 
+@pytest.mark.realtime
 def test_device_side_noise_is_rejected_by_the_host(host, emu):
     emu.inject(b"\x13\x37\xff\x00garbage\x00")
     assert isinstance(host.ask(P.Hello), P.Info)
     assert host.dec.rejected == 2
 
 
+@pytest.mark.realtime
 def test_disconnect_makes_the_host_read_fail_and_reconnect_reboots(host, emu):
     assert host.ask(P.Arm).armed
     emu.disconnect()
@@ -268,6 +277,7 @@ def test_disconnect_makes_the_host_read_fail_and_reconnect_reboots(host, emu):
     assert [e.what for e in emu.events].count("connect") == 2
 
 
+@pytest.mark.realtime
 def test_tcp_disconnect_and_reconnect_on_the_same_port():
     with Emulator(seed=1) as emu:
         port = emu.start_tcp()
@@ -296,6 +306,7 @@ def _tracker_lines(port: int, count: int, timeout: float = 60.0) -> list[list[st
     return [ln.split() for ln in buf.decode().splitlines()[:count]]
 
 
+@pytest.mark.realtime
 def test_tracker_stream_rate_noise_and_format():
     with Emulator(seed=5) as emu:
         port = emu.start_tracker()
@@ -317,6 +328,7 @@ def test_tracker_stream_rate_noise_and_format():
         assert rows and all(r[7] == "MISSING" and math.isnan(float(r[1])) for r in rows)
 
 
+@pytest.mark.realtime
 def test_tracker_follows_the_bending_in_the_mount_frame():
     with Emulator("prototype", True, seed=2, tracker_noise_deg=0.0, tracker_mount=(0.0, 90.0, 0.0),
                   watchdog_ms=1000) as emu:
@@ -345,6 +357,7 @@ def test_tracker_follows_the_bending_in_the_mount_frame():
             host.close()
 
 
+@pytest.mark.realtime
 def test_cli_prints_the_path_and_answers_a_hello():
     proc = subprocess.Popen([sys.executable, "-m", "softpneu.hardware.emulator", "--pty", "--seed", "1"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -427,6 +440,7 @@ def test_device_logic_without_io():
                       "arm", "watchdog", "disarm"]
 
 
+@pytest.mark.realtime
 def test_closed_pulse_is_configurable_and_shuts_the_valve():
     with Emulator(seed=4, servo_closed_us=900, watchdog_ms=1000) as emu:
         host = Host(emu.start_pty())

@@ -25,6 +25,7 @@ def make(tmp_path, **kw):
     return gym.make("softpneu/Rig-v0", rig="emulator", db=str(tmp_path / "experiments.db"), **kw)
 
 
+@pytest.mark.realtime
 def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_next(tmp_path):
     env = make(tmp_path, setpoint=SP, ticks_per_step=1, max_seconds=8.0, pressure_limit=TRIP)
     sim = gym.make("softpneu/Planar-v0", preset="prototype", setpoint=SP, rate=200.0, ticks_per_step=1)
@@ -76,6 +77,7 @@ def test_an_episode_on_the_emulated_rig_is_stored_as_a_run_and_a_trip_ends_the_n
     assert kinds[0] == "start" and "fault" in kinds and kinds[-1] == "end"
 
 
+@pytest.mark.realtime
 def test_the_watchdog_ends_an_episode_whose_agent_stalls_and_close_disarms(tmp_path):
     env = make(tmp_path, residual="idapbc", gains=IDAPBC, setpoint=SP, max_seconds=30.0,
                emulator=dict(watchdog_ms=150, seed=3))

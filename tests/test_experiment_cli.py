@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from livesupport import wait_for
 
 from softpneu.cli import main
@@ -45,6 +46,7 @@ def test_bad_input_names_the_flag(tmp_path, capsys):
     assert "steps[0].at" in capsys.readouterr().err
 
 
+@pytest.mark.realtime
 def test_a_first_ctrl_c_pauses_and_asks_a_second_aborts(tmp_path):
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"duration": 60, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}]}))

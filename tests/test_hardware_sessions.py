@@ -82,6 +82,7 @@ def theta_tail(client, rid: int, seconds: float) -> np.ndarray:
     ("idapbc", {"kp": 1.0, "ki": 80.0, "alpha_p": 40.0}),
     ("pid", {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}),
 ])
+@pytest.mark.realtime
 def test_a_session_on_the_emulated_rig_reaches_its_setpoint(client, rig, controller, gains):
     emu, _ = rig
     r = client.post("/api/sessions", json={"rig": "serial", "preset": "prototype", "controller": controller,
@@ -103,6 +104,7 @@ def test_a_session_on_the_emulated_rig_reaches_its_setpoint(client, rig, control
     assert link["rtt_ms"]["p50"] < 5.0
 
 
+@pytest.mark.realtime
 def test_stop_and_the_emergency_stop_disarm_the_rig(client, rig):
     emu, _ = rig
     for how in ("stop", "stop-all"):
@@ -117,6 +119,7 @@ def test_stop_and_the_emergency_stop_disarm_the_rig(client, rig):
         assert not emu.armed and emu.servo_us[0] == 750
 
 
+@pytest.mark.realtime
 def test_a_killed_loop_process_leaves_the_valves_to_the_watchdog(client, rig):
     emu, _ = rig
     s = start(client, duration=30.0, controller="pid", gains={"Kp": 20.0, "Kd": 2.0, "Ki": 10.0})
@@ -131,6 +134,7 @@ def test_a_killed_loop_process_leaves_the_valves_to_the_watchdog(client, rig):
     assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed", 10.0)
 
 
+@pytest.mark.realtime
 def test_the_device_disappearing_aborts_the_run_keeps_its_samples_and_the_server_goes_on(client, rig):
     emu, cfg = rig
     s = start(client, duration=30.0)
@@ -174,6 +178,7 @@ def test_without_a_configuration_the_serial_rig_says_how_to_give_one(tmp_path):
     assert r.json()["detail"][0]["loc"] == ["body", "rig"] and "--rig-config" in r.json()["detail"][0]["msg"]
 
 
+@pytest.mark.realtime
 def test_the_emulator_rig_runs_the_whole_hardware_path_without_hardware(client):
     try:
         r = client.post("/api/sessions", json={"rig": "emulator", "preset": "prototype", "controller": "pid",
@@ -189,6 +194,7 @@ def test_the_emulator_rig_runs_the_whole_hardware_path_without_hardware(client):
         emulators.stop_all()
 
 
+@pytest.mark.realtime
 def test_sigterm_to_the_loop_process_disarms_before_it_exits(client, rig):
     emu, _ = rig
     s = start(client, duration=30.0)
@@ -201,6 +207,7 @@ def test_sigterm_to_the_loop_process_disarms_before_it_exits(client, rig):
     assert emu.events[-1].what == "disarm"
 
 
+@pytest.mark.realtime
 def test_a_server_that_dies_has_its_loop_disarm_the_rig(rig, tmp_path):
     """SIGKILL the whole server: its loop process sees the command pipe close and disarms."""
     import subprocess
@@ -247,6 +254,7 @@ def test_the_stability_check_uses_the_rigs_preset(client):
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "rig"]
 
 
+@pytest.mark.realtime
 def test_a_spatial_session_on_the_emulator_reaches_theta_and_gamma(client):
     """Two chambers, gamma read from the tracker's azimuth (docs/hardware.md, "tracker")."""
     try:

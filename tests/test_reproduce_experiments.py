@@ -58,6 +58,7 @@ def test_bad_reproduce_flags_exit_2_naming_the_flag(argv, flag, tmp_path, capsys
     assert not (tmp_path / "metrics.csv").exists()
 
 
+@pytest.mark.realtime
 def test_fig9_through_the_hardware_path_settles_within_30_percent_of_the_simulation(tmp_path, monkeypatch):
     # a 1 s device watchdog (the server's emulator setting for tests): a 2-core machine shared with
     # other test suites stalls a process for 250+ ms now and then, which would end the run in its
@@ -88,6 +89,7 @@ def test_fig9_through_the_hardware_path_settles_within_30_percent_of_the_simulat
     assert kinds[0] == "start" and kinds[-1] == "end"
 
 
+@pytest.mark.realtime
 def test_a_step_test_on_the_emulator_identifies_the_valve_and_the_exhaust(tmp_path):
     db = str(tmp_path / "step.sqlite")
     rid = step_test(db)

@@ -30,6 +30,7 @@ def rig_toml(tmp_path, emu, **pressure) -> str:
     return str(p)
 
 
+@pytest.mark.realtime
 def test_check_passes_on_a_sane_rig_and_lists_every_item(emu, tmp_path, capsys):
     assert main(["rig", "check", "--config", rig_toml(tmp_path, emu), "--json"]) == 0
     items = {i["name"]: i for i in json.loads(capsys.readouterr().out)}
@@ -50,6 +51,7 @@ def low_limit_emu():
     e.stop()
 
 
+@pytest.mark.realtime
 def test_check_fails_a_mismatched_limit_and_a_latched_trip_then_clear(low_limit_emu, tmp_path, capsys):
     emu = low_limit_emu
     assert main(["rig", "check", "--config", rig_toml(tmp_path, emu, hard_limit=2.4, soft_limit=2.1)]) == 1

@@ -18,6 +18,8 @@ from softpneu.hardware.serialrig import DeviceLink, SerialRig
 from softpneu import layout as L
 from softpneu.params import preset
 
+pytestmark = pytest.mark.realtime  # every test drives the device emulator on the wall clock
+
 PARAMS = preset("prototype")
 OPEN = np.array([PARAMS.u_max, 0.0])  # the largest flow the valve gives: the servo fully open
 

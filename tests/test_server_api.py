@@ -287,6 +287,7 @@ def test_faults_end_runs_and_stay_isolated(client, monkeypatch):
     assert r.status_code == 409 and r.json()["detail"][0]["loc"] == ["path", "id"]
 
 
+@pytest.mark.realtime
 def test_live_setpoint_change_validated(client):
     s = client.post("/api/sessions", json={"setpoint": SP, "duration": 5.0, "realtime": True}).json()
     try:

@@ -10,15 +10,14 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from livesupport import free_port, running_server, wait_for
+from livesupport import free_port, wait_for
 from websockets.sync.client import connect
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("live") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
-            yield http, f"ws://127.0.0.1:{port}"
+def live(live_server):
+    srv = live_server()
+    return srv.http, srv.ws
 
 
 class Viewer(threading.Thread):
@@ -63,6 +62,7 @@ def _start(http, **body) -> int:
     return r.json()["id"]
 
 
+@pytest.mark.realtime
 def test_realtime_session_streams_to_the_setpoint(live):
     http, ws = live
     sid = _start(http, duration=2.5)
@@ -85,6 +85,7 @@ def test_realtime_session_streams_to_the_setpoint(live):
     assert run["samples"] == run["ticks"]
 
 
+@pytest.mark.realtime
 def test_concurrent_sessions_viewers_setpoint_stop_and_stop_all(live):
     http, ws = live
     a, b, c = (_start(http, duration=30.0) for _ in range(3))
@@ -134,6 +135,7 @@ def test_stream_refuses_unknown_session_and_bad_rate(live):
 
 
 @pytest.mark.parametrize("loop", ["thread", "process"])
+@pytest.mark.realtime
 def test_sigkill_mid_run_leaves_an_interrupted_run_with_its_samples(tmp_path, loop):
     import os
     import signal

@@ -21,6 +21,8 @@ from softpneu.server.loop import CHUNK_SECONDS
 from softpneu.server.rigkinds import RigKind
 from softpneu.server.rigs import SIM
 
+pytestmark = pytest.mark.realtime  # real-time sessions, each loop in its own process
+
 SP = {"theta": 0.5, "gamma": 0.0}
 
 

@@ -21,6 +21,9 @@ from softpneu.params import preset
 from softpneu.simulate import simulate
 
 
+pytestmark = pytest.mark.realtime  # sessions paced by the wall clock
+
+
 @pytest.fixture
 def cpu_hog():
     """A busy loop on the other core for the length of the test (the kernels compiled before it starts)."""

@@ -67,6 +67,7 @@ def test_bad_plans_get_a_422_pointing_into_the_plan(client):
     assert client.post("/api/sessions", json={"plan": sus}).status_code == 422
 
 
+@pytest.mark.realtime
 def test_pause_and_resume_a_realtime_session(client):
     sid = client.post("/api/sessions", json={"setpoint": {"theta": 0.5}, "duration": 6.0}).json()["id"]
     assert client.post(f"/api/sessions/{sid}/resume").status_code in (409,)  # not paused (or not yet running)

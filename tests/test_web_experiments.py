@@ -5,24 +5,15 @@ Playwright with Debian's Chromium (headless)."""
 
 from __future__ import annotations
 
-import httpx
 import numpy as np
 import pytest
-from livesupport import running_server
-from websupport import add_plan_row, chromium, panel, pixels
+from websupport import add_plan_row, panel, pixels
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("exps") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as http:
-            yield f"http://127.0.0.1:{port}", http
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+def live(live_server):
+    srv = live_server(timeout=120)
+    return srv.base, srv.http
 
 
 def _two_step_plan(page) -> None:

@@ -9,23 +9,15 @@ import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-import httpx
 import pytest
-from livesupport import running_server, wait_for
-from websupport import chromium, panel
+from livesupport import wait_for
+from websupport import panel
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("hist") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=15) as http:
-            yield f"http://127.0.0.1:{port}", http
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+def live(live_server):
+    srv = live_server(timeout=15)
+    return srv.base, srv.http
 
 
 @pytest.fixture

@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-import httpx
 import pytest
-from livesupport import running_server
-from websupport import chromium
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("web") / "experiments.db")) as port:
-        base = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=base, timeout=60) as http:
-            yield base, http
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:  # /usr/bin/chromium or $CHROMIUM; fails saying how to get it when missing
-        yield b
+def live(live_server):
+    srv = live_server()
+    return srv.base, srv.http
 
 
 @pytest.fixture

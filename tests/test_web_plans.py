@@ -6,24 +6,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import httpx
 import pytest
-from livesupport import running_server
-from websupport import add_plan_row, chromium, panel
+from websupport import add_plan_row, panel
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("plans") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as http:
-            yield f"http://127.0.0.1:{port}", http
-            http.post("/api/stop")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+def live(live_server):
+    srv = live_server(timeout=120)
+    yield srv.base, srv.http
+    srv.http.post("/api/stop")
 
 
 def _row(page, i: int):

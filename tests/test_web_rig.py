@@ -4,10 +4,9 @@ device emulator over a pty, Playwright with Debian's Chromium (headless)."""
 
 from __future__ import annotations
 
-import httpx
 import pytest
-from livesupport import running_server, wait_for
-from websupport import chromium, panel
+from livesupport import wait_for
+from websupport import panel
 
 from softpneu.hardware import protocol as proto
 from softpneu.hardware.serialrig import DeviceLink
@@ -15,16 +14,16 @@ from softpneu.server.rigs import emulators
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("webrig") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
-            yield f"http://127.0.0.1:{port}", http
+def live(live_server):
+    srv = live_server(timeout=30)
+    yield srv.base, srv.http
     emulators.stop_all()
 
 
-def test_an_emulator_session_from_the_panel_and_stop_all_disarms_it(live):
+@pytest.mark.realtime
+def test_an_emulator_session_from_the_panel_and_stop_all_disarms_it(live, browser):
     base, http = live
-    with chromium() as browser, panel(browser, base + "/?view3d=0") as page:
+    with panel(browser, base + "/?view3d=0") as page:
         page.select_option("#rig", "emulator")
         page.select_option("#plant", "planar")
         page.select_option("#controller", "pid")

@@ -4,28 +4,25 @@ uvicorn server, Playwright with Debian's Chromium (headless)."""
 
 from __future__ import annotations
 
-import httpx
 import numpy as np
 import pytest
-from livesupport import running_server
-from websupport import chromium, panel, pixels
+from websupport import panel, pixels
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("sweeps") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as http:
-            r = http.post("/api/sweeps", json={
-                "name": "damping x alpha", "controller": ["idapbc", "backstepping"], "duration": 1.0,
-                "method": "grid", "axes": [{"name": "D0", "lo": 0.005, "hi": 0.03, "num": 3},
-                                           {"name": "alpha", "values": [1, 4]}], "wait": True})
-            assert r.status_code == 202 and r.json()["status"] == "completed", r.text
-            yield f"http://127.0.0.1:{port}", http, r.json()["id"]
+def live(live_server):
+    srv = live_server(timeout=120)
+    r = srv.http.post("/api/sweeps", json={
+        "name": "damping x alpha", "controller": ["idapbc", "backstepping"], "duration": 1.0,
+        "method": "grid", "axes": [{"name": "D0", "lo": 0.005, "hi": 0.03, "num": 3},
+                                   {"name": "alpha", "values": [1, 4]}], "wait": True})
+    assert r.status_code == 202 and r.json()["status"] == "completed", r.text
+    return srv.base, srv.http, r.json()["id"]
 
 
-def test_sweeps_are_listed_and_their_plots_shown(live):
+def test_sweeps_are_listed_and_their_plots_shown(live, browser):
     base, http, sid = live
-    with chromium() as browser, panel(browser, base + "/?view3d=0") as page:
+    with panel(browser, base + "/?view3d=0") as page:
         page.wait_for_selector(f"#sweeps tbody tr[data-id='{sid}']")
         row = page.inner_text(f"#sweeps tbody tr[data-id='{sid}']")
         assert "damping x alpha" in row and "completed" in row and "12/12" in row and "D0, alpha" in row

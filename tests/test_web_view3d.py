@@ -12,7 +12,7 @@ import viser
 from livesupport import running_server
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
-from websupport import chromium, panel, pixels
+from websupport import panel, pixels
 
 from softpneu.server.api.view3d import Body, pressure_colour
 from softpneu.geometry import centreline, pose_from_sample
@@ -30,9 +30,8 @@ def test_pressure_colours_and_full_scale():
 
 # -- the proxy and the token -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def secured(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("v3t") / "experiments.db"), token="s3cret") as port:
-        yield port
+def secured(live_server):
+    return live_server(token="s3cret").port
 
 
 def test_viser_is_reached_through_the_app_with_the_token_only(secured):
@@ -65,16 +64,9 @@ def test_viser_is_reached_through_the_app_with_the_token_only(secured):
 
 # -- the view in the panel --------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("v3") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
-            yield f"http://127.0.0.1:{port}", http
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+def live(live_server):
+    srv = live_server()
+    return srv.base, srv.http
 
 
 def _central(png: bytes) -> np.ndarray:

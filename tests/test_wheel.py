@@ -29,8 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 _NOT_SOURCES = shutil.ignore_patterns(".git", ".venv", "venv", "build", "dist", "*.egg-info", "__pycache__",
                                       "*.db", "*.db-*", ".pytest_cache", ".ruff_cache")
 
-pytestmark = pytest.mark.slow
-
 
 def _run(cmd: list[str], cwd: Path, timeout: float) -> str:
     p = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=_clean_env())
@@ -82,6 +80,8 @@ def installed(tmp_path_factory):
     return py, Path(site), added
 
 
+@pytest.mark.wheel
+@pytest.mark.slow
 def test_the_wheel_installs_one_top_level_package(installed):
     *_, added = installed
     assert {a for a in added if not a.endswith(".dist-info")} == {"softpneu"}, added
@@ -108,6 +108,8 @@ def _warm_the_kernels(py: Path, cwd: Path) -> None:
         proc.communicate(timeout=60)
 
 
+@pytest.mark.wheel
+@pytest.mark.slow
 def test_the_installed_package_finds_its_files(installed, tmp_path):
     py, site, _ = installed
     probe = (
@@ -128,6 +130,8 @@ def test_the_installed_package_finds_its_files(installed, tmp_path):
     assert (Path(found["web"]) / "vendor" / "uPlot-1.6.32.iife.min.js").is_file()
 
 
+@pytest.mark.wheel
+@pytest.mark.slow
 def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_rig(installed, tmp_path):
     py, site, _ = installed
     elsewhere = tmp_path / "elsewhere"
