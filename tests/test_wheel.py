@@ -70,14 +70,50 @@ def installed(tmp_path_factory):
     _run([sys.executable, "-m", "venv", str(venv)], tmp, 300)
     py = venv / "bin" / "python"
     site = _run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp, 60).strip()
-    # the dependencies: the test venv's site-packages after the fresh one's (a path, so its .pth files, the
-    # checkout's editable install among them, are not run)
-    (Path(site) / "softpneu-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    # the dependencies: the test venv's site-packages after the fresh one's, and those its .pth files add (a
+    # venv whose packages come from another one); as paths, so their .pth files, the checkout's editable
+    # install among them, are not run
+    deps = [sysconfig.get_paths()["purelib"]] + [p for p in sys.path if p.endswith("site-packages")]
+    (Path(site) / "softpneu-test-deps.pth").write_text("".join(f"{p}\n" for p in dict.fromkeys(deps)))
     before = {p.name for p in Path(site).iterdir()}
     _run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheels[0])], tmp, 600)
     added = {p.name for p in Path(site).iterdir()} - before
+    _reuse_the_checkouts_kernels(Path(site) / "softpneu")
     _warm_the_kernels(py, tmp)
     return py, Path(site), added
+
+
+def _reuse_the_checkouts_kernels(package: Path) -> None:
+    """Give the installed package the checkout's compiled kernels: numba's cache files (``*.nbi``, ``*.nbc``
+    in each ``__pycache__``) copied to the same place in the installed tree.
+
+    A fresh install compiles every kernel on first use: the emulator's, the server's warm-up and the
+    session's loop process took about 3 min of every CI run here, for kernels the checkout has already
+    compiled from the same sources. numba (0.68 here) keys its cache by a SHA-256 of the source file's contents,
+    the function's bytecode, the signature and the CPU, not by the file's path or time, so the copies
+    are valid for the installed files, which are byte for byte the checkout's (a numba that keyed them by
+    time would ignore them and compile, as before). The kernels the server and
+    the emulator use are loaded (or compiled) here first, so that they are in the checkout's cache.
+    """
+    from softpneu.hardware.emulator import Emulator
+    from softpneu.server.api.main import warm_kernels
+
+    from softpneu.controllers import Controller
+    from softpneu.params import preset
+    from softpneu.simulate import simulate
+
+    warm_kernels()  # what `softpneu serve` compiles as it starts
+    Emulator(seed=1)  # the emulator's plant (its constructor calls every kernel once)
+    simulate(preset("prototype"), Controller("pid", "planar"), (0.06, 0.0), 0.01)  # the emulator session's law
+    for name in ("softpneu", "server", "hardware", "cli"):  # package-dir: server/ is softpneu/server, ...
+        dest = package if name == "softpneu" else package / name
+        for cache in (ROOT / name).rglob("__pycache__"):
+            files = [f for f in cache.iterdir() if f.suffix in (".nbi", ".nbc")]
+            if files:
+                target = dest / cache.relative_to(ROOT / name)
+                target.mkdir(exist_ok=True)
+                for f in files:
+                    shutil.copy2(f, target / f.name)
 
 
 @pytest.mark.wheel
@@ -93,9 +129,10 @@ def test_the_wheel_installs_one_top_level_package(installed):
 def _warm_the_kernels(py: Path, cwd: Path) -> None:
     """Start the emulator once, as the server would, and wait for its device line.
 
-    A fresh install has no numba cache: the emulator's first start compiles the plant's kernels (65 s
-    measured on this 2-core machine with the suite running), longer than the 30 s the server gives it
-    (``server/rigs.py: EmulatorProcess.start``). Reported; until that is fixed the cache is filled here.
+    A fresh install has no numba cache: the emulator's first start compiled the plant's kernels (65 s
+    measured on this 2-core machine with the suite running), longer than the 30 s the server gave it then
+    (``server/rigs.py: EmulatorProcess.start``). With the checkout's kernels in place
+    (:func:`_reuse_the_checkouts_kernels`) it loads them instead: this is the installed emulator's first start.
     """
     proc = subprocess.Popen([str(py), "-u", "-m", "softpneu.hardware.emulator", "--pty"], cwd=cwd, env=_clean_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
