@@ -8,6 +8,7 @@ as it was before issue 20 (servo held for the tick, one integrator step per tick
 times, no tare term), to show what the device's own plant changed.
 
     python bench/bench_identify_coverage.py [--seeds 20] [--hold 3] [--db FILE] [--channels P1] [--reuse]
+        [--first-seed 0]
 
 ``--reuse`` runs nothing and identifies again every completed step test already in ``--db`` (the
 runs of an earlier call: real-time runs are the slow part).
@@ -58,6 +59,7 @@ def _completed(db: str) -> list[int]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=0, help="the first seed (more runs into the same --db)")
     ap.add_argument("--hold", type=float, default=3.0, help="seconds at each servo level")
     ap.add_argument("--db", default=None)
     ap.add_argument("--channels", default="P1")
@@ -78,7 +80,7 @@ def main() -> int:
     if args.reuse:
         todo = list(enumerate(_completed(db)))
     else:
-        todo = [(seed, None) for seed in range(args.seeds)]
+        todo = [(seed, None) for seed in range(args.first_seed, args.first_seed + args.seeds)]
     for seed, rid in todo:
         if rid is None:
             rid = step_test(db, levels=STEP_LEVELS, hold_s=args.hold, seed=100 + seed)
