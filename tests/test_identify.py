@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-
 from softpneu.cli import main
 from softpneu.server.presets import stored_presets
 from softpneu.server.store import Store
+
 from softpneu.controllers import Controller
 from softpneu.identify import IdentifyError, fit, noise_level, replay
 from softpneu.params import preset
