@@ -133,11 +133,16 @@ def _hardware_path(run: Mapping[str, Any], s: Mapping[str, np.ndarray], measured
         if tdev is not None and n > 0 and np.all(np.isfinite(tdev[:n])):
             # the device's clock (a step test records it): when it applied each command
             t = np.asarray(tdev[:n], float).copy()
-            wraps = np.cumsum(np.r_[0.0, np.diff(t) < -1000.0]) * (2 ** 32 * 1e-6)  # t_us is mod 2^32
-            kw["t"] = t + wraps - t[0]
-            # a device time that repeats: that command's answer was lost, and the next sample holds the
-            # pressure of the answer before it (a stale reading the replay has a tick earlier): left out
+            t += np.cumsum(np.r_[0.0, np.diff(t) < -1000.0]) * (2 ** 32 * 1e-6)  # t_us is mod 2^32
+            # a device time that repeats at row k: the answer to command k was lost (row k kept the state
+            # of k - 1); the device handled command k late, with command k + 1 (a stall): it was applied at
+            # the next time recorded, and held for no time
             stale = np.r_[False, np.diff(t) <= 0]
+            for k in range(t.size - 1, 0, -1):
+                if stale[k]:
+                    t[k] = t[k + 1] if k + 1 < t.size else t[k - 1] + 1.0 / rate
+            kw["t"] = t - t[0]
+            # and the next sample holds the pressure of the answer before it (stale): left out
             for c, v in measured.items():
                 if c.startswith("P") and stale.any():
                     v = np.array(v, dtype=float)
