@@ -588,7 +588,7 @@ _XTOL = 1e-8
 #: on the emulator in real time). Filled from those runs; docs/experiments.md has the tables.
 COVERAGE = dict(
     sim_rig=dict(valve_C0="19/20", exhaust_C="19/20", where="tests/test_identify_coverage.py"),
-    emulator=dict(valve_C0="not measured", exhaust_C="not measured", where="bench/bench_identify_coverage.py"),
+    emulator=dict(valve_C0="21/21", exhaust_C="21/21", where="bench/bench_identify_coverage.py (real time)"),
 )
 
 
