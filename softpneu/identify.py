@@ -12,19 +12,27 @@ the command of that tick, exactly as :func:`softpneu.simulate.run_loop`.)
 :func:`fit` minimises the weighted residuals with :func:`scipy.optimize.least_squares` (``trf``,
 bounded, parameters scaled by their starting values). Each channel is weighted by its noise level,
 estimated from the measurement itself (the RMS of its second difference, which removes the smooth
-signal), so that theta in rad and pressures in bar count alike. The uncertainty of each estimate is
-the square root of the diagonal of ``s^2 (J^T J)^-1`` at the solution (``J`` the Jacobian of the
-weighted residuals, ``s^2`` their variance), times the batch-means factor of the residuals (about 1 for white noise;
-the correlated errors of a rig run would otherwise make it optimistic: :func:`_autocorrelation`).
+signal), so that theta in rad and pressures in bar count alike. The uncertainty of each estimate is a
+95 % confidence interval, estimate +- 1.96 sigma, with sigma from a HAC sandwich over the Jacobian at
+the solution (:func:`sandwich_covariance`: Newey-West, Bartlett kernel, Andrews bandwidth; the
+residuals of a rig are correlated in time, and ``s^2 (J^T J)^-1`` would claim a precision the data do
+not have), plus the known constant error of a pressure tare (``offset_std``). Its coverage is measured
+(:data:`COVERAGE`; docs/experiments.md, "Intervals that cover").
+
+For a run of the hardware path the replay follows the device (``device_step``: the servo moves and
+the plant integrates within the tick in 1 ms steps, as the emulator's plant does; ``t``: the recorded
+tick times) and the sim rig's tracker (``hold``: its sample-and-hold); ``server/identify_run.py``
+chooses these from the run.
 
 Identifiability is checked on the singular values of ``J``: a direction whose singular value is below
 ``rank_tol`` times the largest one (the outputs do not depend on it: too little excitation, or a
 parameter the run's actuator never uses), or an estimate whose relative uncertainty exceeds
 ``max_rel_std``, makes the parameters involved *unidentifiable*. They are then held at their starting
 values and the rest is fitted again (and checked again); the result's ``status`` is
-``unidentifiable`` and it has no fitted parameter set. A weighted residual RMS well above 1 (the
-noise level) is reported in the message: the model, with the parameters held fixed, does not explain
-the run, and the uncertainties are then optimistic.
+``unidentifiable``, they have no estimate and no interval, and it has no fitted parameter set. A
+weighted residual RMS in any channel above :data:`MISFIT_RMS` (about 1 is the noise) makes the status
+``did_not_fit``: the model, with the parameters held fixed, does not explain the run, and the message
+names the likely cause from the residuals' shape.
 """
 
 from __future__ import annotations
@@ -62,6 +70,10 @@ class IdentifyError(InputError):
 @njit(cache=True)
 def _replay_kernel(x, par, ucmd, ts, dts, method, out, native, device_step):
     """Measure, record, apply the recorded command, advance: the tick of ``run_loop`` without the law.
+
+    The plant is the paper's model (2)-(5) with the run's actuator; for the servo needle valve the
+    valve's conductance is ``C = C0 u`` with ``u`` the servo position (Section 5.2, ``Q = C P0 rho0``),
+    which is what ``valve_C0`` scales.
 
     Command ``k`` is applied at ``ts[k]`` and held for ``dts[k]`` seconds. ``device_step > 0`` (a device's plant,
     :func:`replay`'s ``device_step``): the servo's target is set once per tick, as the device sets it
