@@ -174,6 +174,20 @@ def tick_periods(t: np.ndarray | None, n: int, rate: float) -> np.ndarray:
     (its answer was lost and both frames were handled together: a device clock repeats): it was held
     for no time. A non-finite one, and the last command, take the nominal ``1 / rate``; so does every
     command without ``t``.
+
+    Parameters
+    ----------
+    t : array (n,) or None
+        Tick times (s).
+    n : int
+        Commands.
+    rate : float
+        Control rate (Hz).
+
+    Returns
+    -------
+    array (n,)
+        Seconds each command was held.
     """
     dts = np.full(n, 1.0 / rate)
     if t is not None:
@@ -609,6 +623,18 @@ def coverage_check(status: str, channel_weighted_rms: Mapping[str, float]) -> di
 
     The coverage was measured on step tests whose model fits down to the noise (weighted residual RMS
     about 1 per channel). A fit far from that, or an unidentifiable one, is outside that regime.
+
+    Parameters
+    ----------
+    status : str
+        The fit's status.
+    channel_weighted_rms : dict
+        Weighted residual RMS per channel.
+
+    Returns
+    -------
+    dict
+        ``level`` (0.95), ``measured`` (:data:`COVERAGE`), ``applies`` (bool) and ``note``.
     """
     worst = max(channel_weighted_rms.values()) if channel_weighted_rms else math.inf
     applies = status == "identified" and worst <= 1.5
