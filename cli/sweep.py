@@ -330,7 +330,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             sd = "-" if e["std"] is None else f"{e['std']:.3g}"
             rel = "-" if e["rel_std"] is None else f"{100 * e['rel_std']:.2g}%"
             ci = e.get("interval")
-            ci_s = "-" if not ci else f"[{ci[0]:.6g}, {ci[1]:.6g}]"
+            ci_s = "-" if not ci else _interval_text(ci)
             flag = "" if e["identifiable"] else "  unidentifiable"
             print(f"  {e['name']:10s} {e['initial']:12.6g} {est:>12s} {sd:>14s} {rel:>8s} {ci_s:>27s}{flag}")
         if report.get("interval_method"):
@@ -339,7 +339,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if cov:
             measured = "; ".join(f"{where}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "where")
                                  for where, row in (cov.get("measured") or {}).items())
-            print(f"  coverage check (truth inside the 95 % interval, of 20 seeded step tests): {measured}; "
+            print(f"  coverage check (truth inside the 95 % interval, in seeded step tests): {measured}; "
                   f"{'applies to this fit' if cov.get('applies') else 'does NOT apply'}: {cov.get('note', '')}")
         print(f"  residual RMS (weighted) {report['residual_rms']:.4g} (initial {report['initial_rms']:.4g}); "
               f"per channel: " + ", ".join(f"{k} {v:.3g}" for k, v in report["channel_rms"].items()))
@@ -353,6 +353,16 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if saved:
             print(f"saved preset {saved} in {args.db}")
     return 0 if report["status"] == "identified" else 1
+
+
+def _interval_text(ci: list[float]) -> str:
+    """``[lo, hi]`` with enough digits that the two ends differ (a narrow interval needs more than 6)."""
+    import math
+
+    lo, hi = ci
+    mid, half = (abs(lo) + abs(hi)) / 2, abs(hi - lo) / 2
+    digits = 6 if half <= 0 or mid <= 0 else min(12, max(6, math.ceil(math.log10(mid / half)) + 2))
+    return f"[{lo:.{digits}g}, {hi:.{digits}g}]"
 
 
 def _fmt(v: Any) -> str:
