@@ -344,7 +344,8 @@ def sweeps_router(db_path: str) -> APIRouter:
         estimate with its 1-sigma uncertainty and 95 % interval (``interval``, ``interval_method``,
         ``coverage``: the measured coverage check), the residual, identifiability (status ``identified``,
         ``unidentifiable`` or ``did_not_fit``); the result is kept with the run as an ``identify`` event.
-        Optionally store the result as a preset and re-run the closed loop with it (a new run, for ``GET /api/compare``)."""
+        Optionally store the result as a preset and re-run the closed loop with it (a new run, for
+        ``GET /api/compare``)."""
         from softpneu.identify import IdentifyError
 
         from softpneu.server.identify_run import identify_stored_run
