@@ -45,14 +45,15 @@ class ControllerIn(BaseModel):
     """One arm of an experiment: a controller with its gains (missing ones take the defaults), named as a
     session's (``controller``, ``gains``); ``name`` is the older spelling of ``controller``, still accepted."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=lambda schema: _one_of_the_names(schema))
     controller: str | None = Field(None, description="controller name, as a session's (see GET /api/controllers)")
     name: str | None = Field(None, description="the older spelling of controller (give one of the two)")
     gains: dict[str, Any] = Field(default_factory=dict, description="gains by name; missing ones take the defaults")
 
     @model_validator(mode="after")
     def _one_name(self) -> ControllerIn:
-        if (self.controller is None) == (self.name is None):
+        given = self.model_fields_set & {"controller", "name"}
+        if len(given) != 1 or (self.controller is None and self.name is None):
             raise ValueError("give the arm's controller (or its older spelling, name), once")
         return self
 
@@ -69,6 +70,16 @@ class ControllerIn(BaseModel):
     def stored(self) -> dict[str, Any]:
         """As the ``experiments`` table keeps it: both spellings, for readers of either."""
         return dict(controller=self.law, name=self.law, gains=dict(self.gains))
+
+
+def _one_of_the_names(schema: dict[str, Any]) -> None:
+    """The schema says what the validator holds: a string ``controller`` or a string ``name``, not both."""
+    props = schema.get("properties", {})
+    for key in ("controller", "name"):
+        if key in props:
+            props[key] = {"type": "string", "title": props[key].get("title", key.title()),
+                          "description": props[key].get("description", "")}
+    schema["oneOf"] = [{"required": ["controller"]}, {"required": ["name"]}]
 
 
 def _arm(item: Any, plant: Any) -> Any:

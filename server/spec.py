@@ -58,10 +58,19 @@ class SensorsIn(BaseModel):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
+def _setpoint_or_plan(schema: dict[str, Any]) -> None:
+    """The schema says what :func:`build_spec` holds: a setpoint, or a plan (then no setpoint, no duration)."""
+    schema["anyOf"] = [
+        {"required": ["setpoint"], "properties": {"setpoint": {"type": "object"}, "plan": {"type": "null"}}},
+        {"required": ["plan"], "properties": {"plan": {"type": "object"}, "setpoint": {"type": "null"},
+                                              "duration": {"type": "null"}}},
+    ]
+
+
 class SessionIn(BaseModel):
     """Start a session: one closed loop on one rig, stored as a run."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_setpoint_or_plan)
     rig: str = Field("sim", description="rig kind: see GET /api/presets (rigs)")
     plant: str = Field("planar", description="planar or spatial")
     controller: str = Field("idapbc", description="controller name, see GET /api/controllers")

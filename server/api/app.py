@@ -19,6 +19,8 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from softpneu.server.api.auth import HostOriginGuard, require_token, token_ok
+from softpneu.server.api.openapi import allow_header
+from softpneu.server.api.openapi import install as install_openapi
 from softpneu.server.config import ServerConfig
 from softpneu.server.errors import FieldError, detail
 from softpneu.server.experiments import Experiments
@@ -77,7 +79,10 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
         else:
             where = {400: ["body"], 404: ["path"], 405: ["method"]}.get(exc.status_code, [])
             body = detail(where, str(exc.detail), "http_error")
-        return JSONResponse(jsonsafe(body), status_code=exc.status_code, headers=getattr(exc, "headers", None))
+        headers = getattr(exc, "headers", None)
+        if exc.status_code == 405:  # every method of the resource, not the one route's
+            headers = allow_header(request, headers)
+        return JSONResponse(jsonsafe(body), status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -90,4 +95,5 @@ def create_app(config: ServerConfig | None = None, *, rigs: RigKinds | None = No
     mount_view3d(app, require_token, token_ok)  # the 3D view and its proxy at /viser/ (server/api/view3d.py)
     app.include_router(sweeps_router(config.db))  # sweeps and identification (server/api/routes/sweeps.py)
     mount_web(app)  # the panel (web/) at / (server/api/web.py)
+    install_openapi(app, token=bool(config.token))  # 400/404/409/401 documented (server/api/openapi.py)
     return app

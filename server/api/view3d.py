@@ -413,9 +413,10 @@ class ViewSourceIn(BaseModel):
     """What the 3D view shows: a live session (``session``; none: the newest running one) or a
     stored run at time ``t`` (``run`` and ``t``)."""
 
-    model_config = ConfigDict(extra="forbid")
-    session: Annotated[int, Field(ge=1, le=2**62)] | None = None
-    run: Annotated[int, Field(ge=1, le=2**62)] | None = None
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"not": {  # either session or run, not both
+        "required": ["session", "run"], "properties": {"session": {"type": "integer"}, "run": {"type": "integer"}}}})
+    session: Annotated[int, Field(ge=1, le=2**53)] | None = None  # JSON's exact integers
+    run: Annotated[int, Field(ge=1, le=2**53)] | None = None
     t: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] = 0.0
 
 

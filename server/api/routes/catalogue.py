@@ -9,6 +9,7 @@ from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
 
 from softpneu.controllers import CONTROLLERS, PLANTS
+from softpneu.equilibrium import THETA_MAX
 from softpneu.errors import InputError
 from softpneu.params import PRESETS, Params
 from softpneu.scenarios import SCENARIOS
@@ -25,14 +26,21 @@ API_VERSION = "0.1"
 router = APIRouter()
 
 
+class CheckSetpointIn(SetpointIn):
+    """The check's equilibrium: theta* in (0, pi/2] (the bound :func:`softpneu.stability.check` holds it to)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)  # a number is a number (no true for 1)
+    theta: Annotated[float, Field(gt=0, le=THETA_MAX, allow_inf_nan=False)]
+
+
 class CheckIn(BaseModel):
     """The core's stability check for a law, its gains and the model (the panel's live badge)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # what the schema says: no true for 1
     plant: str = "planar"
     controller: str = "idapbc"
     gains: dict[str, Any] = Field(default_factory=dict)
-    setpoint: SetpointIn = Field(default_factory=lambda: SetpointIn(theta=0.5))
+    setpoint: CheckSetpointIn = Field(default_factory=lambda: CheckSetpointIn(theta=0.5))
     rig: str = Field("sim", description="the rig whose default preset applies when preset is not given")
     preset: str | None = Field(None, description="parameter preset (default: the rig's)")
     params: dict[str, Any] = Field(default_factory=dict)
@@ -41,7 +49,7 @@ class CheckIn(BaseModel):
                                    description="bound of |sigma| <= sigma0 |q'|")] = 0.0
     c1: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)] | None = None
     c2: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)] | None = None
-    local: bool = Field(False, description="also the local (linearised) analysis: slower")
+    local: bool = Field(False, strict=True, description="also the local (linearised) analysis: slower")
 
 
 def scenario_case(name: str, case: Any) -> dict[str, Any]:

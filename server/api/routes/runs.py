@@ -39,6 +39,12 @@ def _parse_channels(run: dict[str, Any], text: str | None, loc: tuple) -> list[s
     return list(dict.fromkeys(want))
 
 
+#: What ``since``/``until`` look like (a date, or a date and a time): the schema's bound (a 31st of a short month
+#: is left to the parser, which has the last word).
+_ISO = (r"^([1-9][0-9]{3}|0[1-9][0-9]{2}|00[1-9][0-9]|000[1-9])-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])"
+        r"([T ]([01][0-9]|2[0-3])(:[0-5][0-9](:[0-5][0-9](\.[0-9]{1,6})?)?)?(Z|[+-]([01][0-9]|2[0-3]):[0-5][0-9])?)?$")
+
+
 def _parse_time(text: str | None, loc: tuple) -> str | None:
     if text is None:
         return None
@@ -58,8 +64,8 @@ def list_runs(
     status: Literal[RUN_STATUSES] | None = None,  # type: ignore[valid-type]
     tag: str | None = None,
     plant: str | None = None,
-    since: Annotated[str | None, Query(description="created at or after (ISO 8601, UTC)")] = None,
-    until: Annotated[str | None, Query(description="created before (ISO 8601, UTC)")] = None,
+    since: Annotated[str | None, Query(description="created at or after (ISO 8601, UTC)", pattern=_ISO)] = None,
+    until: Annotated[str | None, Query(description="created before (ISO 8601, UTC)", pattern=_ISO)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
@@ -123,7 +129,8 @@ def run_samples(
 @router.get("/api/compare")
 def compare(
     store: StoreDep,
-    runs: Annotated[str, Query(description="comma-separated run ids, e.g. 1,2,3")],
+    runs: Annotated[str, Query(description="comma-separated run ids, e.g. 1,2,3",
+                               pattern=r"^[ ,]*[1-9][0-9]{0,17}[ ]*(,[ ,]*[1-9][0-9]{0,17}[ ]*){0,19}[ ,]*$")],
     channels: Annotated[str | None, Query(description="default: theta, theta_ref (+ gamma, gamma_ref)")] = None,
     align: Literal["start", "setpoint", "step"] = "start",
     dt: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,

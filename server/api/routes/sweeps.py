@@ -111,7 +111,7 @@ class IdentifyIn(BaseModel):
     every: Annotated[int, Field(ge=1, le=10**6)] | None = None
     max_seconds: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = None
     initial: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(default_factory=dict)
-    save_preset: Annotated[str, StringConstraints(max_length=64)] | None = Field(
+    save_preset: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")] | None = Field(
         None, description="store the fitted parameters as this preset (only when identified)")
     resimulate: bool = Field(True, description="run the closed loop again with the fitted parameters, as a new run")
 
