@@ -52,7 +52,8 @@ def controller_spec(name: str, plant: str = "planar") -> ControllerSpec:
     ControllerSpec
         Its gains (defaults, bounds), estimates and command kind.
     """
-    return _laws.get(name, plant).spec(plant)
+    _laws.get(name, plant)  # ControllerError naming the known laws if there is none
+    return CONTROLLERS[(name, plant)]  # the registered view: one object per law and plant
 
 
 class Controller:
