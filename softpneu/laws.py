@@ -39,7 +39,7 @@ from .errors import InputError
 __all__ = ["Gain", "Law", "LawError", "ControllerSpec", "ControllerError", "GainError", "PLANTS", "COMMANDS",
            "CONTROLLERS", "ENTRY_POINT_GROUP", "ENV_VAR", "register", "get", "law_names", "load_file",
            "load_files", "load_entry_points", "load_env", "loaded_files", "law_provenance", "carried", "ensure",
-           "env_paths"]
+           "env_paths", "PAPER_MODULES"]
 
 PLANTS = ("planar", "spatial")
 #: What a law's ``u`` is: a flow (kg/s) to each chamber, an absolute pressure (the digital
@@ -376,8 +376,22 @@ def law_names() -> list[str]:
     return sorted({n for n, _ in _LAWS})
 
 
+#: The modules of the paper's seven laws: loaded by name, as any law module (their module-level laws).
+PAPER_MODULES = tuple(f"softpneu.controllers.{m}" for m in
+                      ("idapbc", "idapbc3d", "backstepping", "pid", "smc", "regulator", "openloop"))
+_PAPER_DONE: list[bool] = []
+
+
 def _paper() -> None:
-    from . import controllers  # noqa: F401 - registers the paper's laws
+    """Register the paper's laws (once; before any other law, so that a clash is the other law's)."""
+    if _PAPER_DONE:
+        return
+    _PAPER_DONE.append(True)
+    for modname in PAPER_MODULES:
+        mod = importlib.import_module(modname)
+        for law in [v for v in vars(mod).values() if isinstance(v, Law)]:
+            if not law.origin:
+                register(law, {"module": modname}, compile_check=False)
 
 
 def _sha256(path: Path) -> str:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from . import fixed_kernels
 from . import layout as L
 from .fixed_kernels import advance_fixed
 from .jit import kernel
@@ -598,7 +599,7 @@ class Plant:
         self.servo = np.zeros(2)
         self.sc = make_scratch(self.K, self.x.shape[0])
         self.method = INTEGRATORS.index(self.integrator)
-        self._advance: Any = None  # advance compiled for this shape only, on the first write
+        self._advance: Any = None  # this shape's step only (not every generated one), set on the first write
 
     def initial_state(self) -> np.ndarray:
         """At rest, straight, chambers at atmospheric pressure (Section 5.1)."""
@@ -620,9 +621,11 @@ class Plant:
         """Apply command ``u`` through the actuator and integrate one period ``dt``."""
         actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin, self.native)
         nsub = self.nsub(dt)
-        if self._advance is None:
-            from .specialise import advance_for, shape_of
-
-            self._advance = advance_for(*shape_of(self.par), self.method)
-        self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
+        if self._advance is None:  # this shape's generated ROS2 step if there is one, else the loops
+            fixed = getattr(fixed_kernels, f"ros2_{'spatial' if self.spatial else 'planar'}{self.params.n}", None)
+            if self.method == 0 and fixed is not None:
+                self._advance = lambda t, x, uin, par, h, nsub, sc: fixed(t, x, uin, par, h, nsub)
+            else:
+                self._advance = ros2_advance if self.method == 0 else rk4_advance
+        self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc)
         self.t += dt

@@ -18,18 +18,11 @@ from ..laws import (
     GainSpec,
     Law,
 )
-from . import backstepping, idapbc, idapbc3d, openloop, pid, regulator, smc
 
 __all__ = ["GainSpec", "ControllerSpec", "Controller", "ControllerError", "GainError",
            "CONTROLLERS", "PLANTS", "controller_spec", "controller_names"]
 
-#: The modules of the paper's seven laws; each module-level :class:`~softpneu.laws.Law` is registered.
-PAPER_MODULES = (idapbc, idapbc3d, backstepping, pid, smc, regulator, openloop)
-
-for _mod in PAPER_MODULES:
-    for _law in [v for v in vars(_mod).values() if isinstance(v, Law)]:
-        if not _law.origin:  # a module reloaded by a test keeps its first registration
-            _laws.register(_law, {"module": _mod.__name__}, compile_check=False)
+_laws.law_names()  # registers the paper's seven laws (softpneu.laws.PAPER_MODULES)
 
 
 def controller_names() -> list[str]:
