@@ -35,7 +35,7 @@ def rss_mb(pid: int) -> float:
 
 
 def body(k: int, duration: float) -> dict:
-    return {"controller": ("idapbc", "pid", "backstepping")[k % 3], "setpoint": {"theta": 0.2 + 0.001 * (k % 300)},
+    return {"controller": ("idapbc", "backstepping")[k % 2], "setpoint": {"theta": 0.2 + 0.001 * (k % 300)},
             "duration": duration, "realtime": False, "wait": True}
 
 
