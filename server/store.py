@@ -216,7 +216,6 @@ class Store:
         db = sqlite_utils.Database(self.path)
         try:
             db.enable_wal()
-            chunks.codec_lib()  # imported here, not at the first write (it takes a second or more)
             self._ensure_schema(db)
             migrate_samples(db.conn)
             rows = db.execute("SELECT id FROM runs WHERE status IN ('running', 'queued')").fetchall()
@@ -314,6 +313,7 @@ class Store:
 
     # -- the writer ---------------------------------------------------------------------------
     def _writer(self) -> None:
+        chunks.codec_lib()  # at once, beside the server's start-up, not at the first write (a second or more)
         db = sqlite_utils.Database(self.path)
         db.execute("PRAGMA synchronous = NORMAL")
         pending: list[tuple[int, tuple[str, ...], np.ndarray]] = []

@@ -8,11 +8,10 @@ from typing import Any
 import anyio
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict
-
+from softpneu.server.api.routes.deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
 from softpneu.server.errors import Conflict
 from softpneu.server.spec import SessionIn, SetpointIn, build_spec
 from softpneu.server.store import jsonsafe
-from softpneu.server.api.routes.deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
 
 __all__ = ["router", "run_as_session"]
 
@@ -41,13 +40,14 @@ async def start_session(body: SessionIn, rigs: RigsDep, sessions: SessionsDep) -
     A scripted start (``realtime: false``) beyond the running cap is queued (status ``queued``; it
     starts when a scripted session ends); a 409 only when the queue is full."""
 
-    def start() -> dict[str, Any]:
-        session = sessions.start(build_spec(body, rigs))
-        if body.wait:
-            session.wait()
-        return jsonsafe(session.snapshot())
-
-    return await anyio.to_thread.run_sync(start)
+    session = await anyio.to_thread.run_sync(lambda: sessions.start(build_spec(body, rigs)))
+    # wait on the event loop, not in a worker thread: a batch of queued starts with wait: true must not take
+    # every thread of the pool the synchronous routes run in
+    pause = 0.001
+    while body.wait and not session.done:
+        await anyio.sleep(pause)
+        pause = min(0.05, pause * 1.5)
+    return jsonsafe(session.snapshot())
 
 
 @router.get("/api/sessions")
