@@ -269,9 +269,10 @@ def main(argv: list[str] | None = None) -> int:
                 for name, cls in stores.items():
                     res.setdefault((name, chunk), []).append(
                         ingest(cls, str(Path(tmp) / f"ing-{r}-{chunk}-{cls.__module__}.db"), min(n, 60_000), chunk))
-        out += [] if 2 not in sections else ["\n### 2. Ingest through the writer thread (2 runs x 12 channels at once)\n",
-                "| chunk (rows) | code | samples/s | producer cost a chunk (us) | write errors |",
-                "| --- | --- | --- | --- | --- |"]
+        if 2 in sections:
+            out += ["\n### 2. Ingest through the writer thread (2 runs x 12 channels at once)\n",
+                    "| chunk (rows) | code | samples/s | producer cost a chunk (us) | write errors |",
+                    "| --- | --- | --- | --- | --- |"]
         for (name, chunk), rs in res.items():
             out.append(f"| {chunk} | {name} | {med([x['rate'] for x in rs]):,.0f} | "
                        f"{med([x['producer_us'] for x in rs]):.0f} | {sum(x['errors'] for x in rs)} |")
@@ -279,8 +280,9 @@ def main(argv: list[str] | None = None) -> int:
 
         # 3. size
         noisy = noisy_run(seconds) if 3 in sections else None
-        out += [] if 3 not in sections else ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
-                "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
+        if 3 in sections:
+            out += ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
+                    "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
         for label, runs in (("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy])) \
                 if 3 in sections else ():
             total = sum(d.shape[0] for _, d in runs)

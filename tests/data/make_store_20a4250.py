@@ -56,7 +56,7 @@ def main(path):
             for rid, chans, data in ids[pair:pair + 2]:
                 if k < data.shape[0]:
                     store.add_samples(rid, chans, data[k:k + 100])
-    for rid, _, data in ids:
+    for rid, _, _ in ids:
         store.add_event(rid, 0.0, "start", {"rate": 1000.0})
         store.add_event(rid, 0.5, "setpoint", {"theta": 0.4, "gamma": 0.0})
     for rid, _, data in ids[:3] + ids[4:]:
