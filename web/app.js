@@ -889,7 +889,7 @@
     const width = Math.max(400, (box.clientWidth || 900) - 10);
     const xlabel = data.align === "setpoint" ? "t since the setpoint change (s)"
       : data.align === "step" ? `t since plan step ${step} (s)` : "t since start (s)";
-    const height = Math.max(130, Math.min(200, Math.floor((window.innerHeight - 260) / data.channels.length) - 60));
+    const height = Math.max(120, Math.min(200, Math.floor((window.innerHeight - 440) / data.channels.length) - 40));
     for (const c of data.channels) {
       const el = document.createElement("div");
       el.className = "plot"; el.dataset.channel = c;
