@@ -151,7 +151,7 @@
   }
   function armKey(run) { return run.controller + " " + JSON.stringify(run.gains || {}); }
   // a rest between trials (no trial number; tagged rest): shown as a rest, never as a controller's trial
-  function isRest(run) { return run.trial === null || run.trial === undefined || (run.tags || []).includes("rest"); }
+  function isRest(run) { return run.rest === true || run.trial === null || run.trial === undefined || (run.tags || []).includes("rest"); }
   // trial k of N, the rests done, the current trial's run (watched on Live by the link)
   function progress(e) {
     const box = $("exp-progress");
