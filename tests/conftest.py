@@ -88,6 +88,30 @@ def browser():
         yield b
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Under xdist, load (on a fresh checkout: compile, about 110 s of CPU) the kernels that the workers
+    and the processes they start share, once, in the controller before the workers start.
+
+    Without it both workers compile the same kernels at once on a fresh checkout, and numba's cache
+    index, rewritten by each, can lose the other's entry; a device emulator or a session's loop
+    process then compiles again inside a test's wait for it.
+    """
+    if not session.config.pluginmanager.hasplugin("xdist"):
+        return
+    from xdist import is_xdist_controller
+
+    if is_xdist_controller(session):
+        from softpneu.hardware.emulator import Emulator
+        from softpneu.server.api.main import warm_kernels
+
+        from softpneu.controllers import Controller
+        from softpneu.simulate import simulate
+
+        warm_kernels()  # the planar and the 3D closed loop (the server's own warm-up)
+        Emulator(seed=1)  # the device emulator's plant
+        simulate(preset("prototype"), Controller("pid", "planar"), (0.06, 0.0), 0.01)  # the rig tests' law
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark the browser tests, run their modules last, and keep each module on one xdist worker.
