@@ -357,7 +357,19 @@ def _numba_message(exc: BaseException) -> str:
 
 
 def get(name: str, plant: str) -> Law:
-    """The law ``name`` on ``plant``; :class:`ControllerError` naming the known ones if there is none."""
+    """The law ``name`` on ``plant``; :class:`ControllerError` naming the known ones if there is none.
+
+    Parameters
+    ----------
+    name : str
+        The law's name.
+    plant : {'planar', 'spatial'}
+        The plant.
+
+    Returns
+    -------
+    Law
+    """
     _paper()
     if plant not in PLANTS:
         raise ControllerError(f"unknown plant {plant!r} (known: {', '.join(PLANTS)})", field="plant")
@@ -472,7 +484,19 @@ def load_file(path: str | os.PathLike[str], *, compile_check: bool = True) -> li
 
 
 def load_files(paths: Iterable[str | os.PathLike[str]], **kw: Any) -> list[Law]:
-    """:func:`load_file` for each path, in order."""
+    """:func:`load_file` for each path, in order.
+
+    Parameters
+    ----------
+    paths : iterable of path-like
+        The law files.
+    **kw
+        As for :func:`load_file`.
+
+    Returns
+    -------
+    list of Law
+    """
     out: list[Law] = []
     for p in paths:
         out += load_file(p, **kw)
@@ -480,7 +504,17 @@ def load_files(paths: Iterable[str | os.PathLike[str]], **kw: Any) -> list[Law]:
 
 
 def env_paths(value: str | None = None) -> list[str]:
-    """The paths of ``SOFTPNEU_LAW_FILES`` (``:``-separated; empty entries ignored)."""
+    """The paths of ``SOFTPNEU_LAW_FILES`` (``:``-separated; empty entries ignored).
+
+    Parameters
+    ----------
+    value : str, optional
+        The variable's value (default: the environment's).
+
+    Returns
+    -------
+    list of str
+    """
     value = os.environ.get(ENV_VAR, "") if value is None else value
     return [p for p in value.split(":") if p.strip()]
 
@@ -495,6 +529,15 @@ def load_entry_points(*, compile_check: bool = True) -> list[Law]:
 
     An entry point names a :class:`Law`, a module (its module-level laws are registered) or a
     callable returning laws. Its origin is the providing distribution and its version.
+
+    Parameters
+    ----------
+    compile_check : bool
+        As for :func:`register`.
+
+    Returns
+    -------
+    list of Law
     """
     from importlib.metadata import entry_points
 
@@ -580,7 +623,13 @@ def carried() -> dict[str, Any]:
 def ensure(blob: Mapping[str, Any]) -> None:
     """Register the laws of :func:`carried` in this process: each file from its path if it holds the same
     sha256, else from the carried text; a package's laws from its entry points, or a LawError saying
-    which package (and version) to install here."""
+    which package (and version) to install here.
+
+    Parameters
+    ----------
+    blob : mapping
+        What :func:`carried` returned in the other process.
+    """
     _paper()
     for path, digest, source in blob.get("files", ()):
         if path in _FILES and _FILES[path] == digest:
@@ -621,7 +670,19 @@ def loaded_files() -> dict[str, str]:
 
 
 def law_provenance(name: str, plant: str) -> dict[str, Any]:
-    """Which code made a run of ``name`` on ``plant``: ``{"law", "file", "sha256"}``, ``{"law", "package",
-    "version"}`` or ``{"law", "module"}`` for the paper's laws."""
+    """Which code made a run of ``name`` on ``plant``.
+
+    Parameters
+    ----------
+    name : str
+        The law.
+    plant : {'planar', 'spatial'}
+        The plant.
+
+    Returns
+    -------
+    dict
+        ``{"law", "file", "sha256"}``, ``{"law", "package", "version"}`` or ``{"law", "module"}`` (the paper's).
+    """
     law = get(name, plant)
     return {"law": name, **law.origin}

@@ -82,7 +82,18 @@ def _law_files(law: Law) -> list[str]:
 
 
 def fingerprint(law: Law) -> str:
-    """sha256 of the package's kernels and of the files that define ``law``'s kernels."""
+    """sha256 of the package's kernels and of the files that define ``law``'s kernels.
+
+    Parameters
+    ----------
+    law : Law
+        The law.
+
+    Returns
+    -------
+    str
+        Hex digest.
+    """
     h = hashlib.sha256(_package_digest().encode())
     h.update(law.name.encode())
     for f in _law_files(law):  # the files' text, not their paths: a copy elsewhere shares the compiled loop
@@ -94,7 +105,17 @@ def fingerprint(law: Law) -> str:
 
 
 def shape_of(par: Any) -> tuple[bool, int]:
-    """``(spatial, n)`` of packed parameters (:meth:`softpneu.params.Params.to_array`)."""
+    """``(spatial, n)`` of packed parameters.
+
+    Parameters
+    ----------
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+
+    Returns
+    -------
+    tuple of (bool, int)
+    """
     from . import layout as L
 
     return bool(par[L.SPATIAL] > 0.5), int(par[L.N])
@@ -138,6 +159,18 @@ def advance_for(spatial: bool, n: int, method: int = 0) -> Any:
     For the shapes of :data:`softpneu.kernelgen.SHAPES` and ROS2 it calls that shape's straight-line
     step of :mod:`softpneu.fixed_kernels`, else the loops of :mod:`softpneu.plant`: the same arithmetic
     as :func:`softpneu.plant.advance`, which compiles every generated shape.
+
+    Parameters
+    ----------
+    spatial, n : bool, int
+        The plant's shape.
+    method : int
+        0 ROS2, 1 RK4.
+
+    Returns
+    -------
+    numba dispatcher
+        ``advance(t, x, uin, par, h, nsub, sc, method)`` (``method`` is ignored: fixed here).
     """
     from .jit import kernel
 
@@ -228,7 +261,21 @@ def clone(template: types.ModuleType, law: Law, spatial: bool, n: int, method: i
 
 
 def kernels(law: Law, spatial: bool, n: int, method: int = 0) -> types.ModuleType:
-    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``)."""
+    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``).
+
+    Parameters
+    ----------
+    law : Law
+        A registered law.
+    spatial, n : bool, int
+        The plant's shape.
+    method : int
+        0 ROS2, 1 RK4.
+
+    Returns
+    -------
+    module
+    """
     from . import tick as tick_template
 
     return clone(tick_template, law, spatial, n, method)

@@ -30,7 +30,19 @@ law_init = law_step = None
 
 @kernel
 def ctrl_init(y, g, par, cs):
-    """The law's state slots from the first measurement: all zeroed, then the law's ``init``."""
+    """The law's state slots from the first measurement: all zeroed, then the law's ``init``.
+
+    Parameters
+    ----------
+    y : ndarray
+        The first measurement (``softpneu.layout`` ``Y_*`` slots).
+    g : ndarray
+        The law's gains.
+    par : ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`).
+    cs : ndarray
+        Out: the law's state slots.
+    """
     for i in range(cs.shape[0]):
         cs[i] = 0.0
     law_init(y, g, par, cs)

@@ -8,7 +8,25 @@ __all__ = ["g", "KP", "KM", "ALPHA", "ALPHA_P"]
 
 
 def g(name: str, default: float, doc: str, hi: float = 1e4, lo: float = 0.0, lo_open: bool = True) -> Gain:
-    """A paper gain: bounds ``(lo, hi]`` unless ``lo_open`` is False."""
+    """A paper gain: bounds ``(lo, hi]`` unless ``lo_open`` is False.
+
+    Parameters
+    ----------
+    name : str
+        Its name.
+    default : float
+        The paper's value.
+    doc : str
+        What it does.
+    hi, lo : float
+        Bounds.
+    lo_open : bool
+        ``lo`` itself excluded.
+
+    Returns
+    -------
+    Gain
+    """
     return Gain(name, default, lo=lo, hi=hi, doc=doc, lo_open=lo_open)
 
 
