@@ -889,17 +889,19 @@
     const width = Math.max(400, (box.clientWidth || 900) - 10);
     const xlabel = data.align === "setpoint" ? "t since the setpoint change (s)"
       : data.align === "step" ? `t since plan step ${step} (s)` : "t since start (s)";
-    const height = Math.max(120, Math.min(200, Math.floor((window.innerHeight - 440) / data.channels.length) - 40));
+    const height = Math.max(130, Math.min(220, Math.floor((window.innerHeight - 380) / data.channels.length) - 30));
     for (const c of data.channels) {
       const el = document.createElement("div");
       el.className = "plot"; el.dataset.channel = c;
       box.appendChild(el);
+      const last = c === data.channels[data.channels.length - 1];
       comparePlots.push(new uPlot({
-        title: `${CH_TITLE[c] || c} of each run`, width, height,
+        width, height: height + (last ? 20 : 0),
         scales: { x: { time: false } },
         // one cursor for every compare plot: hovering one shows the same time in all
         cursor: { sync: { key: "softpneu-compare", setSeries: true } },
-        axes: window.softpneuRouter.axes(xlabel),
+        axes: window.softpneuRouter.axes(xlabel, CH_TITLE[c] || c, !last),
+        legend: { show: c === data.channels[0] },
         series: [{ label: "t" }].concat(labels.map((l, i) => ({ label: l, stroke: COLORS[i % COLORS.length], width: 1.5 }))),
       }, [data.t].concat(runIds.map((id) => data.series[String(id)][c])), el));
     }
