@@ -79,7 +79,7 @@ def live_server(tmp_path_factory) -> Iterator[Callable[..., LiveServer]]:
 
 @pytest.fixture(scope="session")
 def browser():
-    """Headless Chromium (tests/websupport.py), one for the whole session (one per xdist worker): a launch
+    """Headless Chromium (tests/websupport.py), one for the whole session: a launch
     costs 2-10 s on the 2-core machine. Tests stay apart by each opening a context of its own
     (``websupport.panel``): no cookies, storage or pages are shared."""
     from websupport import chromium
@@ -88,40 +88,14 @@ def browser():
         yield b
 
 
-def pytest_sessionstart(session: pytest.Session) -> None:
-    """Under xdist, load (on a fresh checkout: compile, about 110 s of CPU) the kernels that the workers
-    and the processes they start share, once, in the controller before the workers start.
-
-    Without it both workers compile the same kernels at once on a fresh checkout, and numba's cache
-    index, rewritten by each, can lose the other's entry; a device emulator or a session's loop
-    process then compiles again inside a test's wait for it.
-    """
-    if not session.config.pluginmanager.hasplugin("xdist"):
-        return
-    from xdist import is_xdist_controller
-
-    if is_xdist_controller(session):
-        from softpneu.hardware.emulator import Emulator
-        from softpneu.server.api.main import warm_kernels
-
-        from softpneu.controllers import Controller
-        from softpneu.simulate import simulate
-
-        warm_kernels()  # the planar and the 3D closed loop (the server's own warm-up)
-        Emulator(seed=1)  # the device emulator's plant
-        simulate(preset("prototype"), Controller("pid", "planar"), (0.06, 0.0), 0.01)  # the rig tests' law
-
-
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the browser tests, run their modules last, and keep each module on one xdist worker.
+    """Mark the browser tests and run their modules last.
 
     - Every test that asks for ``browser`` gets the ``browser`` mark.
     - The modules that hold browser tests run after all the others (the order within a module is
       kept): a live Playwright leaves its event loop marked as running in the main thread between
       calls, so an ``asyncio.run`` in a later module would fail.
-    - Under xdist (``--dist loadgroup``) each module is one group, so that its module-scoped server
-      starts once, and the browser modules are one group: one Chromium, on one worker.
     """
     browser_modules = set()
     for item in items:
@@ -129,6 +103,3 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.browser)
             browser_modules.add(item.path)
     items.sort(key=lambda item: item.path in browser_modules)  # stable: every module stays in one piece
-    if config.pluginmanager.hasplugin("xdist"):
-        for item in items:
-            item.add_marker(pytest.mark.xdist_group("browser" if item.path in browser_modules else item.path.stem))
