@@ -31,11 +31,11 @@ TRUTH = {"valve_C0": 1.2e-5, "exhaust_C": 1.8e-5}
 def _old_replay_fit(db: str, rid: int, start: dict[str, float], channels: str) -> dict[str, float]:
     """The identification as it was: servo and plant stepped once per tick, at k / rate, no tare term."""
     import numpy as np
-    from softpneu.server.identify_run import load_run
-    from softpneu.server.presets import params_from_json
 
     from softpneu.controllers import controller_spec
     from softpneu.identify import fit
+    from softpneu.server.identify_run import load_run
+    from softpneu.server.presets import params_from_json
 
     run, s = load_run(db, rid)
     n = s["theta"].size - 1

@@ -8,8 +8,8 @@ time (docs/experiments.md, "The emulator's bias: which piece it was"). No real t
     python bench/bench_identify_pieces.py
 """
 import numpy as np
-from softpneu.hardware.emulator import Emulator
 
+from softpneu.hardware.emulator import Emulator
 from softpneu.identify import fit, replay
 from softpneu.params import preset
 

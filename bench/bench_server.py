@@ -67,7 +67,8 @@ class ServerProcess:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws = f"ws://127.0.0.1:{self.port}"
-        code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')"
+        code = (f"from softpneu.server.api.main import serve; "
+                f"serve('127.0.0.1', {self.port}, {db!r}, log_level='warning')")
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT), os.environ.get("PYTHONPATH", "")]),
                **(extra_env or {})}
         self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(tree), env=env)

@@ -26,9 +26,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_server import ServerProcess  # noqa: E402
-from softpneu.server.store import Store  # noqa: E402
 from softpneu.controllers import Controller  # noqa: E402
 from softpneu.params import preset  # noqa: E402
+from softpneu.server.store import Store  # noqa: E402
 from softpneu.simulate import simulate  # noqa: E402
 
 

@@ -40,10 +40,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.bench_server import free_port  # noqa: E402
 from softpneu.server import chunks  # noqa: E402
 from softpneu.server.store import Store  # noqa: E402
-
-from bench.bench_server import free_port  # noqa: E402
 
 CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "P1", "P2", "u1", "u2",
             "delta0_hat", "delta_e_hat", "zeta")

@@ -79,6 +79,7 @@ def trace(n: int, duration: float) -> int:
     import tracemalloc
 
     from fastapi.testclient import TestClient
+
     from softpneu.server.api.app import create_app
     from softpneu.server.config import ServerConfig
 

@@ -48,15 +48,15 @@ _FLAGS = {"plan": "PLAN", "controllers": "--controller", "trials": "--trials", "
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
+    from tqdm import tqdm
+
+    from softpneu.plan import PlanError, load_plan
     from softpneu.server.config import LabConfig
     from softpneu.server.errors import FieldError
     from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
     from softpneu.server.manager import SessionManager
     from softpneu.server.rigs import default_rig_kinds
     from softpneu.server.store import Store, StoreError
-    from tqdm import tqdm
-
-    from softpneu.plan import PlanError, load_plan
 
     try:
         plan = load_plan(args.plan)

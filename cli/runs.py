@@ -254,6 +254,7 @@ def _export_channels(run: dict[str, Any], text: str | None) -> list[str]:
 
 def _export_text(store: Store, run: dict[str, Any], chans: list[str], fmt: str, args: argparse.Namespace) -> str:
     import numpy as np
+
     from softpneu.server.store import float_list
 
     rid = run["id"]

@@ -90,8 +90,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from softpneu.server.figures import FIGURES, reproduce
     from tqdm import tqdm
+
+    from softpneu.server.figures import FIGURES, reproduce
 
     figs = list(FIGURES) if not args.figures or "all" in args.figures else args.figures
     for f in figs:
@@ -185,9 +186,8 @@ def check_rig_args(rig: str, figures: list[str] | None, db: str | None, out_dir:
 
     Without figures the simulator reproduces every figure and the emulator the experiments.
     """
-    from softpneu.server.figures import FIGURES, RIGS
-
     from softpneu.scenarios import EXPERIMENTS
+    from softpneu.server.figures import FIGURES, RIGS
 
     if rig not in RIGS:
         raise CliError("--rig", f"must be one of {', '.join(RIGS)}, got {rig!r}")

@@ -127,11 +127,11 @@ def _stats(points: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from softpneu.server.presets import load_presets
-    from softpneu.server.sweeps import SweepBusy, SweepDB, run_sweep
     from tqdm import tqdm
 
     from softpneu.design import DesignError, design_from_spec
+    from softpneu.server.presets import load_presets
+    from softpneu.server.sweeps import SweepBusy, SweepDB, run_sweep
 
     if args.threads is not None and args.threads < 1:
         raise _bad("--threads", f"must be at least 1, got {args.threads}")
@@ -280,10 +280,9 @@ def add_sweep_parser(sub: Any) -> None:
 def cmd_identify(args: argparse.Namespace) -> int:
     import os
 
+    from softpneu.identify import IdentifyError
     from softpneu.server.identify_run import identify_stored_run
     from softpneu.server.presets import save_preset
-
-    from softpneu.identify import IdentifyError
 
     if not os.path.isfile(args.db):
         raise _bad("--db", f"no such file: {args.db}")

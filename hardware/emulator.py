@@ -89,11 +89,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from cobs import cobs
-from softpneu.hardware import protocol as P
-from softpneu.hardware.tracker import mount_rotation
 
 from softpneu import layout as L
 from softpneu.errors import InputError
+from softpneu.hardware import protocol as P
+from softpneu.hardware.tracker import mount_rotation
 from softpneu.pairs import parse_pairs
 from softpneu.params import Params, preset
 from softpneu.plant import Plant, advance, measure

@@ -22,10 +22,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from softpneu.hardware.rig import Rig
 
 from softpneu import layout as L
 from softpneu.controllers import Controller
+from softpneu.hardware.rig import Rig
 from softpneu.plan import compile_plan
 from softpneu.plan_runner import PlanControl
 from softpneu.simulate import ClosedLoop, plan_runner

@@ -37,10 +37,10 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
-from softpneu.hardware.rig import Rig, RigError
-from softpneu.hardware.simrig import SimRig
 
 from softpneu.controllers import Controller
+from softpneu.hardware.rig import Rig, RigError
+from softpneu.hardware.simrig import SimRig
 from softpneu.simulate import ClosedLoop
 
 from .bodies import RigPlanBody, SimPlanBody

@@ -20,10 +20,10 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.rigconfig import RigConfig
 from softpneu.hardware.serialrig import SerialRig
-
 from softpneu.scenarios import Case, run_case
 from softpneu.simulate import BASE_CHANNELS, SimResult
 

@@ -32,13 +32,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from softpneu import layout as L
+from softpneu.envs.task import OPTIONS, Task
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.rigconfig import RigConfig
 from softpneu.hardware.rigconfig import load as load_rig_config
 from softpneu.hardware.serialrig import SerialRig
-
-from softpneu import layout as L
-from softpneu.envs.task import OPTIONS, Task
 from softpneu.simulate import BASE_CHANNELS
 
 from .loop import WallClock

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from softpneu.hardware.rig import Rig
-
 from softpneu.params import Params
 
 from .errors import FieldError

@@ -32,11 +32,11 @@ from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
+
+from softpneu.equilibrium import equilibrium
 from softpneu.hardware.rigconfig import RigConfig, RigConfigError
 from softpneu.hardware.rigconfig import load as load_config
 from softpneu.hardware.serialrig import SerialRig
-
-from softpneu.equilibrium import equilibrium
 
 from .config import LabConfig
 from .errors import FieldError
@@ -344,7 +344,7 @@ def device_lock(port: str) -> threading.Lock:
         return _device_locks.setdefault(port, threading.Lock())
 
 
-def rig_config(kind: str, config: ServerConfig, spatial: bool = False, start: bool = True) -> RigConfig | None:
+def rig_config(kind: str, config: LabConfig, spatial: bool = False, start: bool = True) -> RigConfig | None:
     """The configuration of hardware rig ``kind`` (``serial``, ``emulator``), or None for the sim rig.
 
     For the emulator, ``start`` starts its process when it is not running (the emulated device's power);

@@ -16,10 +16,10 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
-from softpneu.hardware.simrig import SensorModel
 from softpneu.controllers import Controller
 from softpneu.equilibrium import check_setpoint
 from softpneu.errors import InputError
+from softpneu.hardware.simrig import SensorModel
 from softpneu.params import Params
 from softpneu.params import preset as get_preset
 from softpneu.plan import DISTURBANCES, Plan, check_plan, parse_plan

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 from livesupport import running_server
-from softpneu.server.exports import read_npz
-from softpneu.server.store import Store
 
 from softpneu.client import Client, ClientError
+from softpneu.server.exports import read_npz
+from softpneu.server.store import Store
 
 PLAN = {"duration": 0.6, "steps": [{"at": 0.0, "setpoint": {"theta": 0.3}}]}
 

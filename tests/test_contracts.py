@@ -11,13 +11,13 @@ from conftest import app_config
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from softpneu.server.api.app import create_app
-from softpneu.server.contracts import FINAL_STATUSES, RUN_STATUSES
-from softpneu.server.api.routes.meta import router
-from softpneu.server.store import Store
 from softpneu.channels import BASE_CHANNELS
 from softpneu.controllers import Controller
 from softpneu.params import preset
+from softpneu.server.api.app import create_app
+from softpneu.server.api.routes.meta import router
+from softpneu.server.contracts import FINAL_STATUSES, RUN_STATUSES
+from softpneu.server.store import Store
 from softpneu.simulate import simulate
 
 WEB = Path(__file__).resolve().parents[1] / "web"

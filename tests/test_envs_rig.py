@@ -8,9 +8,9 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
-from softpneu.server.store import Store
 
 import softpneu.envs as envs
+from softpneu.server.store import Store
 
 SP = 0.06  # rad: well below the twin's soft limit (3.0 bar)
 TRIP = 2.2  # bar: the episodes' own pressure limit, below a fully open valve's 2.9 bar

@@ -8,6 +8,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from livesupport import running_server, wait_for
+
 from softpneu.server.rigs import EMULATOR_CONFIG, emulators
 
 PLAN = {"duration": 8.0, "steps": [{"at": 0, "setpoint": {"theta": 0.05}}, {"at": 4.0, "setpoint": {"theta": 0.08}}]}

@@ -217,7 +217,8 @@ def test_a_server_that_dies_has_its_loop_disarm_the_rig(rig, tmp_path):
 
     emu, cfg = rig
     port = free_port()
-    code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {port}, {str(tmp_path / 'x.db')!r}, log_level='warning')"
+    db = str(tmp_path / "x.db")
+    code = f"from softpneu.server.api.main import serve; serve('127.0.0.1', {port}, {db!r}, log_level='warning')"
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, CONFIG_ENV: str(cfg)})
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:

@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from softpneu.cli import main
-from softpneu.server.presets import stored_presets
-from softpneu.server.store import Store
 
+from softpneu.cli import main
 from softpneu.controllers import Controller
 from softpneu.identify import IdentifyError, fit, noise_level, replay
 from softpneu.params import preset
+from softpneu.server.presets import stored_presets
+from softpneu.server.store import Store
 from softpneu.simulate import simulate
 
 TRUE = preset("paper-sim-clipped").replace(f0=2.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
+
 from softpneu.server.api.app import create_app
 
 TRUTH = {"valve_C0": 1.2e-5, "exhaust_C": 1.8e-5}

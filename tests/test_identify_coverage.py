@@ -5,9 +5,10 @@ from __future__ import annotations
 import inspect
 import math
 
+from test_identify_sensors import TRUTH, openloop_runs
+
 from softpneu.hardware.emulator import Emulator
 from softpneu.server.identify_run import identify_stored_run
-from test_identify_sensors import TRUTH, openloop_runs
 
 SEEDS = 20
 

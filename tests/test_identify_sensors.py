@@ -7,16 +7,16 @@ import math
 
 import numpy as np
 import pytest
+
 from softpneu.cli import main
+from softpneu.identify import fit, replay, sandwich_covariance
+from softpneu.params import preset
 from softpneu.server.config import ServerConfig
 from softpneu.server.identify_run import identify_stored_run, load_run
 from softpneu.server.manager import SessionManager
 from softpneu.server.rigs import default_rig_kinds
 from softpneu.server.spec import build_spec
 from softpneu.server.store import Store
-
-from softpneu.identify import fit, replay, sandwich_covariance
-from softpneu.params import preset
 
 TRUTH = dict(valve_C0=1.2e-5, exhaust_C=1.8e-5)
 START = dict(valve_C0=1.2e-5 * 1.6, exhaust_C=1.8e-5 * 0.6)  # 60 % above, 40 % below
@@ -176,9 +176,8 @@ def test_the_hac_sandwich_is_the_white_formula_for_white_residuals():
 
 # -- the replay of a device run is the device's own plant ----------------------------------------------
 def test_the_replay_of_a_device_is_the_emulators_own_plant():
-    from softpneu.hardware.emulator import Emulator
-
     from softpneu import layout as L
+    from softpneu.hardware.emulator import Emulator
 
     twin = preset("prototype")
     rate = 50.0

@@ -14,10 +14,10 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from lawsupport import BAD, write
 from livesupport import free_port, wait_for
-from softpneu.cli import main
-from softpneu.server.api.app import create_app
 
 from softpneu import laws
+from softpneu.cli import main
+from softpneu.server.api.app import create_app
 
 PLAN = {"duration": 1.5, "steps": [{"at": 0, "setpoint": {"theta": 0.4}}]}
 

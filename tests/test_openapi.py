@@ -16,6 +16,7 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
 from schemathesis import checks as st_checks
+
 from softpneu.server.api.app import create_app
 from softpneu.server.api.openapi import CONFLICTS
 

@@ -8,10 +8,10 @@ import csv
 import pytest
 
 from softpneu.cli import main
+from softpneu.params import preset
 from softpneu.server.identify_run import identify_stored_run
 from softpneu.server.reproduce_rig import step_test
 from softpneu.server.store import Store
-from softpneu.params import preset
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -7,9 +7,10 @@ import sys
 
 import numpy as np
 import pytest
+from test_runs_cli import CH, _rows, runs
+
 from softpneu.server.exports import read_npz
 from softpneu.server.store import Store
-from test_runs_cli import CH, _rows, runs
 
 
 @pytest.fixture

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from livesupport import wait_for
 
+from softpneu import layout as L
 from softpneu.hardware import protocol as proto
 from softpneu.hardware.emulator import Emulator
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.rigconfig import RigConfig
 from softpneu.hardware.serialrig import DeviceLink, SerialRig
-from softpneu import layout as L
 from softpneu.params import preset
 
 pytestmark = pytest.mark.realtime  # every test drives the device emulator on the wall clock

@@ -11,15 +11,15 @@ import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
 
+from softpneu.controllers import Controller
 from softpneu.hardware.rig import RigError
 from softpneu.hardware.simrig import SimRig
+from softpneu.params import preset
 from softpneu.server.api.app import create_app
 from softpneu.server.api.main import InsecureBindError, is_loopback, make_server
 from softpneu.server.rigkinds import RigKind
 from softpneu.server.rigs import SIM
 from softpneu.server.store import jsonsafe
-from softpneu.controllers import Controller
-from softpneu.params import preset
 from softpneu.simulate import simulate
 
 SP = {"theta": 0.5, "gamma": 0.0}
@@ -375,7 +375,6 @@ def test_scenarios_give_runnable_sessions(client):
 def test_the_kernel_warm_up_loads_the_loop_and_a_failure_is_only_logged(monkeypatch, caplog):
     import softpneu.server.api.main as main
     import softpneu.simulate as sim
-
     from softpneu import laws
     from softpneu.specialise import kernels
 

@@ -15,11 +15,10 @@ from livesupport import running_server, wait_for
 from test_server_live import Viewer
 
 from softpneu.cli import main
-from softpneu.server.api.app import create_app
 from softpneu.controllers import Controller
 from softpneu.params import preset
+from softpneu.server.api.app import create_app
 from softpneu.simulate import simulate
-
 
 pytestmark = pytest.mark.realtime  # sessions paced by the wall clock
 

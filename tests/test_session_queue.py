@@ -9,14 +9,14 @@ import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
 from livesupport import wait_for
+
+from softpneu.controllers import Controller
+from softpneu.params import preset
 from softpneu.server.api.app import create_app
 from softpneu.server.loop import make_sim_rig
 from softpneu.server.rigkinds import RigKind
 from softpneu.server.rigs import SIM
 from softpneu.server.store import Store
-
-from softpneu.controllers import Controller
-from softpneu.params import preset
 from softpneu.simulate import simulate
 
 

@@ -8,6 +8,7 @@ import sqlite3
 import numpy as np
 import pytest
 from livesupport import wait_for
+
 from softpneu.server import store as store_module
 from softpneu.server.store import Store, StoreError, float_list, sample_rowid
 

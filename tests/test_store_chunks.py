@@ -12,6 +12,7 @@ import textwrap
 import numpy as np
 import pytest
 from livesupport import wait_for
+
 from softpneu.server import chunks
 from softpneu.server.sampleblocks import read_blocks
 from softpneu.server.store import Store

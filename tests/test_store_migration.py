@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from softpneu.server import chunks
 from softpneu.server.migrate import migrate_samples
 from softpneu.server.store import Store, StoreError

@@ -9,8 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from softpneu.cli import main
 from softpneu import layout as L
+from softpneu.cli import main
 from softpneu.controllers import Controller
 from softpneu.metrics import step_metrics
 from softpneu.params import ParamError, Params, preset

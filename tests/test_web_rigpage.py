@@ -12,8 +12,9 @@ import time
 import httpx
 import pytest
 from livesupport import running_server
-from softpneu.server.rigs import emulators
 from websupport import chromium, panel
+
+from softpneu.server.rigs import emulators
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,9 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from websupport import panel, pixels
 
-from softpneu.server.api.view3d import Body, pressure_colour
 from softpneu.geometry import centreline, pose_from_sample
 from softpneu.params import preset
+from softpneu.server.api.view3d import Body, pressure_colour
 
 
 # -- drawing (the geometry itself: tests/test_geometry.py) ------------------------------------------------

@@ -95,11 +95,10 @@ def _reuse_the_checkouts_kernels(package: Path) -> None:
     time would ignore them and compile, as before). The kernels the server and
     the emulator use are loaded (or compiled) here first, so that they are in the checkout's cache.
     """
-    from softpneu.hardware.emulator import Emulator
-    from softpneu.server.api.main import warm_kernels
-
     from softpneu.controllers import Controller
+    from softpneu.hardware.emulator import Emulator
     from softpneu.params import preset
+    from softpneu.server.api.main import warm_kernels
     from softpneu.simulate import simulate
 
     warm_kernels()  # what `softpneu serve` compiles as it starts

@@ -19,6 +19,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from design import lqi_gains  # noqa: E402
+
 from softpneu.cli import main  # noqa: E402
 from softpneu.server.store import Store  # noqa: E402
 

@@ -22,17 +22,17 @@ from softpneu import laws
 from softpneu.server.api.auth import HostOriginGuard, require_token, token_ok
 from softpneu.server.api.openapi import allow_header
 from softpneu.server.api.openapi import install as install_openapi
+from softpneu.server.api.routes import catalogue, experiments, meta, rig, runs, sessions, stream
+from softpneu.server.api.routes.sweeps import sweeps_router
+from softpneu.server.api.view3d import mount_view3d
+from softpneu.server.api.web import mount_web
 from softpneu.server.config import ServerConfig
 from softpneu.server.errors import FieldError, detail
 from softpneu.server.experiments import Experiments
 from softpneu.server.manager import SessionManager
 from softpneu.server.rigkinds import RigKinds
 from softpneu.server.rigs import default_rig_kinds
-from softpneu.server.api.routes import catalogue, experiments, meta, rig, runs, sessions, stream
-from softpneu.server.api.routes.sweeps import sweeps_router
 from softpneu.server.store import Store, jsonsafe
-from softpneu.server.api.view3d import mount_view3d
-from softpneu.server.api.web import mount_web
 
 __all__ = ["create_app"]
 

@@ -44,7 +44,6 @@ from softpneu.geometry import (
     tube_vertices,
 )
 from softpneu.params import Params, preset
-
 from softpneu.server.errors import Conflict, FieldError, NotFound
 
 __all__ = ["Body", "PORT_ENV", "RATE", "Scene", "View3D", "mount_view3d", "pressure_colour", "rest_sample"]

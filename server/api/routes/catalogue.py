@@ -13,11 +13,10 @@ from softpneu.equilibrium import THETA_MAX
 from softpneu.errors import InputError
 from softpneu.params import PRESETS, Params
 from softpneu.scenarios import SCENARIOS
-
+from softpneu.server.api.routes.deps import RigsDep
 from softpneu.server.errors import FieldError, field_error
 from softpneu.server.spec import DISTURBANCES, SetpointIn, build_params, fits_float
 from softpneu.server.store import jsonsafe
-from softpneu.server.api.routes.deps import RigsDep
 
 __all__ = ["router", "CheckIn", "API_VERSION"]
 

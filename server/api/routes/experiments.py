@@ -6,11 +6,11 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request
 
+from softpneu.server.api.routes.deps import Auth, RigsDep, StoreDep
 from softpneu.server.compare import MAX_ID
 from softpneu.server.errors import NotFound
 from softpneu.server.experiments import ExperimentIn, Experiments, build_experiment
 from softpneu.server.store import jsonsafe
-from softpneu.server.api.routes.deps import Auth, RigsDep, StoreDep
 
 __all__ = ["router"]
 

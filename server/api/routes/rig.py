@@ -6,12 +6,13 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query
+from starlette.concurrency import run_in_threadpool
+
 from softpneu.hardware.rig import RigError
 from softpneu.server.api.routes.deps import Auth, ConfigDep, RigsDep, SessionsDep
 from softpneu.server.errors import Conflict
 from softpneu.server.rigs import clear_rig_fault, read_state, rig_config
 from softpneu.server.store import jsonsafe
-from starlette.concurrency import run_in_threadpool
 
 __all__ = ["router"]
 

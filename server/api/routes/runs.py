@@ -9,6 +9,7 @@ import numpy as np
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 from softpneu.server.compare import MAX_ID, build_comparison, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound

@@ -8,6 +8,7 @@ from typing import Any
 import anyio
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict
+
 from softpneu.server.api.routes.deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
 from softpneu.server.errors import Conflict
 from softpneu.server.spec import SessionIn, SetpointIn, build_spec

@@ -26,7 +26,6 @@ from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from softpneu.design import DesignError, design_from_spec
-
 from softpneu.server.api.auth import require_token
 from softpneu.server.errors import Conflict, FieldError, NotFound
 from softpneu.server.loopproc import ROOT, child_env
@@ -347,7 +346,6 @@ def sweeps_router(db_path: str) -> APIRouter:
         Optionally store the result as a preset and re-run the closed loop with it (a new run, for
         ``GET /api/compare``)."""
         from softpneu.identify import IdentifyError
-
         from softpneu.server.identify_run import identify_stored_run
         from softpneu.server.presets import BUILTIN_PRESETS, NAME, save_preset
 
