@@ -117,7 +117,20 @@ def sensitivity(base: Params | None = None) -> dict[str, dict[str, tuple[float, 
 
 
 def tornado_png(table: dict[str, dict[str, tuple[float, float, float]]], path: str) -> str:
-    """One tornado panel per claim: each choice's low and high value against the twin's."""
+    """One tornado panel per claim: each choice's low and high value against the twin's.
+
+    Parameters
+    ----------
+    table : dict
+        ``{claim: {choice: (low, twin, high)}}``, as :func:`sensitivity` returns it.
+    path : str
+        The PNG file to write.
+
+    Returns
+    -------
+    str
+        ``path``, written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from livesupport import running_server, wait_for
-from websupport import chromium, panel
+from websupport import panel
 
 SIZES = [(1280, 800), (1440, 1000)]
 PLAN = {"duration": 1.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 0.5, "setpoint": {"theta": 0.4}}]}
@@ -40,12 +40,6 @@ def live(tmp_path_factory):
             eid = r.json()["id"]
             assert wait_for(lambda: http.get(f"/api/experiments/{eid}").json()["status"] == "completed", 180.0)
             yield f"http://127.0.0.1:{port}", http, runs, eid
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
 
 
 def _no_overflow(page) -> None:

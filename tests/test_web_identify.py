@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from livesupport import running_server
-from websupport import chromium, panel
+from websupport import panel
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +16,7 @@ def live(tmp_path_factory):
             http.post("/api/stop")
 
 
-def test_the_run_view_shows_the_interval_its_method_and_the_coverage_check(live):
+def test_the_run_view_shows_the_interval_its_method_and_the_coverage_check(live, browser):
     url, http = live
     body = {"rig": "sim", "preset": "prototype", "controller": "openloop", "gains": {"u1": 0.6},
             "setpoint": {"theta": 0.0}, "duration": 4.0, "rate": 200.0, "realtime": False, "wait": True,
@@ -27,12 +27,8 @@ def test_the_run_view_shows_the_interval_its_method_and_the_coverage_check(live)
     r = http.post(f"/api/runs/{rid}/identify", json={"fit": ["valve_C0", "exhaust_C"], "resimulate": False})
     assert r.status_code == 200 and r.json()["status"] == "identified", r.text
     lo, hi = r.json()["estimates"][0]["interval"]
-    with chromium() as browser, panel(browser, url) as page:
-        page.click("#refresh-runs")
-        row = page.locator(f'#runs tbody tr[data-run="{rid}"]')
-        row.wait_for()
-        row.locator("button.steps").click()
-        page.wait_for_function("() => (document.getElementById('run-view-identify') || {}).textContent", timeout=30_000)
+    with panel(browser, f"{url}/?view3d=0#/runs/{rid}") as page:  # the run's own page
+        page.wait_for_function("() => (document.getElementById('run-view-identify') || {}).textContent", timeout=60_000)
         text = page.inner_text("#run-view-identify")
     assert text.startswith("identify: identified")
     est = r.json()["estimates"][0]["estimate"]

@@ -12,7 +12,7 @@ import time
 import httpx
 import pytest
 from livesupport import running_server
-from websupport import chromium, panel
+from websupport import panel
 
 from softpneu.server.rigs import emulators
 
@@ -23,12 +23,6 @@ def live(tmp_path_factory):
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=240) as http:
             yield f"http://127.0.0.1:{port}", http
     emulators.stop_all()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
 
 
 @pytest.mark.parametrize("size", [(1280, 800), (1440, 1000)], ids=lambda s: f"{s[0]}x{s[1]}")

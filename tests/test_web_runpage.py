@@ -8,7 +8,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from livesupport import running_server, wait_for
-from websupport import chromium, panel
+from websupport import panel
 
 SIZES = [(1280, 800), (1440, 1000)]
 PLAN = {"duration": 2.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
@@ -27,12 +27,6 @@ def live(tmp_path_factory):
                 assert r.status_code == 201, r.text
                 ids.append(r.json()["id"])
             yield f"http://127.0.0.1:{port}", http, ids
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
 
 
 def _hover(page, plot_index: int, fraction: float) -> None:

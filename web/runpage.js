@@ -51,7 +51,7 @@
     if (id == null) return out;
     for (const f of ["parquet", "npz"]) {
       try {
-        const r = await fetch(API.withToken(`/api/runs/${id}/samples?format=${f}&channels=t&every=1000000000`), { headers: API.headers(false) });
+        const r = await API.request("GET", `/api/runs/${id}/samples?format=${f}&channels=t&every=1000000000`);
         if (r.ok) out.push(f);
       } catch (e) { /* not offered */ }
     }

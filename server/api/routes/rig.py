@@ -10,7 +10,7 @@ from starlette.concurrency import run_in_threadpool
 
 from softpneu.hardware.rig import RigError
 from softpneu.server.api.routes.deps import Auth, ConfigDep, RigsDep, SessionsDep
-from softpneu.server.errors import Conflict
+from softpneu.server.errors import Conflict, NotFound
 from softpneu.server.rigs import clear_rig_fault, read_state, rig_config
 from softpneu.server.store import jsonsafe
 
@@ -19,6 +19,13 @@ __all__ = ["router"]
 router = APIRouter(tags=["rig"])
 Kind = Annotated[str, Path(min_length=1, max_length=64, description="rig kind (GET /api/presets: rigs)")]
 Plant = Annotated[Literal["planar", "spatial"], Query(description="the emulator runs one device per plant kind")]
+
+
+def _kind(rigs: Any, kind: str) -> Any:
+    """The rig kind named in the path; 404 when there is none (a path that names nothing, as for ids)."""
+    if kind not in rigs:
+        raise NotFound(("path", "kind"), f"unknown rig {kind!r} (known: {', '.join(rigs.names())})")
+    return rigs.get(kind, ("path", "kind"))
 
 
 def _busy(sessions: Any, kind: str, spatial: bool) -> Any:
@@ -35,7 +42,7 @@ async def rig_state(kind: Kind, rigs: RigsDep, sessions: SessionsDep, config: Co
     """The rig's state: connected, pressures (bar absolute; ``gauge``: against the tare offsets), servo
     positions, the soft and hard limits, a latched trip, the watchdog. While a session runs on it,
     ``busy`` and that session's newest sample instead (the device is its loop's alone)."""
-    rk = rigs.get(kind, ("path", "kind"))
+    rk = _kind(rigs, kind)
     spatial = plant == "spatial"
     out: dict[str, Any] = dict(kind=rk.name, description=rk.description, hardware=not rk.virtual_time, busy=None)
     s = _busy(sessions, rk.name, spatial)
@@ -60,7 +67,7 @@ async def rig_clear_fault(kind: Kind, rigs: RigsDep, sessions: SessionsDep, conf
                           plant: Plant = "planar") -> dict[str, Any]:
     """CLEAR_FAULT (``softpneu rig clear``): clears a latched over-pressure trip once the pressure is back
     below the hard limit. 409 with the device's refusal while it is still high, or while a session runs."""
-    rk = rigs.get(kind, ("path", "kind"))
+    rk = _kind(rigs, kind)
     if rk.virtual_time:
         raise Conflict(("path", "kind"), f"the {rk.name} rig has no device to clear")
     spatial = plant == "spatial"
