@@ -68,7 +68,10 @@ def start(client, **body) -> dict:
 
 
 def running(client, sid: int) -> dict:
-    assert wait_for(lambda: client.get(f"/api/sessions/{sid}").json()["status"] != "starting", 60.0)
+    """The session's status once it has started: past ``starting`` and past the ``venting`` wait (the chamber
+    of the previous session still above the tare tolerance, docs/panel.md)."""
+    assert wait_for(lambda: client.get(f"/api/sessions/{sid}").json()["status"] not in ("starting", "venting"),
+                    90.0)
     return client.get(f"/api/sessions/{sid}").json()
 
 
