@@ -6,9 +6,8 @@ headless Chromium (Debian's) for the module; short sim runs on virtual time."""
 
 from __future__ import annotations
 
-import httpx
 import pytest
-from livesupport import running_server, wait_for
+from livesupport import wait_for
 from websupport import panel
 
 SIZES = [(1280, 800), (1440, 1000)]
@@ -25,21 +24,21 @@ OVERFLOW = """() => { const W = document.documentElement.clientWidth, bad = [];
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("dash") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as http:
-            runs = []
-            for kp in (0.5, 1.0):
-                r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
-                                                     "realtime": False, "wait": True})
-                assert r.status_code == 201, r.text
-                runs.append(r.json()["id"])
-            arms = [{"name": "idapbc"}, {"name": "backstepping"}]
-            r = http.post("/api/experiments", json={"plan": PLAN, "controllers": arms, "trials": 2, "name": "dash"})
-            assert r.status_code == 202, r.text
-            eid = r.json()["id"]
-            assert wait_for(lambda: http.get(f"/api/experiments/{eid}").json()["status"] == "completed", 180.0)
-            yield f"http://127.0.0.1:{port}", http, runs, eid
+def live(live_server):
+    server = live_server(timeout=120)  # tests/conftest.py: one server for the module
+    http = server.http
+    runs = []
+    for kp in (0.5, 1.0):
+        r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
+                                             "realtime": False, "wait": True})
+        assert r.status_code == 201, r.text
+        runs.append(r.json()["id"])
+    arms = [{"name": "idapbc"}, {"name": "backstepping"}]
+    r = http.post("/api/experiments", json={"plan": PLAN, "controllers": arms, "trials": 2, "name": "dash"})
+    assert r.status_code == 202, r.text
+    eid = r.json()["id"]
+    assert wait_for(lambda: http.get(f"/api/experiments/{eid}").json()["status"] == "completed", 180.0)
+    return server.base, http, runs, eid
 
 
 def _no_overflow(page) -> None:
@@ -155,3 +154,48 @@ def test_the_experiments_page_overlays_n_trials_per_controller_with_the_band(liv
         prog = page.evaluate("window.softpneuExperiments.progress")
         assert prog["done"] == prog["total"] == 4
         _no_overflow(page)
+
+
+def test_live_follows_a_session_a_script_started_and_the_picker_chooses_among_several(live, browser):
+    """A script posts POST /api/sessions while the panel is open: Live's plots and the 3D view follow the
+    newest running session; with two running, the picker chooses; when the one shown ends, the newest
+    still running is shown."""
+    base, http, _, _ = live
+    body = {"controller": "idapbc", "setpoint": {"theta": 0.3}, "duration": 120, "realtime": True}
+    four = ["plot-theta", "plot-pressure", "plot-command", "plot-estimates"]
+
+    def shows(sid: int) -> str:
+        return f"window.softpneu.session === {sid} && window.softpneu.end === null && window.softpneu.frames > 5"
+
+    def view3d_follows(sid: int) -> bool:
+        return http.get("/api/view3d").json()["source"] == {"kind": "live", "session": sid}
+
+    with panel(browser, base + "/?view3d=0#/live", 1280, 800) as page:
+        try:
+            a = http.post("/api/sessions", json=body).json()["id"]  # the script's session
+            page.wait_for_function(shows(a), timeout=60_000)
+            plots = page.evaluate("window.softpneu.plots")
+            assert [k for k, v in plots.items() if v] == four
+            assert page.evaluate("window.softpneu.buffers.theta.length") > 0
+            assert page.evaluate("window.softpneu.header.channels") == http.get(f"/api/sessions/{a}").json()["channels"]
+            assert page.text_content("#session-id") == str(a)
+            assert page.text_content("#session-origin") == "(started elsewhere)"
+            assert page.locator("#live-pick").is_hidden()  # one session runs: nothing to choose
+            assert wait_for(lambda: view3d_follows(a), 30.0)
+            # a second one: the page stays on the one it shows, the picker offers both (newest first)
+            b = http.post("/api/sessions", json=body).json()["id"]
+            page.wait_for_function("!document.getElementById('live-pick').hidden", timeout=30_000)
+            assert page.evaluate("[...document.getElementById('live-pick').options].map((o) => o.value)") == \
+                [str(b), str(a)]
+            assert page.evaluate("window.softpneu.session") == a and page.input_value("#live-pick") == str(a)
+            page.select_option("#live-pick", str(b))
+            page.wait_for_function(shows(b), timeout=60_000)
+            assert wait_for(lambda: view3d_follows(b), 30.0)
+            # the one shown ends: Live shows the newest still running
+            assert http.post(f"/api/sessions/{b}/stop").status_code == 200
+            page.wait_for_function(shows(a), timeout=60_000)
+            page.wait_for_function("document.getElementById('live-pick').hidden", timeout=30_000)
+        finally:
+            http.post("/api/stop")
+        page.wait_for_function("window.softpneu.end !== null", timeout=60_000)
+        assert page.evaluate("window.softpneu.session") == a  # the last one shown stays on the plots

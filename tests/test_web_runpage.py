@@ -5,9 +5,8 @@ metric. One real uvicorn server and one headless Chromium for the module, at 128
 
 from __future__ import annotations
 
-import httpx
 import pytest
-from livesupport import running_server, wait_for
+from livesupport import wait_for
 from websupport import panel
 
 SIZES = [(1280, 800), (1440, 1000)]
@@ -17,16 +16,16 @@ PLAN = {"duration": 2.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with running_server(str(tmp_path_factory.mktemp("runpage") / "experiments.db")) as port:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as http:
-            ids = []
-            for kp in (0.5, 1.0):
-                r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
-                                                     "realtime": False, "wait": True})
-                assert r.status_code == 201, r.text
-                ids.append(r.json()["id"])
-            yield f"http://127.0.0.1:{port}", http, ids
+def live(live_server):
+    server = live_server(timeout=120)  # tests/conftest.py: one server for the module
+    http = server.http
+    ids = []
+    for kp in (0.5, 1.0):
+        r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
+                                             "realtime": False, "wait": True})
+        assert r.status_code == 201, r.text
+        ids.append(r.json()["id"])
+    return server.base, http, ids
 
 
 def _hover(page, plot_index: int, fraction: float) -> None:

@@ -175,7 +175,9 @@
       return;
     }
     $("start").disabled = true;
-    const r = await api("POST", "/api/sessions", body);
+    S.starting = true;  // the page's own session: Live does not follow it as one started elsewhere
+    if (S.followed && ws) { ws.onclose = null; ws.close(); ws = null; S.session = null; S.frames = 0; }  // stop watching it
+    const r = await api("POST", "/api/sessions", body).finally(() => { S.starting = false; });
     if (!r.ok) {
       showDetail(r.data, r.status);
       $("start").disabled = false;
@@ -183,6 +185,7 @@
       return;
     }
     S.planned = !!body.plan;
+    S.followed = false;
     watch(r.data.id, body.plant);
     loadRuns();  // the new run is in the history from its first tick
   }
@@ -276,6 +279,7 @@
     S.buffers = {}; S.plant = plant;
     S.status = "starting";
     $("session-id").textContent = id;
+    $("session-origin").textContent = S.followed ? "(started elsewhere)" : "";
     setStatus("starting");
     $("stop").disabled = false;
     S.paused = false; S.step = null; S.pauses = []; S.venting = null; S.ventingSeen = false; S.statuses = [];
@@ -414,6 +418,47 @@
     const r = await api("POST", "/api/stop");
     S.stoppedAll = r.data && r.data.stopped;
     loadRuns();
+  }
+
+  // -- sessions started elsewhere (a script's POST /api/sessions, an experiment's trial) -----------------
+  // Live shows a running session: with none of its own running, the page follows the newest running
+  // real-time one (a scripted run, realtime false, is over at simulation speed: its run page shows it);
+  // with several running, #live-pick chooses. GET /api/sessions?active=true once a second, one in flight.
+  const RUNNING = ["starting", "venting", "running"];
+  let followBusy = false;
+  async function pollRunning() {
+    if (followBusy) return;
+    followBusy = true;
+    try {
+      const r = await api("GET", "/api/sessions?active=true");
+      if (r.ok) showRunning(r.data.sessions.filter((s) => s.realtime && RUNNING.includes(s.status)));
+    } catch (e) { /* the server away: the next poll tries again */ } finally {
+      followBusy = false;
+      setTimeout(pollRunning, 1000);
+    }
+  }
+  function followSession(snap) {
+    S.planned = !!snap.plan;
+    S.followed = true;
+    watch(snap.id, snap.plant);
+  }
+  function showRunning(list) {
+    S.running = list.map((s) => s.id);  // newest first
+    S.runningSnaps = Object.fromEntries(list.map((s) => [s.id, s]));
+    const sel = $("live-pick");
+    const key = list.map((s) => s.id).join(",");
+    if (sel.dataset.key !== key) {
+      sel.dataset.key = key;
+      sel.replaceChildren(...list.map((s) => new Option(`${s.id}: ${s.controller}, ${s.rig}`, String(s.id))));
+    }
+    sel.hidden = list.length < 2;
+    if (S.running.includes(S.session)) sel.value = String(S.session);
+    const idle = S.session == null || S.end !== null;
+    if (idle && list.length && !S.starting && window.softpneuRouter.page === "live") followSession(list[0]);
+  }
+  function pickSession() {
+    const snap = (S.runningSnaps || {})[Number($("live-pick").value)];
+    if (snap && snap.id !== S.session) followSession(snap);
   }
 
   // -- plots (uPlot) --------------------------------------------------------------------------------
@@ -1003,6 +1048,8 @@
         : src.session != null ? `live, session ${src.session}` : "live (newest session)";
     }
     scheduleCheck();
+    $("live-pick").addEventListener("change", pickSession);
+    pollRunning();
     S.ready = true;
   }
   init();
