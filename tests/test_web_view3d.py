@@ -16,6 +16,7 @@ from websupport import panel, pixels
 
 from softpneu.geometry import centreline, pose_from_sample
 from softpneu.params import preset
+from softpneu.server.api.proxy import QUIET_TAG
 from softpneu.server.api.view3d import Body, pressure_colour
 
 
@@ -44,9 +45,13 @@ def test_viser_is_reached_through_the_app_with_the_token_only(secured):
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
         status = http.get("/api/view3d").json()
         assert status["started"] and status["port"] != secured
-        # byte for byte what viser itself serves, which listens on loopback only
+        # what viser itself serves, which listens on loopback only, with one script tag before </head>
+        # (web/view3d-quiet.js: it removes viser's software-WebGL card from within the frame)
         direct = httpx.get(f"http://127.0.0.1:{status['port']}/", timeout=10)
-        assert r.content == direct.content and b"Viser" in r.content
+        assert b"Viser" in r.content and r.content.count(QUIET_TAG) == 1 and QUIET_TAG not in direct.content
+        at = direct.content.index(b"</head>")
+        assert r.content == direct.content[:at] + QUIET_TAG + direct.content[at:]
+        assert http.get("/web/view3d-quiet.js").status_code == 200
         assert http.get("/viser/", headers={"Authorization": "Bearer s3cret"}).status_code == 200
         assert http.get("/viser", params={"token": "s3cret"}, follow_redirects=False).headers["location"] == \
             "/viser/?token=s3cret"
@@ -199,7 +204,8 @@ def test_panel_with_a_token_opens_the_view_through_the_proxy(secured, browser):
     with panel(browser, base + "/?token=s3cret") as page:
         page.frame_locator("#view3d-frame").locator("canvas").first.wait_for(timeout=60_000)
         src = page.get_attribute("#view3d-frame", "src")
-        assert src.startswith("/viser/?token=s3cret&websocket=")
+        # on the other loopback name (a cross-site frame: a renderer process of its own), with the token
+        assert src.startswith(f"http://localhost:{secured}/viser/?token=s3cret&websocket=")
         with httpx.Client(base_url=base, timeout=60) as http:
             s = _wait_view(http, lambda s: s["clients"] >= 1)  # its websocket got through with the token
             assert s["source"]["kind"] == "live"

@@ -317,7 +317,7 @@
       let drop = 0;
       while (drop < tb.length && tb[drop] < row.t - WINDOW_S) drop++;
       if (drop) for (const c of S.channels) S.buffers[c].splice(0, drop);
-      S.latest = row; S.frames++;
+      S.latest = row; S.frames++; S.framesAll = (S.framesAll || 0) + 1;  // framesAll: over every session watched
       if (S.status === "starting" || S.status === "venting") setStatus("running");
       schedule();
     };
@@ -539,15 +539,29 @@
   }
 
   // -- 3D view (viser through the app's proxy at /viser/; PUT /api/view3d chooses what it shows) --------
+  // The frame is put on another site than the page when the page is on loopback (127.0.0.1 <-> localhost,
+  // the same server): Chromium renders a cross-site frame in a renderer process of its own (site
+  // isolation), so viser's software-WebGL frames no longer take the page's main thread from the live
+  // plots (bench/bench_panel.py). Another host name has no second name known here: the frame stays on
+  // the page's origin, as it does with ?view3d=same.
+  const OTHER_SITE = { "127.0.0.1": "localhost", "localhost": "127.0.0.1" };
+  function view3dHost() {
+    const other = OTHER_SITE[location.hostname];
+    const same = new URLSearchParams(location.search).get("view3d") === "same";
+    return other && !same ? other + (location.port ? ":" + location.port : "") : location.host;
+  }
   function view3dUrl() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const ws = withToken(`${proto}//${location.host}/viser/ws`);
+    const host = view3dHost();
+    const ws = withToken(`${proto}//${host}/viser/ws`);
     // viser's client connects to its ?websocket= parameter (else to its own URL without the query)
-    return "/viser/?" + (token ? "token=" + encodeURIComponent(token) + "&" : "") + "websocket=" + encodeURIComponent(ws);
+    const origin = host === location.host ? "" : `${location.protocol}//${host}`;
+    return origin + "/viser/?" + (token ? "token=" + encodeURIComponent(token) + "&" : "") + "websocket=" + encodeURIComponent(ws);
   }
   // Viser's client shows a "Software WebGL rendering detected" card (a Mantine notification) over a
-  // quarter of the view on a machine without a GPU. The frame is this page's origin (the /viser/ proxy):
-  // the card is removed as it appears; viser's own connection state (its title bar) stays as it is.
+  // quarter of the view on a machine without a GPU. web/view3d-quiet.js (added to viser's page by the
+  // /viser/ proxy) removes it from within the frame and says so (a message, counted here); when the
+  // frame is this page's origin the page sweeps it too. Viser's own connection state (its title bar) stays.
   const CARD_TITLES = ["Software WebGL rendering detected"];
   function quietView3d() {
     const frame = $("view3d-frame");
@@ -1012,6 +1026,11 @@
     $("replay-t").addEventListener("input", sendReplay);
     $("view3d-live").addEventListener("click", viewLive);
     $("view3d-frame").addEventListener("load", quietView3d);
+    window.addEventListener("message", (e) => {
+      if (e.source === $("view3d-frame").contentWindow && e.data && e.data.softpneu === "view3d-card") {
+        S.view3dCards = (S.view3dCards || 0) + 1;
+      }
+    });
     // ?view3d=0: no 3D view until asked (a browser without a GPU renders it in software)
     if (new URLSearchParams(location.search).get("view3d") === "0") {
       $("view3d-frame").hidden = true;

@@ -4,7 +4,10 @@ The viser server (``server/api/view3d.py``) listens on 127.0.0.1 only, on its ow
 it through the app, so the app's token rules apply to it too:
 
 - ``GET /viser/{path}``: viser's static client (one ``index.html`` with everything inlined), passed
-  through byte for byte (gzip included). ``GET /viser`` redirects to ``/viser/``.
+  through byte for byte (gzip included), except that its ``index.html`` gets one script tag,
+  ``<script src="/web/view3d-quiet.js">`` (it removes viser's software-WebGL card from within the
+  frame, whatever the frame's origin: the panel puts the frame on another site than the page, so that
+  Chromium renders it in a process of its own). ``GET /viser`` redirects to ``/viser/``.
 - ``WS /viser/ws``: viser's websocket, relayed message by message in both directions. The viser
   client connects to the URL in its ``?websocket=`` parameter (else to its own address with the
   query dropped, which would lose the token), so the page opens
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gzip
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -39,6 +43,22 @@ log = logging.getLogger("softpneu.proxy")
 
 #: Response headers of viser's HTTP server passed on to the browser.
 _PASS = ("content-type", "content-encoding", "content-length")
+
+#: The one tag added to viser's index.html (web/view3d-quiet.js), before its ``</head>``.
+QUIET_TAG = b'<script src="/web/view3d-quiet.js"></script>'
+_quieted: dict[tuple[bytes, str], bytes] = {}  # (viser's body, its encoding) -> with the tag (one per viser version)
+
+
+def quieted(raw: bytes, encoding: str) -> bytes:
+    """Viser's ``index.html`` (as sent: gzip or identity) with :data:`QUIET_TAG` before ``</head>``, same encoding."""
+    key = (raw, encoding)
+    if key not in _quieted:
+        html = gzip.decompress(raw) if encoding == "gzip" else raw
+        at = html.find(b"</head>")
+        html = html[:at] + QUIET_TAG + html[at:] if at >= 0 else QUIET_TAG + html
+        _quieted.clear()  # one viser per process: keep the newest only
+        _quieted[key] = gzip.compress(html, 6, mtime=0) if encoding == "gzip" else html
+    return _quieted[key]
 
 
 def mount_viser_proxy(app: FastAPI, view: Callable[[Any], Any], token_ok: Callable[..., bool]) -> FastAPI:
@@ -67,6 +87,11 @@ def mount_viser_proxy(app: FastAPI, view: Callable[[Any], Any], token_ok: Callab
             async with client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as r:
                 raw = b"".join([chunk async for chunk in r.aiter_raw()])  # still gzip-encoded, as sent
                 out = {k: v for k, v in r.headers.items() if k.lower() in _PASS}
+        encoding = r.headers.get("content-encoding", "identity")
+        if r.status_code == 200 and path in ("", "index.html") and r.headers.get("content-type", "").startswith(
+                "text/html") and encoding in ("gzip", "identity"):
+            raw = await anyio.to_thread.run_sync(quieted, raw, encoding)
+            out["content-length"] = str(len(raw))
         out["cache-control"] = "no-cache"
         return Response(raw, status_code=r.status_code, headers=out)
 
