@@ -37,7 +37,7 @@ from .errors import FieldError
 from .manager import SessionManager
 from .rigkinds import RigKinds
 from .session import Session
-from .spec import SessionSpec, build_spec
+from .spec import SensorsIn, SessionSpec, build_spec
 from .store import Store
 
 __all__ = ["ExperimentIn", "ControllerIn", "Experiment", "build_experiment", "Experiments"]
@@ -112,6 +112,9 @@ class ExperimentIn(BaseModel):
     realtime: bool | None = Field(None, description="default: false on the sim rig, true on hardware")
     rest: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = Field(
         30.0, description="longest rest between trials on a hardware rig (s)")
+    sensors: SensorsIn | None = Field(
+        None, description="the sim rig's sensor models; with noise, trial k (from 0) runs with seed "
+        "sensors.seed + k, the same for every controller (each run stores its own)")
     name: Annotated[str, StringConstraints(max_length=200)] = ""
     notes: Annotated[str, StringConstraints(max_length=20_000)] = ""
 
@@ -238,7 +241,7 @@ class Experiments:
                         status = "stopped"
                         break
                 # a new spec per trial: a controller object holds the law's state
-                run_spec = build_spec(spec_request(exp.request, arm, spec.realtime), self.rigs)
+                run_spec = build_spec(spec_request(exp.request, arm, spec.realtime, trial), self.rigs)
                 session = self.sessions.start(run_spec, experiment_id=exp.id, trial=trial)
                 exp.current = session
                 session.wait()
@@ -300,9 +303,20 @@ def _resting(prepare: Any, rest: float) -> Any:
     return functools.partial(_prepare_rest, prepare, rest)
 
 
-def spec_request(body: ExperimentIn, arm: int, realtime: bool) -> dict[str, Any]:
-    """The session request of one trial of ``arm``."""
+def spec_request(body: ExperimentIn, arm: int, realtime: bool, trial: int = 0) -> dict[str, Any]:
+    """The session request of trial ``trial`` (from 0) of ``arm``.
+
+    With noisy sensor models each trial draws its own noise: seed ``sensors.seed + trial``, the same
+    for every controller's k-th trial (the laws meet the same noise), stored with the run. Without
+    noise the trials on the sim rig are identical (a fresh deterministic plant each), so is the seed.
+    """
     a = body.controllers[arm]
-    return dict(rig=body.rig, plant=body.plant, controller=a.law, gains=a.gains, plan=body.plan,
-                preset=body.preset, params=body.params, rate=body.rate, realtime=realtime,
-                tags=["experiment"], notes=body.notes)
+    out = dict(rig=body.rig, plant=body.plant, controller=a.law, gains=a.gains, plan=body.plan,
+               preset=body.preset, params=body.params, rate=body.rate, realtime=realtime,
+               tags=["experiment"], notes=body.notes)
+    if body.sensors is not None:
+        sensors = body.sensors.model_dump()
+        if any(sensors[k] > 0 for k in ("tracker_noise", "rate_noise", "pressure_noise")):
+            sensors["seed"] = (sensors["seed"] + trial) % 2**32
+        out["sensors"] = sensors
+    return out
