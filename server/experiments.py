@@ -281,10 +281,13 @@ class Experiments:
             rows = s.keeper.samples(len(s.channels))
             if rows is None or rows.shape[0] == 0:
                 continue
-            recent = rows[rows[:, 0] >= rows[-1, 0] - 1.0]
+            recent = rows[rows[:, 0] >= rows[-1, 0] - 1.5]
             c = list(s.channels)
             pressures = [recent[:, c.index("P1")]] + ([recent[:, c.index("P2")]] if spec.spatial else [])
-            if rested(recent[:, 0], recent[:, c.index("theta")], pressures, patm, theta_tol=5e-3):
+            # a rig's tracker is noisy (the paper's: 0.2 deg RMS): theta at rest is judged by its drift over
+            # the last second, not its range, so the rest ends once vented instead of at its time
+            if rested(recent[:, 0], recent[:, c.index("theta")], pressures, patm, window=1.0, theta_tol=5e-3,
+                      drift=True):
                 s.stop("rested")
         s.stop("rest over")
         s.wait()

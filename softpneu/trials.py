@@ -61,7 +61,7 @@ def trial_schedule(arms: int, trials: int, order: str = "sequential", seed: int 
 
 
 def rested(t: np.ndarray, theta: np.ndarray, pressures: Sequence[np.ndarray], Patm: float, window: float = 0.5,
-           p_tol: float = 0.02, theta_tol: float = 2e-3) -> bool:
+           p_tol: float = 0.02, theta_tol: float = 2e-3, drift: bool = False) -> bool:
     """Whether the last ``window`` seconds of a rest are at rest.
 
     Parameters
@@ -79,6 +79,11 @@ def rested(t: np.ndarray, theta: np.ndarray, pressures: Sequence[np.ndarray], Pa
     theta_tol : float
         theta's range over the window (rad): the manipulator has stopped moving (noise of the
         paper's tracker: 0.2 deg RMS, about 3.5e-3 rad; default tighter, for the simulator).
+    drift : bool
+        Judge theta by how far the mean of the window's second half is from the mean of its first
+        half (at most ``theta_tol``) instead of by its range: for a noisy tracker, whose samples at
+        rest span several times its RMS noise (20 samples of 3.5e-3 rad RMS span about 0.013 rad)
+        while the means of halves differ by about 1.6e-3 rad RMS (10 tracker samples a half).
 
     Returns
     -------
@@ -90,7 +95,13 @@ def rested(t: np.ndarray, theta: np.ndarray, pressures: Sequence[np.ndarray], Pa
         return False
     w = t >= t[-1] - window + 1e-9
     th = np.asarray(theta, dtype=float)[w]
-    if not np.all(np.isfinite(th)) or float(np.max(th) - np.min(th)) > theta_tol:
+    if not np.all(np.isfinite(th)):
+        return False
+    if drift:
+        half = t[w] >= t[-1] - window / 2
+        if not half.any() or half.all() or abs(float(np.mean(th[half]) - np.mean(th[~half]))) > theta_tol:
+            return False
+    elif float(np.max(th) - np.min(th)) > theta_tol:
         return False
     for P in pressures:
         gauge = np.asarray(P, dtype=float)[w] - Patm

@@ -1,7 +1,7 @@
 """An experiment on the emulator rig: two controllers, two trials each, 8 s plans, rest 30 s. Every rest
-between trials completes (it waits, venting, and never tares), every trial starts within the rig's tare
-tolerance, and ``per_controller`` lists the two laws only (rests are not a controller). A real uvicorn
-server and the server's device emulator over a pty."""
+between trials completes (it waits, venting, never tares, and ends once rested, before its 30 s), every
+trial starts within the rig's tare tolerance, and ``per_controller`` lists the two laws only (rests are
+not a controller). A real uvicorn server and the server's device emulator over a pty."""
 
 from __future__ import annotations
 
@@ -39,19 +39,19 @@ def test_every_rest_completes_every_trial_starts_tared_and_rests_are_no_controll
     for rest in rests:
         run = http.get(f"/api/runs/{rest['id']}").json()
         assert run["controller"] == "openloop" and "rest" in run["tags"]
-        # a rest never fails on the tare (it does not tare); it ends when rested or at its time. The one
-        # other end it can meet: an emulator starved of CPU (load average 15-20 here) missing the loop's
-        # deadline, "no answer from the device", which is the machine's, not the rest's
-        assert "tare" not in (run["error"] or ""), run["error"]
-        starved = run["status"] == "aborted" and "no answer from the device" in (run["error"] or "")
-        assert run["status"] in ("completed", "stopped") or starved, run["error"]
-        assert starved or not any(e["kind"] == "fault" for e in run["events"])
+        # a rest never fails on the tare (it does not tare); it ends once vented and still, before its 30 s
+        assert run["status"] == "stopped", run["error"]
+        assert [e["data"] for e in run["events"] if e["kind"] == "stop"] == [{"reason": "rested"}]
+        assert not any(e["kind"] == "fault" for e in run["events"])
     tol = EMULATOR_CONFIG.tare_tolerance_bar
     for trial in trials:
         run = http.get(f"/api/runs/{trial['id']}").json()
-        # never the tare (what the rests are for); on a starved machine the emulator can miss the loop's
-        # deadline ("no answer from the device"), which is not this test's business
+        # never the tare (what the rests are for). A trial runs 8 s on the emulator's 250 ms watchdog: on a
+        # machine loaded 12-14 on its 2 cores the emulator once missed the loop's deadline in a trial ("no
+        # answer from the device"), after a tared start: the machine's, not the rest's (at load 5-6: none)
         assert "tare" not in (run["error"] or ""), run["error"]
+        starved = run["status"] == "aborted" and "no answer from the device" in (run["error"] or "")
+        assert run["status"] == "completed" or starved, run["error"]
         assert run["samples"] > 0
         s = http.get(f"/api/runs/{trial['id']}/samples", params={"channels": "P1"}).json()["samples"]
         # the first samples: the chamber within the tare tolerance of atmospheric (the trial started from rest)

@@ -66,3 +66,16 @@ def test_rested_needs_the_whole_window():
     assert rested(t, np.zeros(1000), [np.full(1000, 1.01)], 1.0)
     assert not rested(t, np.linspace(0, 0.01, 1000), [np.full(1000, 1.0)], 1.0)  # still moving
     assert not rested(t, np.zeros(1000), [np.full(1000, 1.05)], 1.0)  # still pressurised
+
+
+def test_rested_by_drift_at_rest_under_a_noisy_tracker_not_while_moving():
+    # the paper's tracker: 0.2 deg RMS at 40 Hz, held between its samples by a 200 Hz loop
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 1.5, 0.005)
+    noise = np.repeat(rng.normal(0.0, np.radians(0.2), t.size // 5 + 1), 5)[: t.size]
+    vented = [np.full(t.size, 1.005)]
+    assert not rested(t, 0.02 + noise, vented, 1.0, window=1.0, theta_tol=5e-3)  # its range: the noise's
+    assert rested(t, 0.02 + noise, vented, 1.0, window=1.0, theta_tol=5e-3, drift=True)
+    # still moving (settling at 0.03 rad/s): the halves' means differ by 0.015 rad
+    assert not rested(t, 0.02 + 0.03 * t + noise, vented, 1.0, window=1.0, theta_tol=5e-3, drift=True)
+    assert not rested(t, 0.02 + noise, [np.full(t.size, 1.05)], 1.0, window=1.0, theta_tol=5e-3, drift=True)
