@@ -1,8 +1,8 @@
 """Take the screenshots of docs/panel.md: ``python docs/panel/screenshots.py URL [RIG]`` against a running
-``softpneu serve`` (any store: it adds two plan runs and an experiment, on the sim rig or on RIG, e.g.
-``emulator``: two controllers, two trials of an 8 s plan, rest 30 s, whose trials differ by the rig's
-noise). Headless Debian Chromium through Playwright at 1280x800 (software WebGL); the PNGs land next to
-this file."""
+``softpneu serve`` (any store: it adds two plan runs and an experiment, on the sim rig with noisy sensor
+models, each trial its own seed, or on RIG, e.g. ``emulator``: two controllers, two trials of an 8 s
+plan, rest 30 s, whose trials differ by the rig's noise). Headless Debian Chromium through Playwright at
+1280x800 (software WebGL); the PNGs land next to this file."""
 
 from __future__ import annotations
 
@@ -33,7 +33,9 @@ def main(url: str, rig: str = "sim") -> None:
         r.raise_for_status()
         runs.append(r.json()["id"])
     if rig == "sim":
-        body = {"plan": PLAN, "controllers": [{"name": "idapbc"}, {"name": "backstepping"}], "trials": 3}
+        # the tracker's and the pressure sensors' noise, trial k with the seed 1 + k: the trials differ by it
+        body = {"plan": PLAN, "controllers": [{"name": "idapbc"}, {"name": "backstepping"}], "trials": 3,
+                "sensors": {"tracker_noise": 0.004, "pressure_noise": 0.01, "seed": 1}}
     else:
         body = {"plan": EMULATOR_PLAN, "controllers": EMULATOR_ARMS, "trials": 2, "rest": 30.0, "rig": rig}
     r = http.post("/api/experiments", json=dict(body, name=f"docs: two laws on {rig}"))
