@@ -334,6 +334,9 @@
   }
   function ended(msg) {
     S.end = msg;
+    // never followed again (a poll's answer from before its end may still list it); a stream that broke
+    // off ("disconnected") while its session runs on may be followed again
+    if (msg.status !== "disconnected") endedIds.add(S.session);
     setStatus(msg.status);
     if (msg.error) $("err-form").textContent = msg.error;
     $("stop").disabled = true;
@@ -425,13 +428,14 @@
   // real-time one (a scripted run, realtime false, is over at simulation speed: its run page shows it);
   // with several running, #live-pick chooses. GET /api/sessions?active=true once a second, one in flight.
   const RUNNING = ["starting", "venting", "running"];
+  const endedIds = new Set();  // sessions this page saw end
   let followBusy = false;
   async function pollRunning() {
     if (followBusy) return;
     followBusy = true;
     try {
       const r = await api("GET", "/api/sessions?active=true");
-      if (r.ok) showRunning(r.data.sessions.filter((s) => s.realtime && RUNNING.includes(s.status)));
+      if (r.ok) showRunning(r.data.sessions.filter((s) => s.realtime && RUNNING.includes(s.status) && !endedIds.has(s.id)));
     } catch (e) { /* the server away: the next poll tries again */ } finally {
       followBusy = false;
       setTimeout(pollRunning, 1000);
