@@ -22,7 +22,8 @@ from . import chunks
 from .contracts import BASE_CHANNELS
 
 __all__ = ["StoreError", "float_list", "sample_rowid", "ensure_sample_tables", "stored_count", "write_blocks",
-           "read_blocks", "compact_blocks", "DECIMATE", "DECIMATED_COLUMNS", "SAMPLE_ROWID_BITS", "MAX_RUN_ID"]
+           "read_blocks", "compact_blocks", "COMPACT_BELOW", "DECIMATE", "DECIMATED_COLUMNS", "SAMPLE_ROWID_BITS",
+           "MAX_RUN_ID"]
 
 log = logging.getLogger("softpneu.store")
 
@@ -31,6 +32,11 @@ SAMPLE_ROWID_BITS = 32
 _RUN_SPAN = 1 << SAMPLE_ROWID_BITS
 #: The largest run id whose samples fit the layout (rowids are signed 64-bit).
 MAX_RUN_ID = (1 << (63 - SAMPLE_ROWID_BITS)) - 1
+#: A run's blocks are rewritten as full ones when it ends only if they hold fewer samples than this on average:
+#: a real-time run's 0.25 s batches (250 samples at 1 kHz) are, a scripted run's batches (thousands of samples each)
+#: are not. Blocks of 4096 samples store within 5 % of full ones (bench/README.md), and rewriting them would cost
+#: a decode and an encode of the whole run (a quarter of the writer's work on a scripted run).
+COMPACT_BELOW = 4096
 #: ``samples_every100`` keeps the samples k = 0, DECIMATE, 2 * DECIMATE, ... of each run.
 DECIMATE = 100
 #: The ``samples_every100`` columns besides ``run_id, k`` and ``extra``: the base channels.
@@ -182,11 +188,12 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
 
 
 def compact_blocks(conn: sqlite3.Connection, run_id: int) -> int:
-    """Rewrite a run's blocks as full ones when they are many small ones (one transaction); blocks written."""
+    """Rewrite a run's blocks as full ones when they are many small ones (:data:`COMPACT_BELOW` on average;
+    one transaction); blocks written."""
     stat = conn.execute("SELECT COUNT(*), COALESCE(SUM(n), 0), COUNT(DISTINCT channels) FROM sample_blocks "
                         "WHERE run_id = ?", [run_id]).fetchone()
     nblocks, total, kinds = int(stat[0]), int(stat[1]), int(stat[2])
-    if kinds != 1 or nblocks <= 2 * (-(-total // chunks.BLOCK_ROWS)):
+    if kinds != 1 or nblocks <= 2 * (-(-total // chunks.BLOCK_ROWS)) or total >= COMPACT_BELOW * nblocks:
         return 0
     cols = json.loads(conn.execute("SELECT channels FROM sample_blocks WHERE run_id = ? LIMIT 1",
                                    [run_id]).fetchone()[0])

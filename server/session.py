@@ -157,7 +157,8 @@ class Recorder:
         if self.buf:
             chunk = self.buf[0] if len(self.buf) == 1 else np.vstack(self.buf)
             self.buf, self.nbuf = [], 0
-            self.store.add_samples(self.s.id, self.s.channels, chunk)
+            # the loop's rows are fresh arrays that no subscriber writes to: queued without a copy
+            self.store.add_samples(self.s.id, self.s.channels, chunk, copy=False)
         self.last_push = time.perf_counter()
 
 
@@ -234,6 +235,7 @@ class Session:
         self._commands: list[str] = []
         self._stop_reason: str | None = None
         self._done = threading.Event()
+        self._when_done: list[Any] = []
         self._wake = threading.Event()
         self._cmd: int | None = None
         self._thread = threading.Thread(target=self._run_process if loop == "process" else self._run_thread,
@@ -261,6 +263,7 @@ class Session:
                 self.error, self.status = doc.error, doc.status
                 self._release()
                 self._done.set()
+                self._call_when_done()
                 self._ended()
 
     def _release(self) -> None:
@@ -292,6 +295,7 @@ class Session:
         finally:
             self._release()
             self._done.set()
+            self._call_when_done()
             self._ended()
         return True
 
@@ -343,6 +347,23 @@ class Session:
 
     def wait(self, timeout: float | None = None) -> bool:
         return self._done.wait(timeout)
+
+    def when_done(self, fn: Any) -> None:
+        """Call ``fn()`` once the session has ended (at once if it has), from the thread that ends it."""
+        with self._lock:
+            if not self.done:
+                self._when_done.append(fn)
+                return
+        fn()
+
+    def _call_when_done(self) -> None:
+        with self._lock:
+            fns, self._when_done = self._when_done, []
+        for fn in fns:
+            try:
+                fn()
+            except Exception:  # noqa: BLE001 - a waiter's failure is its own
+                log.exception("session %s: a done callback failed", self.id)
 
     def stop(self, reason: str = "stop") -> bool:
         """Ask the loop to end (status ``stopped``); a queued session ends at once. False if it had ended."""

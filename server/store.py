@@ -462,15 +462,15 @@ class Store:
         self._next.pop(run_id, None)
         compact_blocks(db.conn, run_id)
 
-    def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list) -> None:
+    def add_samples(self, run_id: int, channels: Sequence[str], rows: np.ndarray | list, copy: bool = True) -> None:
         """Queue sample rows (one per tick, columns in ``channels`` order); written in batches.
 
-        Values are stored bit for bit (NaN and +-inf as they are). The rows are copied: the caller may
-        reuse its array.
+        Values are stored bit for bit (NaN and +-inf as they are). The rows are copied (the caller may
+        reuse its array) unless ``copy=False``: a float64 array nobody writes to any more is then queued as is.
         """
         if self._direct:
             raise StoreError("samples are written by the server's store, not a direct one")
-        data = np.array(rows, dtype=float, ndmin=2)
+        data = np.array(rows, dtype=float, ndmin=2, copy=True if copy else None)
         if data.size == 0:
             return
         if data.shape[1] != len(channels):

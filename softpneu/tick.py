@@ -161,7 +161,9 @@ def record(out, xout, row, y, sp, u, uin, est, nest, eo, xo):
     xout[row, xo + 3] = uin[1]
 
 
-@kernel
+# nogil: a session's loop runs in a thread of the server; without it two scripted sessions (and the store's
+# writer, the HTTP loop) take turns on one core however many the server has
+@kernel(nogil=True)
 def run_chunk(k0, n, x, uin, servo, cs, y, sp, u, est, uoff, hold, native, g, par, dt, nsub, method, sc,
               thref, garef, useref, out, xout, nest, eo, xo, dec):
     """Ticks ``k0 .. k0 + n - 1``, recording every ``dec``-th (row ``i // dec`` of ``out``, ``xout``: :func:`record`).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 from typing import Any
 
@@ -42,13 +43,19 @@ async def start_session(body: SessionIn, rigs: RigsDep, sessions: SessionsDep) -
     starts when a scripted session ends); a 409 only when the queue is full."""
 
     session = await anyio.to_thread.run_sync(lambda: sessions.start(build_spec(body, rigs)))
-    # wait on the event loop, not in a worker thread: a batch of queued starts with wait: true must not take
-    # every thread of the pool the synchronous routes run in
-    pause = 0.001
-    while body.wait and not session.done:
-        await anyio.sleep(pause)
-        pause = min(0.05, pause * 1.5)
+    if body.wait:
+        await _ended(session)
     return jsonsafe(session.snapshot())
+
+
+async def _ended(session: Any) -> None:
+    """Until ``session`` has ended: on the event loop, woken by the session's end (no polling, no worker
+    thread: a batch of queued starts with wait: true must not take every thread of the pool the synchronous
+    routes run in)."""
+    loop = asyncio.get_running_loop()
+    ended = asyncio.Event()
+    session.when_done(lambda: loop.call_soon_threadsafe(ended.set))
+    await ended.wait()
 
 
 @router.get("/api/sessions")
