@@ -10,14 +10,18 @@ old, new, ...) and repeated; the tables give the median.
 2. **Ingest** through the writer thread: two runs of 12 channels written at once, interleaved, in
    chunks of 100 rows (a real-time session at 1 kHz every 0.1 s) and 4096 rows (a scripted run);
    samples/s from the first chunk queued to ``barrier()``, and the producer's cost a chunk.
-3. **Size**: file bytes a sample for the Fig. 2-5 runs and a 60 s run with tracker noise (the sim
-   rig with ``sensors.tracker_noise``, scripted), each written through the store as a session writes it.
+3. **Size**: file bytes a sample for the Fig. 2-5 runs, a 60 s run with tracker noise (the sim rig with
+   ``sensors.tracker_noise``, scripted: float64 Gaussian noise) and a real 60 s emulator run (the hardware
+   path: ADC counts, the tracker's text frames, noise on both), each written through the store as a session
+   writes it.
 4. **Reads** of 10 runs x 60 s at 1 kHz (12 channels): every sample through the store API, and
    ``GET /api/compare?dt=0.001`` through a real server process.
 5. **A scripted 200 s run over REST** (``realtime: false, wait: true``), end to end, stored: x real time.
 
-``python bench/bench_store.py [--quick] [--old-tree /tmp/store-old] [--figs FILE]`` prints Markdown
-tables. ``--figs``: an ``.npz`` cache of the Fig. 2-5 runs (made on the first use; they take minutes).
+``python bench/bench_store.py [--quick] [--old-tree /tmp/store-old] [--figs FILE] [--emulator FILE]`` prints
+Markdown tables. ``--figs``: an ``.npz`` cache of the Fig. 2-5 runs (made on the first use; they take minutes).
+``--emulator``: a real 60 s emulator run's stored samples (``bench/record_emulator_run.py``; recorded on the
+first use, a minute of real time): the third size row.
 """
 
 from __future__ import annotations
@@ -162,8 +166,12 @@ def codec_table(runs: list[tuple[list[str], np.ndarray]]) -> list[str]:
     def numpy_shuffle(col):
         return delta(col).view(np.uint8).reshape(-1, 8).T.copy()
 
+    def q64_decode(b, n):
+        return chunks.decode_channel(b, [len(b)], 0, n, codec=chunks.CODEC)
+
     cases = {
-        "delta + blosc2 shuffle + LZ4 5 (chosen)": (
+        "q64-lz4: per channel float / decimal / dictionary mode, LZ4 5 (chosen)": (chunks.encode_channel, q64_decode),
+        "delta + blosc2 shuffle + LZ4 5 (d64-shuffle-lz4, 20a4250's successor)": (
             lambda c: blosc2.compress2(delta(c), typesize=8, clevel=5, codec=blosc2.Codec.LZ4,
                                        filters=[blosc2.Filter.SHUFFLE], nthreads=1),
             lambda b, n: np.cumsum(np.frombuffer(blosc2.decompress2(b), np.uint64))),
@@ -243,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--figs", type=Path, default=None, help=".npz cache of the Fig. 2-5 runs")
     ap.add_argument("--repeat", type=int, default=None)
     ap.add_argument("--sections", default="1,2,3,4,5", help="which tables (comma-separated numbers)")
+    ap.add_argument("--emulator", type=Path, default=None,
+                    help=".npz of a real 60 s emulator run (bench/record_emulator_run.py; recorded on first use, "
+                         "a minute of real time)")
     args = ap.parse_args(argv)
     seconds = 10.0 if args.quick else 60.0
     n = int(seconds * 1000)
@@ -282,8 +293,11 @@ def main(argv: list[str] | None = None) -> int:
         if 3 in sections:
             out += ["\n### 3. Size (file bytes a sample, runs written as sessions write them)\n",
                     "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
-        for label, runs in (("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy])) \
-                if 3 in sections else ():
+        emu = emulator_run(args.emulator) if 3 in sections else None
+        size_rows = [("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy]),
+                     (f"{emu[1].shape[0] / emu[2]:.0f} s emulator run (hardware path, tracker noise)", [emu[:2]])] \
+            if emu is not None else []
+        for label, runs in size_rows:
             total = sum(d.shape[0] for _, d in runs)
             for name, cls in stores.items():
                 p = str(Path(tmp) / f"size-{label[:4]}-{cls.__module__}.db")
@@ -373,6 +387,19 @@ class Out(list):
     def __iadd__(self, lines):  # type: ignore[override]
         self.extend(lines)
         return self
+
+
+def emulator_run(path: Path | None) -> tuple[list[str], np.ndarray, float]:
+    """``(channels, samples, rate)`` of a real emulator run from ``path`` (recorded there first when missing)."""
+    if path is None or not path.exists():
+        from bench.record_emulator_run import record
+
+        path = path or Path(tempfile.mkdtemp(prefix="softpneu-emu-")) / "emulator_60s.npz"
+        print(f"recording a 60 s emulator run into {path}: {record(path, 60.0)}", file=sys.stderr)
+    z = np.load(path, allow_pickle=False)
+    data = z["run"]
+    rate = float(z["rate"]) if "rate" in z.files else 1.0 / float(np.median(np.diff(data[:, 0])))
+    return [str(c) for c in z["run_channels"]], data, rate
 
 
 def noisy_run(seconds: float) -> tuple[list[str], np.ndarray]:
