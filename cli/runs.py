@@ -242,14 +242,12 @@ EXPORT_FORMATS = ("csv", "json", "npz", "parquet")
 
 
 def _export_channels(run: dict[str, Any], text: str | None) -> list[str]:
-    have = list(run.get("channels") or [])
-    if not text:
-        return have
-    want = [c.strip() for c in text.split(",") if c.strip()]
-    for c in want:
-        if c not in have:
-            raise CliError("--channels", f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
-    return list(dict.fromkeys(["t", *want]))
+    from softpneu.server.exports import export_channels
+
+    try:
+        return export_channels(run, text)
+    except ValueError as exc:
+        raise CliError("--channels", str(exc)) from None
 
 
 def _export_text(store: Store, run: dict[str, Any], chans: list[str], fmt: str, args: argparse.Namespace) -> str:

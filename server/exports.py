@@ -22,7 +22,7 @@ from .compare import samples_csv
 from .run import Run
 from .store import jsonsafe
 
-__all__ = ["FORMATS", "ExportError", "export_bytes", "MEDIA_TYPES", "read_npz", "PARQUET_EXTRA"]
+__all__ = ["FORMATS", "ExportError", "export_bytes", "export_channels", "MEDIA_TYPES", "read_npz", "PARQUET_EXTRA"]
 
 FORMATS = ("csv", "npz", "parquet")
 MEDIA_TYPES = {"csv": "text/csv", "npz": "application/octet-stream", "parquet": "application/vnd.apache.parquet",
@@ -32,6 +32,21 @@ PARQUET_EXTRA = "pip install 'softpneu[parquet]'"
 
 class ExportError(ValueError):
     """A format this installation cannot write (pyarrow missing for Parquet)."""
+
+
+def export_channels(run: dict[str, Any], text: str | None) -> list[str]:
+    """The channels a comma-separated ``text`` asks of a run's row (all of them when empty), ``t`` first unless
+    given; ValueError naming a channel the run does not have (the route answers 422, the command line exits 2)."""
+    have = list(run.get("channels") or [])
+    if not text:
+        return have
+    want = [c.strip() for c in text.split(",") if c.strip()]
+    for c in want:
+        if c not in have:
+            raise ValueError(f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
+    if "t" not in want:
+        want.insert(0, "t")
+    return list(dict.fromkeys(want))
 
 
 def metadata(run: Run) -> dict[str, str]:

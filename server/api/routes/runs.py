@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 from softpneu.server.compare import MAX_ID, build_comparison, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
+from softpneu.server.exports import export_channels
 from softpneu.server.spec import Tag
 from softpneu.server.store import RUN_STATUSES, jsonsafe
 
@@ -28,16 +29,10 @@ class RunPatch(BaseModel):
 
 
 def _parse_channels(run: dict[str, Any], text: str | None, loc: tuple) -> list[str]:
-    have = list(run.get("channels") or [])
-    if not text:
-        return have
-    want = [c.strip() for c in text.split(",") if c.strip()]
-    for c in want:
-        if c not in have:
-            raise FieldError(loc, f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
-    if "t" not in want:
-        want.insert(0, "t")
-    return list(dict.fromkeys(want))
+    try:
+        return export_channels(run, text)
+    except ValueError as exc:
+        raise FieldError(loc, str(exc)) from None
 
 
 #: What ``since``/``until`` look like (a date, or a date and a time): the schema's bound (a 31st of a short month
