@@ -30,8 +30,8 @@ of three lossless modes (the first byte of the channel's part), on a look at the
 - ``1`` **decimal** (the ALP idea): an exponent ``e`` such that ``round(x * 10**e) / 10**e`` gives ``x``
   bit for bit for most values; the integers, deltas, byte shuffle, LZ4; the values it does not give (and
   every non-finite one) are exceptions, stored verbatim with their positions;
-- ``2`` **dictionary**: few distinct values (ADC counts, held tracker frames): the sorted distinct bit
-  patterns (steps above) and each value's index in them (deltas, shuffle, LZ4).
+- ``2`` **dictionary**: values that repeat (ADC counts, held tracker frames): the sorted distinct bit
+  patterns (steps above) and each value's index in them (deltas, shuffle), both with zstd level 1.
 
 A mode other than float is kept only when it is smaller than float. Every mode gives back the bit patterns
 (NaN payloads, +-inf, -0.0) exactly; the encoder checks the decimal mode's reconstruction value by value.
@@ -64,8 +64,9 @@ PROBE = 2048
 #: Decimal mode: exponents tried, and the share of the probe that must come back exact.
 MAX_EXPONENT = 12
 DECIMAL_SHARE = 0.9
-#: Dictionary mode: at most this many distinct values in the probe (and 65535 in the block).
-DICT_PROBE_MAX = PROBE // 4
+#: Dictionary mode is tried when at most this share of the probe's values are distinct (and the block has at
+#: most 65535): an ADC's noisy counts repeat (a 60 s emulator run: 1683 distinct pressures in 2048 samples).
+DICT_PROBE_MAX = 0.9
 #: A block holds at most this many consecutive samples (512 KB a channel before compression).
 BLOCK_ROWS = 65_536
 
@@ -96,9 +97,11 @@ def _delta(column: np.ndarray) -> np.ndarray:
     return out
 
 
-def _lz4(a: np.ndarray) -> bytes:
+def _lz4(a: np.ndarray, zstd: bool = False) -> bytes:
+    """Byte shuffle and LZ4 level 5 (``zstd``: zstd level 1, whose entropy coding halves a noisy index stream)."""
     b2 = codec_lib()
-    return b2.compress2(np.ascontiguousarray(a), typesize=a.dtype.itemsize, clevel=5, codec=b2.Codec.LZ4,
+    codec, level = (b2.Codec.ZSTD, 1) if zstd else (b2.Codec.LZ4, 5)
+    return b2.compress2(np.ascontiguousarray(a), typesize=a.dtype.itemsize, clevel=level, codec=codec,
                         filters=[b2.Filter.SHUFFLE], nthreads=1)
 
 
@@ -158,8 +161,8 @@ def _encode_dict(column: np.ndarray) -> bytes | None:
     values, index = np.unique(u, return_inverse=True)
     if values.size > 65_535:
         return None
-    head = _lz4(_delta(values.view(np.float64)))
-    idx = _lz4(_int_delta(index.astype(np.uint16)))
+    head = _lz4(_delta(values.view(np.float64)), zstd=True)
+    idx = _lz4(_int_delta(index.astype(np.uint16)), zstd=True)
     return b"".join([bytes([DICT]), _U32.pack(values.size), _U32.pack(len(head)), head, idx])
 
 
@@ -169,15 +172,15 @@ def encode_channel(column: np.ndarray) -> bytes:
     best = bytes([FLOAT]) + _lz4(_delta(column))
     probe = column[:PROBE]
     if probe.size >= 16:
-        other = None
-        if np.unique(probe.view(np.uint64)).size <= DICT_PROBE_MAX:
-            other = _encode_dict(column)
-        else:
-            e = _decimal_exponent(probe)
-            if e is not None:
-                other = _encode_decimal(column, e)
-        if other is not None and len(other) < len(best):
-            best = other
+        others = []
+        if np.unique(probe.view(np.uint64)).size <= DICT_PROBE_MAX * probe.size:
+            others.append(_encode_dict(column))
+        e = _decimal_exponent(probe)
+        if e is not None:
+            others.append(_encode_decimal(column, e))
+        for other in others:
+            if other is not None and len(other) < len(best):
+                best = other
     return best
 
 

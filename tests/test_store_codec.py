@@ -19,7 +19,7 @@ def _channels(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     counts = np.clip(np.round(20000 + np.cumsum(rng.normal(0, 3, n)) + rng.normal(0, 60, n)), 0, 65535)
     held = np.repeat(rng.normal(size=n // 25 + 1), 25)[:n]
-    dec = np.round(np.cumsum(rng.normal(0, 0.01, n)), 4)
+    dec = np.round(np.cumsum(rng.normal(0, 1.0, n)), 4)  # a tracker's fixed decimals: few repeats
     special = dec.copy()
     special[[3, 50, 51]] = np.nan, np.inf, -np.inf
     special[7] = -0.0
