@@ -295,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
                     "| runs | samples | code | file (MB) | B/sample |", "| --- | --- | --- | --- | --- |"]
         emu = emulator_run(args.emulator) if 3 in sections else None
         size_rows = [("Fig. 2-5", figs), (f"{seconds:g} s sim run with tracker noise", [noisy]),
-                     (f"{emu[1].shape[0] / emu[2]:.0f} s emulator run (hardware path, tracker noise)", [emu[:2]])] \
+                     (f"{emu[1][-1, 0] - emu[1][0, 0]:.0f} s emulator run (hardware path, tracker noise, "
+                      f"{emu[2]:.0f} Hz)", [emu[:2]])] \
             if emu is not None else []
         for label, runs in size_rows:
             total = sum(d.shape[0] for _, d in runs)

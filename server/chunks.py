@@ -64,9 +64,10 @@ PROBE = 2048
 #: Decimal mode: exponents tried, and the share of the probe that must come back exact.
 MAX_EXPONENT = 12
 DECIMAL_SHARE = 0.9
-#: Dictionary mode is tried when at most this share of the probe's values are distinct (and the block has at
-#: most 65535): an ADC's noisy counts repeat (a 60 s emulator run: 1683 distinct pressures in 2048 samples).
-DICT_PROBE_MAX = 0.9
+#: Dictionary mode is tried when at least this share of the probe's samples repeat the one before (held
+#: tracker frames, a command that switches, ADC counts: 13 % of a 60 s emulator run's pressures), and kept
+#: when the block has at most 65535 distinct values.
+DICT_REPEATS = 0.05
 #: A block holds at most this many consecutive samples (512 KB a channel before compression).
 BLOCK_ROWS = 65_536
 
@@ -116,20 +117,25 @@ def _int_delta(d: np.ndarray) -> np.ndarray:
 _U32 = struct.Struct("<I")
 
 
+_EXPONENTS = 10.0 ** np.arange(MAX_EXPONENT + 1)
+
+
 def _decimal_exponent(probe: np.ndarray) -> int | None:
-    """The smallest exponent that gives back most of ``probe`` bit for bit, or None."""
+    """The smallest exponent that gives back most of ``probe`` bit for bit, or None (16 values looked at first,
+    for every exponent at once)."""
     fin = probe[np.isfinite(probe)]
-    if fin.size == 0:
+    if fin.size < DECIMAL_SHARE * probe.size:
         return None
-    bits = fin.view(np.uint64)
-    for e in range(MAX_EXPONENT + 1):
-        s = 10.0 ** e
+    head = fin[:16]
+    with np.errstate(over="ignore", invalid="ignore"):
+        hits = np.count_nonzero(np.rint(head * _EXPONENTS[:, None]) / _EXPONENTS[:, None] == head, axis=1)
+    for e in np.flatnonzero(hits >= 0.75 * head.size).tolist():  # a looser look: 16 values may hold exceptions
+        s = _EXPONENTS[e]
         d = np.rint(fin * s)
         if np.abs(d).max() >= 2.0 ** 53:
             return None
-        back = d / s
-        if np.count_nonzero(back.view(np.uint64) == bits) >= DECIMAL_SHARE * probe.size:
-            return e
+        if np.count_nonzero((d / s).view(np.uint64) == fin.view(np.uint64)) >= DECIMAL_SHARE * probe.size:
+            return int(e)
     return None
 
 
@@ -168,19 +174,19 @@ def _encode_dict(column: np.ndarray) -> bytes | None:
 
 def encode_channel(column: np.ndarray) -> bytes:
     """One channel of a block in the ``q64-lz4`` codec (its mode byte first)."""
-    column = np.ascontiguousarray(column, dtype=np.float64)
     best = bytes([FLOAT]) + _lz4(_delta(column))
-    probe = column[:PROBE]
-    if probe.size >= 16:
-        others = []
-        if np.unique(probe.view(np.uint64)).size <= DICT_PROBE_MAX * probe.size:
-            others.append(_encode_dict(column))
-        e = _decimal_exponent(probe)
-        if e is not None:
-            others.append(_encode_decimal(column, e))
-        for other in others:
-            if other is not None and len(other) < len(best):
-                best = other
+    probe = np.asarray(column[:PROBE], dtype=np.float64)
+    if probe.size < 16 or (probe == probe[0]).all():  # a constant's float deltas are all zeros already
+        return best
+    others = []
+    if np.count_nonzero(probe[1:] == probe[:-1]) >= DICT_REPEATS * probe.size:
+        others.append(_encode_dict(column))
+    e = _decimal_exponent(probe)
+    if e is not None:
+        others.append(_encode_decimal(np.ascontiguousarray(column, dtype=np.float64), e))
+    for other in others:
+        if other is not None and len(other) < len(best):
+            best = other
     return best
 
 

@@ -75,12 +75,32 @@ def test_scripted_starts_queue_in_order_and_a_full_queue_is_a_409(tmp_path):
 def test_forty_60s_scripted_runs_posted_at_once_all_complete_and_equal_simulate(tmp_path):
     db = tmp_path / "x.db"
     thetas = [0.2 + 0.01 * k for k in range(40)]
+    answers: list = [None] * 40
+    checked: list = [None] * 40
+
+    def check(k: int, run_id: int) -> str:
+        """Run k's stored samples against ``simulate`` for its settings ('' when every sample is equal)."""
+        ref = simulate(preset("paper-sim"), Controller("idapbc"), (thetas[k], 0.0), 60.0)
+        got = Store.open_direct(str(db)).samples(run_id, list(ref.channels))
+        if got.shape != ref.data.shape:
+            return f"run {k}: {got.shape} samples, simulate {ref.data.shape}"
+        for i, ch in enumerate(ref.channels):  # every stored sample equals simulate's
+            if ch == "t":  # the rig's clock sums dt, simulate computes k*dt
+                if not np.allclose(got[:, i], ref.data[:, i], rtol=0, atol=1e-9):
+                    return f"run {k}: t differs from simulate's"
+            elif not np.array_equal(got[:, i], ref.data[:, i], equal_nan=True):
+                return f"run {k}: {ch} differs from simulate's at {np.flatnonzero(got[:, i] != ref.data[:, i])[:5]}"
+        return ""
+
     with TestClient(create_app(app_config(db))) as c:
-        answers: list = [None] * 40
 
         def post(k: int) -> None:
             answers[k] = c.post("/api/sessions", json={"controller": "idapbc", "setpoint": {"theta": thetas[k]},
                                                        "duration": 60.0, "realtime": False, "wait": True})
+            if answers[k].status_code == 201 and answers[k].json()["status"] == "completed":
+                # checked as soon as it is stored, while the server runs the others (simulate's kernel
+                # releases the GIL): the forty references cost no time of their own
+                checked[k] = check(k, answers[k].json()["id"])
 
         threads = [threading.Thread(target=post, args=(k,)) for k in range(40)]
         for t in threads:
@@ -89,13 +109,5 @@ def test_forty_60s_scripted_runs_posted_at_once_all_complete_and_equal_simulate(
             t.join(1200)
         assert [a.status_code for a in answers] == [201] * 40, [a.text for a in answers if a.status_code != 201]
         assert [a.json()["status"] for a in answers] == ["completed"] * 40
-    store = Store.open_direct(str(db))
-    for k, a in enumerate(answers):
-        ref = simulate(preset("paper-sim"), Controller("idapbc"), (thetas[k], 0.0), 60.0)
-        got = store.samples(a.json()["id"], list(ref.channels))
-        assert got.shape == ref.data.shape
-        for i, ch in enumerate(ref.channels):  # every stored sample equals simulate's
-            if ch == "t":  # the rig's clock sums dt, simulate computes k*dt
-                np.testing.assert_allclose(got[:, i], ref.data[:, i], rtol=0, atol=1e-9)
-            else:
-                np.testing.assert_array_equal(got[:, i], ref.data[:, i], err_msg=f"run {k} {ch}")
+        assert len({a.json()["id"] for a in answers}) == 40
+    assert checked == [""] * 40, [m for m in checked if m]

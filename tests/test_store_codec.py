@@ -17,7 +17,7 @@ def _channels(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     """Channels of ``n`` samples shaped like a rig's (made for at least 64, cut to ``n``)."""
     want, n = n, max(n, 64)
     rng = np.random.default_rng(seed)
-    counts = np.clip(np.round(20000 + np.cumsum(rng.normal(0, 3, n)) + rng.normal(0, 60, n)), 0, 65535)
+    counts = np.clip(np.round(20000 + np.cumsum(rng.normal(0, 0.3, n)) + rng.normal(0, 2, n)), 0, 65535)  # ADC counts
     held = np.repeat(rng.normal(size=n // 25 + 1), 25)[:n]
     dec = np.round(np.cumsum(rng.normal(0, 1.0, n)), 4)  # a tracker's fixed decimals: few repeats
     special = dec.copy()
