@@ -192,6 +192,8 @@ def codec_table(runs: list[tuple[list[str], np.ndarray]]) -> list[str]:
             lambda b, n: np.cumsum(np.frombuffer(zd.decompress(b), np.uint8).reshape(8, n).T.copy().view(np.uint64))),
     }
     lines = ["| codec | B/sample | encode (M samples/s) | decode (M samples/s) |", "| --- | --- | --- | --- |"]
+    for enc, dec in cases.values():  # warm up: the first case measured must not pay for imports and caches
+        dec(enc(data[0][:, 1]), data[0].shape[0])
     for name, (enc, dec) in cases.items():
         t0 = time.perf_counter()
         blobs = [[enc(d[:, j]) for j in range(d.shape[1])] for d in data]
@@ -298,10 +300,10 @@ def main(argv: list[str] | None = None) -> int:
                      (f"{emu[1][-1, 0] - emu[1][0, 0]:.0f} s emulator run (hardware path, tracker noise, "
                       f"{emu[2]:.0f} Hz)", [emu[:2]])] \
             if emu is not None else []
-        for label, runs in size_rows:
+        for row, (label, runs) in enumerate(size_rows):
             total = sum(d.shape[0] for _, d in runs)
             for name, cls in stores.items():
-                p = str(Path(tmp) / f"size-{label[:4]}-{cls.__module__}.db")
+                p = str(Path(tmp) / f"size-{row}-{cls.__module__}.db")
                 write_runs(cls, p, runs)
                 out.append(f"| {label} | {total} | {name} | {file_bytes(p) / 1e6:.1f} | {file_bytes(p) / total:.1f} |")
         out.flush()

@@ -68,6 +68,8 @@ DECIMAL_SHARE = 0.9
 #: tracker frames, a command that switches, ADC counts: 13 % of a 60 s emulator run's pressures), and kept
 #: when the block has at most 65535 distinct values.
 DICT_REPEATS = 0.05
+#: A channel whose float mode takes fewer bytes a sample than this is kept so (the other modes are not tried).
+SMALL_ENOUGH = 0.5
 #: A block holds at most this many consecutive samples (512 KB a channel before compression).
 BLOCK_ROWS = 65_536
 
@@ -176,7 +178,7 @@ def encode_channel(column: np.ndarray) -> bytes:
     """One channel of a block in the ``q64-lz4`` codec (its mode byte first)."""
     best = bytes([FLOAT]) + _lz4(_delta(column))
     probe = np.asarray(column[:PROBE], dtype=np.float64)
-    if probe.size < 16 or (probe == probe[0]).all():  # a constant's float deltas are all zeros already
+    if probe.size < 16 or len(best) < column.size * SMALL_ENOUGH:  # constants, held values, smooth channels
         return best
     others = []
     if np.count_nonzero(probe[1:] == probe[:-1]) >= DICT_REPEATS * probe.size:
