@@ -4,7 +4,7 @@ Subcommands (each takes ``--db PATH``, default ``experiments.db``)::
 
     softpneu runs list [--controller NAME] [--status S] [--tag T] [--limit N] [--json]
     softpneu runs show ID [--json]
-    softpneu runs export ID [ID...] [--format csv|json|npz|parquet] [--out FILE|DIR] [--channels a,b] [--every N]
+    softpneu runs export ID [ID...] [--format csv|json|npz|parquet|mcap] [--out FILE|DIR] [--channels a,b] [--every N]
     softpneu runs compare ID ID ... [--json]
     softpneu runs delete ID [--force]
     softpneu runs tag ID TAG ... [--remove]
@@ -179,11 +179,11 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """Runs' samples as CSV (the core's format), JSON, NumPy .npz or Parquet, to a file, a folder or stdout.
+    """Runs' samples as CSV (the core's format), JSON, NumPy .npz, Parquet or MCAP, to a file, a folder or stdout.
 
-    One run as csv or json goes to ``--out FILE`` (or stdout) as before. Several runs, npz and parquet,
+    One run as csv or json goes to ``--out FILE`` (or stdout) as before. Several runs, npz, parquet and mcap,
     or an ``--out`` that is a folder: each run to ``DIR/run-ID.<format>``; beside a CSV, its row and
-    events as ``run-ID.meta.json`` (npz and parquet carry them inside).
+    events as ``run-ID.meta.json`` (npz, parquet and mcap carry them inside).
     """
     ids = list(dict.fromkeys(_run_id(x) for x in args.ids))
     fmt = args.format
@@ -194,14 +194,14 @@ def cmd_export(args: argparse.Namespace) -> int:
     _positive(args.every, "--every")
     import os
 
-    folder = len(ids) > 1 or fmt in ("npz", "parquet") or bool(args.out and os.path.isdir(args.out))
+    folder = len(ids) > 1 or fmt in ("npz", "parquet", "mcap") or bool(args.out and os.path.isdir(args.out))
     if folder and (not args.out or args.out == "-"):
         raise CliError("--out", f"give the folder to write run-ID.{fmt} into (--out DIR)")
-    if fmt == "parquet":
-        from softpneu.server.exports import ExportError, parquet_module
+    if fmt in ("parquet", "mcap"):
+        from softpneu.server.exports import ExportError, mcap_module, parquet_module
 
         try:
-            parquet_module()
+            parquet_module() if fmt == "parquet" else mcap_module()
         except ExportError as exc:
             raise CliError("--format", str(exc)) from None
     store = open_store(args.db)
@@ -238,7 +238,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-EXPORT_FORMATS = ("csv", "json", "npz", "parquet")
+EXPORT_FORMATS = ("csv", "json", "npz", "parquet", "mcap")
 
 
 def _export_channels(run: dict[str, Any], text: str | None) -> list[str]:
@@ -372,12 +372,12 @@ def add_runs_parser(subparsers: Any) -> None:
     p.add_argument("id", metavar="ID")
     p.add_argument("--json", action="store_true", help="print JSON")
 
-    p = sub("export", "runs' samples as CSV, JSON, NumPy .npz or Parquet", cmd_export)
+    p = sub("export", "runs' samples as CSV, JSON, NumPy .npz, Parquet or MCAP", cmd_export)
     p.add_argument("ids", nargs="+", metavar="ID")
-    p.add_argument("--format", default=None, metavar="csv|json|npz|parquet",
+    p.add_argument("--format", default=None, metavar="csv|json|npz|parquet|mcap",
                    help="csv (the format of softpneu simulate --out), json, npz or parquet (float64 bit for bit, "
-                        "with the run's row and events; parquet needs softpneu[parquet]); default from --out, "
-                        "else csv")
+                        "with the run's row and events; parquet needs softpneu[parquet]), mcap (for Foxglove; "
+                        "softpneu[mcap]); default from --out, else csv")
     p.add_argument("--out", metavar="FILE|DIR", help="file to write (one run, csv or json; default: stdout), or "
                                                      "the folder for run-ID.<format> files")
     p.add_argument("--channels", metavar="a,b", help="comma-separated channels (t is always included)")

@@ -1,4 +1,4 @@
-"""A run's samples as a file: CSV, NumPy ``.npz`` or Parquet, each with the run's row and events.
+"""A run's samples as a file: CSV, NumPy ``.npz``, Parquet or MCAP, each with the run's row and events.
 
 - ``csv``: a header of channel names, one row per sample (``%.9g``: the format of ``softpneu simulate
   --out``); the row and events go beside it as JSON (``run-ID.json``) when written to a folder.
@@ -6,6 +6,13 @@
 - ``parquet``: one float64 column per channel, bit for bit; the run's row and events in the file's
   key-value metadata (``softpneu.run``, ``softpneu.events``), so the file stands on its own. Needs
   pyarrow (``pip install 'softpneu[parquet]'``); without it :class:`ExportError` says so.
+
+- ``mcap``: a file Foxglove opens (the ``mcap`` package, ``pip install 'softpneu[mcap]'``): the topic
+  ``/softpneu/samples`` has one JSON message a sample (``{"t": ..., "theta": ..., ...}``, a JSON schema
+  of numbers; a non-finite value is ``null``), logged at the run's start plus ``t``; the topic
+  ``/softpneu/events`` the run's events; the run's row is the metadata record ``softpneu.run`` and the
+  attachments ``run.json`` and ``events.json``. JSON numbers are float64's shortest repr: finite values
+  come back bit for bit.
 
 The command line (``softpneu runs export``) and ``GET /api/runs/{id}/samples?format=`` use these.
 """
@@ -22,16 +29,18 @@ from .compare import samples_csv
 from .run import Run
 from .store import jsonsafe
 
-__all__ = ["FORMATS", "ExportError", "export_bytes", "export_channels", "MEDIA_TYPES", "read_npz", "PARQUET_EXTRA"]
+__all__ = ["FORMATS", "ExportError", "export_bytes", "export_channels", "MEDIA_TYPES", "read_npz", "PARQUET_EXTRA",
+           "MCAP_EXTRA", "mcap_module"]
 
-FORMATS = ("csv", "npz", "parquet")
+FORMATS = ("csv", "npz", "parquet", "mcap")
 MEDIA_TYPES = {"csv": "text/csv", "npz": "application/octet-stream", "parquet": "application/vnd.apache.parquet",
-               "json": "application/json"}
+               "json": "application/json", "mcap": "application/octet-stream"}
 PARQUET_EXTRA = "pip install 'softpneu[parquet]'"
+MCAP_EXTRA = "pip install 'softpneu[mcap]'"
 
 
 class ExportError(ValueError):
-    """A format this installation cannot write (pyarrow missing for Parquet)."""
+    """A format this installation cannot write (pyarrow missing for Parquet, mcap for MCAP)."""
 
 
 def export_channels(run: dict[str, Any], text: str | None) -> list[str]:
@@ -63,12 +72,71 @@ def parquet_module() -> Any:
     return pyarrow
 
 
+def mcap_module() -> Any:
+    try:
+        import mcap.writer
+    except ImportError:
+        raise ExportError(f"mcap needs the mcap package, which is not installed: {MCAP_EXTRA}") from None
+    return mcap.writer
+
+
+def _start_ns(run: Run) -> int:
+    """The run's start on the wall clock (ns since the epoch; 0 when it never started)."""
+    from datetime import datetime
+
+    when = run.row.get("started") or run.row.get("created")
+    try:
+        return int(datetime.fromisoformat(str(when)).timestamp() * 1e9) if when else 0
+    except ValueError:
+        return 0
+
+
+def _mcap(run: Run, arrays: dict[str, np.ndarray]) -> bytes:
+    import orjson
+
+    writer_mod = mcap_module()
+    meta = metadata(run)
+    buf = io.BytesIO()
+    w = writer_mod.Writer(buf)
+    w.start(profile="", library="softpneu")
+    names = list(arrays)
+    schema = {"type": "object", "title": "softpneu.Sample",
+              "properties": {c: {"type": ["number", "null"]} for c in names}}
+    sid = w.register_schema("softpneu.Sample", "jsonschema", orjson.dumps(schema))
+    cid = w.register_channel("/softpneu/samples", "json", sid, metadata={"run": str(run.id)})
+    eschema = {"type": "object", "title": "softpneu.Event",
+               "properties": {"t": {"type": ["number", "null"]}, "kind": {"type": "string"}, "data": {}}}
+    eid = w.register_channel("/softpneu/events", "json",
+                             w.register_schema("softpneu.Event", "jsonschema", orjson.dumps(eschema)))
+    t0 = _start_ns(run)
+    t = arrays.get("t")
+    cols = [arrays[c].tolist() for c in names]  # orjson writes NaN and +-inf as null
+    for k, row in enumerate(zip(*cols, strict=True)):
+        at = t0 + (int(round(t[k] * 1e9)) if t is not None and np.isfinite(t[k]) and t[k] >= 0 else 0)
+        data = orjson.dumps(dict(zip(names, row, strict=True)))
+        w.add_message(cid, log_time=at, publish_time=at, sequence=k, data=data)
+    for k, ev in enumerate(run.events):
+        et = ev.get("t")
+        at = t0 + (int(round(et * 1e9)) if isinstance(et, (int, float)) and np.isfinite(et) and et >= 0 else 0)
+        w.add_message(eid, log_time=at, publish_time=at, sequence=k,
+                      data=orjson.dumps(dict(t=et, kind=ev.get("kind"), data=ev.get("data"))))
+    w.add_metadata("softpneu.run", {"run": meta["softpneu.run"]})
+    w.add_attachment(t0, t0, "run.json", "application/json", meta["softpneu.run"].encode())
+    w.add_attachment(t0, t0, "events.json", "application/json", meta["softpneu.events"].encode())
+    w.finish()
+    return buf.getvalue()
+
+
 def export_bytes(run: Run, fmt: str, channels: list[str] | None = None, every: int = 1) -> bytes:
-    """The samples of ``run`` in format ``fmt`` (csv, npz or parquet) as bytes."""
+    """The samples of ``run`` in format ``fmt`` (csv, npz, parquet or mcap) as bytes."""
     if fmt not in FORMATS:
         raise ExportError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     pa = parquet_module() if fmt == "parquet" else None  # refused before any work
+    if fmt == "mcap":
+        mcap_module()
     arrays = run.arrays(channels, every)
+    if fmt == "mcap":
+        return _mcap(run, arrays)
     names = list(arrays)
     if fmt == "csv":
         data = np.column_stack([arrays[c] for c in names]) if names else np.zeros((0, 0))

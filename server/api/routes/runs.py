@@ -107,16 +107,17 @@ def delete_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, A
 def run_samples(
     id: RunId,
     store: StoreDep,
-    format: Literal["json", "csv", "npz", "parquet"] = "json",
+    format: Literal["json", "csv", "npz", "parquet", "mcap"] = "json",
     channels: Annotated[str | None, Query(description="comma-separated channels; t is always included")] = None,
     every: Annotated[int, Query(ge=1, le=MAX_ID, description="keep every N-th sample")] = 1,
 ) -> Response:
     """A run's samples as JSON (one array per channel; NaN as null), CSV (the core's format), or NumPy
     ``.npz`` / Parquet (float64 bit for bit, with the run's row and events: :mod:`softpneu.server.exports`;
-    Parquet needs pyarrow on the server, ``softpneu[parquet]``)."""
+    Parquet needs pyarrow on the server, ``softpneu[parquet]``), or MCAP for Foxglove (JSON messages, the
+    row and events as metadata and attachments; ``softpneu[mcap]``)."""
     run = run_or_404(store, id)
     chans = _parse_channels(run, channels, ("query", "channels"))
-    if format in ("npz", "parquet"):
+    if format in ("npz", "parquet", "mcap"):
         from softpneu.server.exports import MEDIA_TYPES, ExportError, export_bytes
 
         obj = store.run(id)
