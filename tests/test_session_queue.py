@@ -100,7 +100,10 @@ def test_forty_60s_scripted_runs_posted_at_once_all_complete_and_equal_simulate(
             if answers[k].status_code == 201 and answers[k].json()["status"] == "completed":
                 # checked as soon as it is stored, while the server runs the others (simulate's kernel
                 # releases the GIL): the forty references cost no time of their own
-                checked[k] = check(k, answers[k].json()["id"])
+                try:
+                    checked[k] = check(k, answers[k].json()["id"])
+                except Exception as exc:  # noqa: BLE001 - reported by the assertion below, not lost with the thread
+                    checked[k] = f"run {k}: {type(exc).__name__}: {exc}"
 
         threads = [threading.Thread(target=post, args=(k,)) for k in range(40)]
         for t in threads:
@@ -110,4 +113,4 @@ def test_forty_60s_scripted_runs_posted_at_once_all_complete_and_equal_simulate(
         assert [a.status_code for a in answers] == [201] * 40, [a.text for a in answers if a.status_code != 201]
         assert [a.json()["status"] for a in answers] == ["completed"] * 40
         assert len({a.json()["id"] for a in answers}) == 40
-    assert checked == [""] * 40, [m for m in checked if m]
+    assert checked == [""] * 40, [m for m in checked if m != ""]
