@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 from softpneu.server.compare import MAX_ID, build_comparison, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
+from softpneu.server.exports import export_channels
 from softpneu.server.spec import Tag
 from softpneu.server.store import RUN_STATUSES, jsonsafe
 
@@ -28,16 +29,10 @@ class RunPatch(BaseModel):
 
 
 def _parse_channels(run: dict[str, Any], text: str | None, loc: tuple) -> list[str]:
-    have = list(run.get("channels") or [])
-    if not text:
-        return have
-    want = [c.strip() for c in text.split(",") if c.strip()]
-    for c in want:
-        if c not in have:
-            raise FieldError(loc, f"run {run['id']} has no channel {c!r} (channels: {', '.join(have)})")
-    if "t" not in want:
-        want.insert(0, "t")
-    return list(dict.fromkeys(want))
+    try:
+        return export_channels(run, text)
+    except ValueError as exc:
+        raise FieldError(loc, str(exc)) from None
 
 
 #: What ``since``/``until`` look like (a date, or a date and a time): the schema's bound (a 31st of a short month
@@ -112,16 +107,17 @@ def delete_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, A
 def run_samples(
     id: RunId,
     store: StoreDep,
-    format: Literal["json", "csv", "npz", "parquet"] = "json",
+    format: Literal["json", "csv", "npz", "parquet", "mcap"] = "json",
     channels: Annotated[str | None, Query(description="comma-separated channels; t is always included")] = None,
     every: Annotated[int, Query(ge=1, le=MAX_ID, description="keep every N-th sample")] = 1,
 ) -> Response:
     """A run's samples as JSON (one array per channel; NaN as null), CSV (the core's format), or NumPy
     ``.npz`` / Parquet (float64 bit for bit, with the run's row and events: :mod:`softpneu.server.exports`;
-    Parquet needs pyarrow on the server, ``softpneu[parquet]``)."""
+    Parquet needs pyarrow on the server, ``softpneu[parquet]``), or MCAP for Foxglove (JSON messages, the
+    row and events as metadata and attachments; ``softpneu[mcap]``)."""
     run = run_or_404(store, id)
     chans = _parse_channels(run, channels, ("query", "channels"))
-    if format in ("npz", "parquet"):
+    if format in ("npz", "parquet", "mcap"):
         from softpneu.server.exports import MEDIA_TYPES, ExportError, export_bytes
 
         obj = store.run(id)
