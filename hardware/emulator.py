@@ -62,7 +62,7 @@ Faults for tests
 Command line::
 
     python -m softpneu.hardware.emulator [--pty | --tcp PORT] [--tracker-port PORT] [--preset NAME] [--spatial]
-        [--watchdog-ms N] [--hard-limit BAR] [--corrupt P] [--seed N] [--set PARAM=VALUE ...]
+        [--watchdog-ms N] [--hard-limit BAR] [--corrupt P] [--seed N] [--set PARAM=VALUE ...] [--nice N]
 
 prints ``device <path or socket://127.0.0.1:PORT>`` and ``tracker tcp://127.0.0.1:PORT`` (the first
 two lines, flushed) and runs until SIGINT or SIGTERM.
@@ -71,6 +71,7 @@ two lines, flushed) and runs until SIGINT or SIGTERM.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -991,6 +992,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--tracker-rate", type=float, default=40.0, metavar="HZ")
     ap.add_argument("--seed", type=int, default=None, metavar="N")
     ap.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE", help="override a model parameter")
+    ap.add_argument("--nice", type=int, default=-10, metavar="N",
+                    help="change of the process's nice value, best effort (default -10): the device stands in for a "
+                         "microcontroller with a CPU of its own, so a busy host should not starve it; 0: leave it")
     ap.add_argument("--control", action="store_true",
                     help="read 'state' lines on stdin, answer each with a line 'state {JSON}' (armed, flags, "
                          "servo_us, pressures_bar); the end of stdin stops the emulator")
@@ -1029,6 +1033,10 @@ def main(argv: list[str] | None = None) -> int:
     except EmulatorError as e:
         flag = "--set" if e.field.startswith("params_overrides") else _FLAG_OF.get(e.field, e.field)
         ap.error(f"argument {flag}: {e.message}")
+    if a.nice:
+        # before any thread starts: Linux nice is per thread, and new threads inherit it
+        with contextlib.suppress(OSError):
+            os.nice(a.nice)  # refused without root / CAP_SYS_NICE: the device then shares the host like any process
     done = threading.Event()
 
     def _on_signal(signum: int, frame: object) -> None:

@@ -27,10 +27,12 @@ effect at the next chunk; a suspender acts at the very tick that trips it.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import math
 import os
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -261,6 +263,34 @@ def _close(rig: Rig | None, status: str, error: str | None) -> tuple[str, str | 
     return status, error
 
 
+#: How much a real-time loop without SCHED_FIFO raises its own thread's priority (Linux nice).
+LOOP_NICE = -10
+
+
+def raise_nice(step: int = LOOP_NICE) -> str:
+    """Lower the calling thread's nice value by ``-step`` (Linux nice is per thread); best effort.
+
+    A real-time loop that was not given ``rt_priority`` still wants its 1 ms ticks ahead of a busy
+    machine's batch work (a compile, a sweep, a test suite): CFS then gives it about 9x the weight of
+    a nice-0 process. Returns ``nice:N`` or ``normal`` (the right to raise priority is missing: root or
+    ``CAP_SYS_NICE``, or an ``RLIMIT_NICE`` that allows it).
+    """
+    tid = threading.get_native_id()
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, now + step)
+        return f"nice:{now + step}"
+    except (AttributeError, OSError):
+        return "normal"
+
+
+def restore_nice(scheduling: str) -> None:
+    """Undo :func:`raise_nice` for the calling thread (a thread loop's thread may do other work after)."""
+    if scheduling.startswith("nice:"):
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(scheduling[5:]) - LOOP_NICE)
+
+
 def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], None],
                 rt_priority: int | None = None, own_process: bool = False) -> None:
     """The whole life of a session's loop: rig up, ``Start``, the ticks, rig down, ``Stop``.
@@ -288,6 +318,8 @@ def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], 
             gc.freeze()  # what is loaded now is never scanned again: no long collection pauses in the loop
         if spec.realtime and rt_priority:
             scheduling = set_fifo(rt_priority)
+        elif spec.realtime:
+            scheduling = raise_nice()
         emit(Start(time.time(), jsonsafe(rig_info), scheduling))
         emit(Event(0.0, "start", dict(setpoint=spec.setpoint_dict())))
         status, error = drive(spec, body, control, emit, counters)
@@ -301,6 +333,7 @@ def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], 
     finally:
         if scheduling.startswith("fifo"):
             set_fifo(None)
+        restore_nice(scheduling)
         info = _rig_report(rig)
         if info is not None:
             emit(Event(counters["t"], "rig", info))

@@ -90,13 +90,20 @@ def browser():
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the browser tests and run their modules last.
+    """Mark the browser tests, run their modules last, and give every test a node id of its own.
 
     - Every test that asks for ``browser`` gets the ``browser`` mark.
     - The modules that hold browser tests run after all the others (the order within a module is
       kept): a live Playwright leaves its event loop marked as running in the main thread between
       calls, so an ``asyncio.run`` in a later module would fail.
+    - schemathesis names its cases ``test[GET /api]`` but gives them all the test's node id; pytest-xdist
+      schedules by node id, so all but one case would silently not run. Each case gets its name as its id.
     """
+    from _pytest.nodeid import coerce_node_id
+
+    for item in items:
+        if "[" in item.name and not item.nodeid.endswith("]"):
+            item._id = coerce_node_id(f"{item.nodeid.rpartition('::')[0]}::{item.name}")
     browser_modules = set()
     for item in items:
         if "browser" in getattr(item, "fixturenames", ()):
