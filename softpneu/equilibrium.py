@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import fsolve
 
+from . import model, pneumatics
 from .errors import InputError
-from .model import chain_terms, h_of_theta, make_work
+from .jit import interpreted
 from .params import Params
-from .pneumatics import exhaust_flow
 
 __all__ = ["Equilibrium", "SetpointError", "equilibrium", "check_setpoint", "THETA_MAX"]
 
@@ -70,7 +70,10 @@ def equilibrium(params: Params, spatial: bool, theta: float, gamma: float = 0.0)
     M = np.zeros((K, K))
     c = np.zeros(K)
     tau = np.zeros(K)
-    work = make_work(K)
+    # interpreted: a one-off solve, not worth compiling the model's kernels (seconds) in a process that
+    # may never run them (the tick has its own flat copy of the model)
+    chain_terms, h_of_theta = interpreted(model.chain_terms), interpreted(model.h_of_theta)
+    work = interpreted(model.make_work)(K)
 
     def torques(q: np.ndarray, phi: float) -> np.ndarray:
         grav = np.array([-params.g * math.cos(phi), params.g * math.sin(phi), 0.0])
@@ -146,7 +149,7 @@ def check_setpoint(params: Params, spatial: bool, theta: float, gamma: float = 0
     if params.actuator == "flow":
         par = params.to_array(spatial)
         for P in eq.P:
-            need = exhaust_flow(float(P), par)
+            need = interpreted(pneumatics.exhaust_flow)(float(P), par)
             if need > params.u_max:
                 raise SetpointError("theta", f"{theta:g} rad needs an inflow of {need:.3g} to balance the exhaust "
                                     f"at {P:.3g} bar, above the valve's maximum u_max = {params.u_max:g}")

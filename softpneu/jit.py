@@ -19,12 +19,13 @@ The functions that allocate (``make_scratch``, ``energy``, the batch drivers) ke
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 from typing import Any
 
 from numba import njit
 
-__all__ = ["kernel"]
+__all__ = ["kernel", "interpreted"]
 
 _OPTIONS: dict[str, Any] = dict(cache=True, error_model="numpy", _nrt=False)
 
@@ -50,3 +51,41 @@ def kernel(signature: Callable | str | None = None, **options: Any) -> Any:
         return njit(**_OPTIONS)(signature)
     opts = {**_OPTIONS, **options}
     return njit(signature, **opts) if signature is not None else njit(**opts)
+
+
+_INTERPRETED: dict[int, Callable] = {}
+
+
+def interpreted(fn: Any) -> Callable:
+    """The plain-Python function behind a compiled one, calling the plain-Python versions of the kernels it calls.
+
+    For what runs once per run from Python (a setpoint's equilibrium, a work array's size): calling
+    the dispatcher would compile it, and every compiled function it calls, for a few microseconds of
+    work. The same arithmetic, in the interpreter.
+
+    Parameters
+    ----------
+    fn : numba dispatcher or function
+        A function decorated with :func:`kernel` or ``njit`` (a plain function is returned as is).
+
+    Returns
+    -------
+    callable
+        A Python function of the same arguments.
+    """
+    py = getattr(fn, "py_func", None)
+    if py is None:
+        return fn
+    key = id(fn)
+    done = _INTERPRETED.get(key)
+    if done is not None:
+        return done
+    glb = dict(py.__globals__)
+    out = types.FunctionType(py.__code__, glb, py.__name__, py.__defaults__, py.__closure__)
+    out.__doc__, out.__qualname__ = py.__doc__, py.__qualname__
+    _INTERPRETED[key] = out  # before the callees: a kernel that calls itself
+    for name in py.__code__.co_names:
+        v = glb.get(name)
+        if hasattr(v, "py_func"):
+            glb[name] = interpreted(v)
+    return out

@@ -21,7 +21,7 @@ from numba import njit
 from . import fixed_kernels
 from . import layout as L
 from .fixed_kernels import advance_fixed
-from .jit import kernel
+from .jit import interpreted, kernel
 from .model import (
     chain_flat,
     chain_terms,
@@ -522,12 +522,13 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
     int
         Sub-steps, at least 1.
     """
-    K, _ = plant_sizes(par)
+    K, _ = interpreted(plant_sizes)(par)
     M = np.zeros((K, K))
     c = np.zeros(K)
     tau = np.zeros(K)
-    # a slightly bent configuration: M at q = 0 is representative and always SPD
-    chain_terms(np.full(K, 1e-3), np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau, make_work(K))
+    # a slightly bent configuration: M at q = 0 is representative and always SPD (interpreted: a one-off)
+    interpreted(chain_terms)(np.full(K, 1e-3), np.zeros(K), par, np.zeros(3), np.zeros(3), M, c, tau,
+                             interpreted(make_work)(K))
     Minv = np.linalg.inv(M)
     Asys = np.block([[np.zeros((K, K)), np.eye(K)],
                      [-par[L.K] * Minv, -par[L.D0] * Minv]])
@@ -592,18 +593,19 @@ class Plant:
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
         self.par = self.params.to_array(self.spatial)
-        self.K, self.nch = plant_sizes(self.par)
+        # from Python, interpreted: compiling these for one call costs about a second
+        self.K, self.nch = interpreted(plant_sizes)(self.par)
         self.x = self.initial_state()
         self.t = 0.0
         self.uin = np.zeros(2)
         self.servo = np.zeros(2)
-        self.sc = make_scratch(self.K, self.x.shape[0])
+        self.sc = interpreted(make_scratch)(self.K, self.x.shape[0])
         self.method = INTEGRATORS.index(self.integrator)
         self._advance: Any = None  # this shape's step only (not every generated one), set on the first write
 
     def initial_state(self) -> np.ndarray:
         """At rest, straight, chambers at atmospheric pressure (Section 5.1)."""
-        x = np.zeros(state_len(self.par))
+        x = np.zeros(interpreted(state_len)(self.par))
         x[2 * self.K:2 * self.K + self.nch] = self.params.Patm
         return x
 

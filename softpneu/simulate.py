@@ -22,6 +22,7 @@ from .controllers import Controller
 from .entry import law_and_model
 from .equilibrium import check_setpoint
 from .errors import InputError
+from .jit import interpreted
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
 from .specialise import kernels, shape_of
@@ -296,8 +297,8 @@ class Stepper:
         self._sp = np.zeros(2)
         self.setpoint = setpoint
         self._x = Plant(self.params, self.spatial).initial_state()
-        K, _ = plant_sizes(self._par)
-        self._sc = make_scratch(K, self._x.shape[0])
+        K, _ = interpreted(plant_sizes)(self._par)  # from Python: not worth compiling
+        self._sc = interpreted(make_scratch)(K, self._x.shape[0])
         self._uin = np.zeros(2)
         self._servo = np.zeros(2)
         self._cs = np.zeros(L.NCS)

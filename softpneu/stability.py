@@ -38,6 +38,7 @@ from .controllers import Controller, controller_spec
 from .entry import law_and_model
 from .equilibrium import THETA_MAX, SetpointError, check_setpoint
 from .errors import InputError
+from .jit import interpreted
 from .model import h_of_theta, mass_matrix, orientation
 from .params import Params, preset
 from .plant import INTEGRATORS, Plant, actuate, make_scratch, measure, plant_sizes, substeps_for
@@ -827,7 +828,7 @@ class _Loop:
         self.par_lin[L.UMIN] = -math.inf
         self.par_lin[L.UMAX] = math.inf
         self.par_lin[L.PSUP] = math.inf  # only the regulator law's clamp reads it (servo excluded)
-        self.K, self.nch = plant_sizes(self.par)
+        self.K, self.nch = interpreted(plant_sizes)(self.par)
         self.x0 = Plant(params, self.spatial).initial_state()
         self.nx = self.x0.shape[0]
         self.N = self.nx + L.NCS + 2
@@ -838,7 +839,7 @@ class _Loop:
         self.method = INTEGRATORS.index(integrator)
         #: the tick compiled for this law and shape (:mod:`softpneu.specialise`)
         self.kern = kernels(controller.law, *shape_of(self.par), self.method)
-        self.sc = make_scratch(self.K, self.nx)
+        self.sc = interpreted(make_scratch)(self.K, self.nx)
         self.sp = np.array(setpoint, dtype=float)
         self.y = np.empty(L.NY)
         self.u = np.zeros(2)

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from .. import layout as L
 from ..controllers import Controller
 from ..equilibrium import check_setpoint
+from ..jit import interpreted
 from ..params import Params, preset
 from ..plant import INTEGRATORS, Plant, plant_sizes, substeps_for
 from ..simulate import prepare
@@ -192,7 +193,7 @@ class Task:
         return self.params.to_array(self.spatial)
 
     def state_names(self) -> list[str]:
-        K, nch = plant_sizes(self.par)
+        K, nch = interpreted(plant_sizes)(self.par)
         names = [f"q{i + 1}" for i in range(K)] + [f"qd{i + 1}" for i in range(K)] + [f"P{c + 1}" for c in range(nch)]
         return names + (["phi"] if self.spatial else [])
 
