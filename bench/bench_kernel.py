@@ -37,7 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import kernel_cost as KC  # noqa: E402
 import old_kernel  # noqa: E402
 
-old_kernel.load()
+# --old COMMIT: read before the imports below (the old package is imported at module level)
+OLD = sys.argv[sys.argv.index("--old") + 1] if "--old" in sys.argv[:-1] else old_kernel.OLD_COMMIT
+old_kernel.load(OLD)
 
 import softpneu_old.batch as OB  # noqa: E402
 import softpneu_old.controllers as OC  # noqa: E402
@@ -92,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--plot", help="PNG of ns per tick against n")
     ap.add_argument("--json")
+    ap.add_argument("--old", default=old_kernel.OLD_COMMIT, help="the commit to compare with (default %(default)s)")
+    ap.add_argument("--single-only", action="store_true", help="only the single runs (planar and 3D n = 3, n = 10)")
     a = ap.parse_args(argv)
     if a.quick:
         a.duration, a.repeats, a.batch_duration = 2.0, 3, 0.5
@@ -100,17 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     for plant, n, sp in CASES.values():
         run_new(plant, n, sp, 0.01)
         run_old(plant, n, sp, 0.01)
-    for plant in ("planar", "spatial"):
+    for plant in (() if a.single_only else ("planar", "spatial")):
         for n in (1, 20):
             run_new(plant, n, (0.5, 0.3 if plant == "spatial" else 0.0), 0.002)
             run_old(plant, n, (0.5, 0.3 if plant == "spatial" else 0.0), 0.002)
     sps = [[0.5, 0.0], [0.4, 0.0]]
-    for par in (True, False):
+    for par in (() if a.single_only else (True, False)):
         simulate_batch(preset("paper-sim"), "idapbc", "planar", {}, sps, 0.002, parallel=par)
         OB.simulate_batch(OP.preset("paper-sim"), "idapbc", "planar", {}, sps, 0.002, parallel=par)
         BatchStepper(preset("paper-sim"), Controller("idapbc"), sps, parallel=par).advance(2)
     warm = time.perf_counter() - t0
-    print(f"# tick kernel, new vs old (873eb56)\n\nwarm-up (JIT compile or cache load): {warm:.0f} s\n")
+    print(f"# tick kernel, new vs old ({OLD})\n\nwarm-up (JIT compile or cache load): {warm:.0f} s\n")
 
     # -- single runs, interleaved ----------------------------------------------------------
     print(f"## Single runs, {a.duration:g} s at 1 kHz, law (16)/(63), f0 = 2: x real time, best of {a.repeats}\n")
@@ -132,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
         s = single[name]
         print(f"| {name} | {s['new']:,.0f} | {s['old']:,.0f} | {s['ratio']:.2f} | {spread(ratios)} | {diff:.1e} |")
     raw["single"] = single
+    if a.single_only:
+        if a.json:
+            Path(a.json).write_text(json.dumps(raw, indent=1))
+        return 0
 
     # -- cost per tick against the operation count -----------------------------------------
     print("\n## Cost per tick against the operation count (ROS2, 1 kHz; best of 3)\n")

@@ -1,8 +1,9 @@
-"""The kernel before issue 14 (commit 873eb56), importable side by side as ``softpneu_old``.
+"""The kernel before issue 14 (commit 873eb56), or another commit's, importable side by side as ``softpneu_old``.
 
 For ``bench/bench_sim.py`` only: ``git archive`` of that commit's ``softpneu/`` into a folder
 outside the repository (``$TMPDIR/softpneu-old-873eb56``; numba's cache of it stays there), the
-package renamed (its imports are relative), prepended to ``sys.path``.
+package renamed (its imports are relative; the absolute ones of the generated kernels are rewritten),
+prepended to ``sys.path``. ``bench_kernel.py --old COMMIT`` picks the commit (``SOFTPNEU_OLD_COMMIT``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,12 @@ def load(commit: str = OLD_COMMIT) -> ModuleType:
         tmp = dest.with_name(dest.name + ".part")
         with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
             tar.extractall(tmp, filter="data")
+        for f in (tmp / "softpneu").rglob("*.py"):  # absolute imports (the generated kernels) into the copy too
+            text = f.read_text()
+            new = text.replace("from softpneu.", "from softpneu_old.")
+            new = new.replace("import softpneu.", "import softpneu_old.")
+            if new != text:
+                f.write_text(new)
         dest.mkdir(parents=True, exist_ok=True)
         (tmp / "softpneu").rename(pkg)
         tmp.rmdir()

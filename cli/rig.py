@@ -5,16 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from softpneu.hardware.rig import RigError
-from softpneu.hardware.rigconfig import RigConfigError
-from softpneu.hardware.rigconfig import load as load_config
-
 from .errors import CliError
 
 __all__ = ["add_rig_parser"]
 
 
 def _config(args: argparse.Namespace):
+    from softpneu.hardware.rigconfig import RigConfigError
+    from softpneu.hardware.rigconfig import load as load_config
+
     try:
         cfg = load_config(args.config)
     except RigConfigError as exc:
@@ -39,6 +38,7 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
 
 
 def cmd_rig_clear(args: argparse.Namespace) -> int:
+    from softpneu.hardware.rig import RigError
     from softpneu.hardware.rigcheck import clear_fault
 
     try:

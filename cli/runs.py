@@ -33,9 +33,7 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from softpneu.server.compare import differing, metrics_side_by_side, samples_csv
 from softpneu.server.contracts import RUN_STATUSES
-from softpneu.server.store import jsonsafe
 
 from .errors import CliError
 
@@ -100,6 +98,8 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.6g}" if math.isfinite(v) else str(v)
     if isinstance(v, (dict, list)):
+        from softpneu.server.store import jsonsafe  # the store (sqlite_utils, pandas) only when a command needs it
+
         return json.dumps(jsonsafe(v), separators=(",", ":"))
     return str(v)
 
@@ -113,6 +113,8 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], out: Any) -> No
 
 
 def _print_json(obj: Any) -> None:
+    from softpneu.server.store import jsonsafe
+
     sys.stdout.write(json.dumps(jsonsafe(obj), indent=2, allow_nan=False) + "\n")
 
 
@@ -255,7 +257,8 @@ def _export_channels(run: dict[str, Any], text: str | None) -> list[str]:
 def _export_text(store: Store, run: dict[str, Any], chans: list[str], fmt: str, args: argparse.Namespace) -> str:
     import numpy as np
 
-    from softpneu.server.store import float_list
+    from softpneu.server.compare import samples_csv
+    from softpneu.server.store import float_list, jsonsafe
 
     rid = run["id"]
     data = store.samples(rid, chans, args.every or 1) if chans else np.zeros((0, 0))
@@ -287,6 +290,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     ids = list(dict.fromkeys(_run_id(x) for x in args.ids))
     if len(ids) < 2:
         raise CliError("ID", "give at least two different run ids to compare")
+    from softpneu.server.compare import differing, metrics_side_by_side
+
     store = open_store(args.db)
     runs = [_get_run(store, rid) for rid in ids]
     metrics, differ = metrics_side_by_side(runs), differing(runs)

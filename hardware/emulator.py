@@ -96,8 +96,9 @@ from softpneu.hardware import protocol as P
 from softpneu.hardware.tracker import mount_rotation
 from softpneu.pairs import parse_pairs
 from softpneu.params import Params, preset
-from softpneu.plant import Plant, advance, measure
+from softpneu.plant import Plant, measure
 from softpneu.pneumatics import servo_move
+from softpneu.specialise import advance_for, shape_of
 
 __all__ = ["Emulator", "DeviceLogic", "EmulatorError", "Event", "FIRMWARE_VERSION", "main"]
 
@@ -393,6 +394,8 @@ class Emulator:
         self._rng_tracker = np.random.default_rng(None if seed is None else seed + 2)
         self._lock = threading.RLock()
         self._plant = Plant(self.params, self.spatial)
+        # this shape's integrator only (plant.advance would compile every generated shape)
+        self._advance = advance_for(*shape_of(self._plant.par), self._plant.method)
         self._exhaust: tuple[float, float] | None = None  # the restrictor's values while blocked
         self._nch = self._plant.nch
         self._servo = np.zeros(2)  # servo positions 0..1 (the valve inputs)
@@ -450,7 +453,7 @@ class Emulator:
         takes ~0.1 s, which must not land inside the first round trip."""
         p = self._plant
         servo_move(0.0, 0.0, _STEP, p.par)
-        advance(0.0, p.x.copy(), self._uin, p.par, _STEP, 1, p.sc, p.method)
+        self._advance(0.0, p.x.copy(), self._uin, p.par, _STEP, 1, p.sc, p.method)
         measure(0.0, p.x, self._uin, p.par, self._y)
 
     # -- time and physics ----------------------------------------------------------------------
@@ -488,7 +491,7 @@ class Emulator:
             for ch in range(self._nch):
                 self._servo[ch] = servo_move(self._servo[ch], targets[ch], h, p.par, ch)
                 self._uin[ch] = self._servo[ch]
-            advance(p.t, p.x, self._uin, p.par, h, 1, p.sc, p.method)
+            self._advance(p.t, p.x, self._uin, p.par, h, 1, p.sc, p.method)
             p.t += h
 
     def _measure(self) -> np.ndarray:

@@ -38,6 +38,7 @@ names the likely cause from the residuals' shape.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,6 +51,7 @@ from .errors import InputError
 from .params import ParamError, Params
 from .plant import INTEGRATORS, Plant, actuate, advance, make_scratch, measure, plant_sizes
 from .pneumatics import servo_move, servo_target
+from .specialise import for_shape
 
 __all__ = ["FIT_PARAMS", "IdentifyError", "FitResult", "replay", "fit", "noise_level", "tracker_hold", "tick_periods",
            "sandwich_covariance", "coverage_check", "COVERAGE", "MISFIT_RMS"]
@@ -59,6 +61,8 @@ FIT_PARAMS = ("k", "D0", "D1", "V0", "delta_e", "exhaust_C", "valve_C0")
 _ZERO_SCALE = {"k": 1.0, "D0": 0.01, "D1": 0.01, "V0": 1.0, "delta_e": 1e-4, "exhaust_C": 1e-5, "valve_C0": 1e-3}
 #: Parameters that must stay strictly positive (the others may reach 0).
 _POSITIVE = {"k", "D0", "V0", "valve_C0"}
+#: The template :mod:`softpneu.specialise` copies per plant shape (``advance`` bound there).
+__specialised__ = ("_replay_kernel",)
 CHANNELS = ("theta", "gamma", "P1", "P2")
 _COL = {"theta": 0, "gamma": 1, "P1": 2, "P2": 3}
 
@@ -163,7 +167,10 @@ def replay(params: Params, plant: str, u: np.ndarray, rate: float, integrator: s
     ts = np.arange(ucmd.shape[0]) * (1.0 / rate) if t is None else np.concatenate([[0.0], np.cumsum(dts)[:-1]])
     # (with t: the recorded times themselves where they are finite, as cumsum of their differences)
     step = 0.0 if device_step is None else float(device_step)
-    _replay_kernel(x, par, ucmd, ts, dts, INTEGRATORS.index(integrator), out, bool(native), step)
+    method = INTEGRATORS.index(integrator)
+    # the replay compiled with this shape's integrator only (softpneu.specialise)
+    kern = for_shape(sys.modules[__name__], spatial, params.n, method)._replay_kernel
+    kern(x, par, ucmd, ts, dts, method, out, bool(native), step)
     return out
 
 

@@ -536,7 +536,7 @@ def substeps_for(par: np.ndarray, dt: float, courant: float = 0.5) -> int:
     return max(1, int(math.ceil(lam * dt / courant)))
 
 
-@kernel
+@kernel(inline="always")  # into the tick: one compiled function less to build (called from Python, it compiles)
 def actuate(u, x, servo, par, dt, uin, native=False):
     """Turn the controller's command into the plant input held over the next period.
 

@@ -114,7 +114,7 @@ def tick(k, dt, x, uin, servo, cs, y, sp, u, est, uoff, hold, native, g, par, ns
     advance(t, x, uin, par, dt / nsub, nsub, sc, method)
 
 
-@kernel
+@kernel(inline="always")  # inlined: a compiled function of its own costs its compile (about half a second)
 def record(out, xout, row, y, sp, u, uin, est, nest, eo, xo):
     """One sample row: ``BASE_CHANNELS`` and the estimates in ``out``, ``EXTRA_CHANNELS`` in ``xout``.
 

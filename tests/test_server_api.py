@@ -378,7 +378,7 @@ def test_the_kernel_warm_up_loads_the_loop_and_a_failure_is_only_logged(monkeypa
     from softpneu import laws
     from softpneu.specialise import kernels
 
-    main.warm_kernels()  # compiles or loads the planar and 3D loops; raises nothing
+    main.warm_kernels()  # compiles or loads the planar loop of law (16); raises nothing
     assert kernels(laws.get("idapbc", "planar"), False, 3).run_chunk.signatures, "the compiled loop was not loaded"
 
     def broken(*args, **kwargs):

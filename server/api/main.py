@@ -58,12 +58,14 @@ log = logging.getLogger("softpneu.server")
 
 
 def warm_kernels() -> None:
-    """Run the simulator's compiled loop once, planar and 3D (a few ticks each), and log how long it took.
+    """Run the loop of a first session once (law (16) on the planar plant, a few ticks) and log how long it took.
 
-    On a fresh install numba compiles the kernels on their first call (about a minute on a small
+    On a fresh install numba compiles the kernels on their first call (about 15 s of CPU on a small
     machine) and caches them; started in the background when the server starts, that wait overlaps
     the user's first look at the panel instead of delaying the first session. With a warm cache it
-    takes milliseconds. Errors are logged, never raised: a session compiles what it needs anyway.
+    takes milliseconds. Only that loop: a process compiles per law and shape (softpneu.specialise),
+    and warming others too would hold numba's compiler lock while the first session waits for it.
+    Errors are logged, never raised: a session compiles what it needs anyway.
     """
     from softpneu.controllers import Controller
     from softpneu.params import preset
@@ -73,7 +75,6 @@ def warm_kernels() -> None:
     try:
         p = preset("paper-sim")
         simulate(p, Controller("idapbc", "planar"), (0.3, 0.0), 0.003)
-        simulate(p, Controller("idapbc", "spatial"), (0.3, 0.1), 0.003)
     except Exception as exc:  # noqa: BLE001 - a warm-up must not take the server down
         log.warning("kernel warm-up failed: %s", exc)
         return
