@@ -39,7 +39,7 @@ def compare(a: str, b: str) -> int:
         print("different cases:", sorted(set(A.files) ^ set(B.files)))
         return 1
     for k in A.files:
-        same = np.array_equal(A[k], B[k])
+        same = np.array_equal(A[k], B[k], equal_nan=True)  # a diverged (unclipped) case ends in NaN in both
         bad += not same
         extra = "" if same else f"  max |diff| {np.max(np.abs(A[k] - B[k])):.3g}"
         print(f"{'same' if same else 'DIFFERENT':9} {k}{extra}")

@@ -10,12 +10,14 @@ from scipy.optimize import fsolve
 
 from . import model, pneumatics
 from .errors import InputError
-from .jit import interpreted
+from .jit import interpreted, tiered
 from .params import Params
 
 __all__ = ["Equilibrium", "SetpointError", "equilibrium", "check_setpoint", "THETA_MAX"]
 
 THETA_MAX = math.pi / 2
+#: The chain's terms for the equilibrium solve (:func:`softpneu.jit.tiered`).
+_CHAIN = tiered(model.chain_terms, budget=0.5)
 
 
 class SetpointError(InputError):
@@ -70,9 +72,9 @@ def equilibrium(params: Params, spatial: bool, theta: float, gamma: float = 0.0)
     M = np.zeros((K, K))
     c = np.zeros(K)
     tau = np.zeros(K)
-    # interpreted: a one-off solve, not worth compiling the model's kernels (seconds) in a process that
-    # may never run them (the tick has its own flat copy of the model)
-    chain_terms, h_of_theta = interpreted(model.chain_terms), interpreted(model.h_of_theta)
+    # a process that checks one setpoint need not compile the model's kernels (seconds; the tick has its
+    # own flat copy of the model): interpreted at first, compiled once a process has spent _CHAIN.budget on it
+    chain_terms, h_of_theta = _CHAIN, interpreted(model.h_of_theta)
     work = interpreted(model.make_work)(K)
 
     def torques(q: np.ndarray, phi: float) -> np.ndarray:

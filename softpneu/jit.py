@@ -19,13 +19,14 @@ The functions that allocate (``make_scratch``, ``energy``, the batch drivers) ke
 
 from __future__ import annotations
 
+import time
 import types
 from collections.abc import Callable
 from typing import Any
 
 from numba import njit
 
-__all__ = ["kernel", "interpreted"]
+__all__ = ["kernel", "interpreted", "tiered"]
 
 _OPTIONS: dict[str, Any] = dict(cache=True, error_model="numpy", _nrt=False)
 
@@ -89,3 +90,45 @@ def interpreted(fn: Any) -> Callable:
         if hasattr(v, "py_func"):
             glb[name] = interpreted(v)
     return out
+
+
+def _cached(fn: Any) -> bool:
+    """Whether numba's disk cache holds a compiled ``fn`` (loading it costs milliseconds, compiling seconds)."""
+    try:
+        return bool(fn._cache._cache_file._load_index())  # numba's own (private) check; stale files read empty
+    except Exception:  # noqa: BLE001 - another numba version: assume not cached
+        return False
+
+
+class tiered:  # noqa: N801 - used like a function
+    """``fn`` interpreted until the time spent interpreting it reaches ``budget`` seconds, compiled from then on.
+
+    For a computation that a process may run once (a setpoint's equilibrium for one ``simulate``)
+    or thousands of times (a sweep's): interpreting costs milliseconds a call, compiling seconds
+    once. Paying at most ``budget`` in the interpreter before compiling keeps both cases within
+    about twice their best (the ski-rental rule). When numba's cache already holds ``fn``
+    compiled, it is used from the first call.
+
+    Parameters
+    ----------
+    fn : numba dispatcher
+        The compiled function.
+    budget : float
+        Seconds of interpreted calls before switching to the compiled function.
+    """
+
+    def __init__(self, fn: Any, budget: float = 0.5) -> None:
+        self.fn = fn
+        self.budget = budget
+        self.spent = None  # decided on the first call: 0.0, or the budget when the cache has fn
+
+    def __call__(self, *args: Any) -> Any:
+        if self.spent is None:
+            self.spent = self.budget if _cached(self.fn) else 0.0
+        if self.spent >= self.budget:
+            return self.fn(*args)
+        t = time.perf_counter()
+        try:
+            return interpreted(self.fn)(*args)
+        finally:
+            self.spent += time.perf_counter() - t

@@ -105,17 +105,8 @@ def fingerprint(law: Law) -> str:
 
 
 def shape_of(par: Any) -> tuple[bool, int]:
-    """``(spatial, n)`` of packed parameters.
-
-    Parameters
-    ----------
-    par : ndarray
-        Packed parameters (:meth:`softpneu.params.Params.to_array`).
-
-    Returns
-    -------
-    tuple of (bool, int)
-    """
+    """``(spatial, n)``, the shape the loop is specialised for, of packed parameters ``par``
+    (:meth:`softpneu.params.Params.to_array`; :func:`softpneu.plant.plant_sizes` gives the sizes ``K, nch``)."""
     from . import layout as L
 
     return bool(par[L.SPATIAL] > 0.5), int(par[L.N])
@@ -320,21 +311,8 @@ def for_shape(template: types.ModuleType, spatial: bool, n: int, method: int = 0
 
 
 def kernels(law: Law, spatial: bool, n: int, method: int = 0) -> types.ModuleType:
-    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``).
-
-    Parameters
-    ----------
-    law : Law
-        A registered law.
-    spatial, n : bool, int
-        The plant's shape.
-    method : int
-        0 ROS2, 1 RK4.
-
-    Returns
-    -------
-    module
-    """
+    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``):
+    :func:`clone` of that template, with the same arguments."""
     from . import tick as tick_template
 
     return clone(tick_template, law, spatial, n, method)
