@@ -58,18 +58,23 @@ CASES = {"planar n=3": ("planar", 3, (0.5, 0.0)), "3D n=3": ("spatial", 3, (0.5,
          "planar n=10": ("planar", 10, (0.5, 0.0))}
 
 
+#: The clock of the single runs: wall time, or with ``--cpu`` this process's CPU time (on a machine so
+#: shared that being descheduled dominates the wall time of a run).
+CLOCK = [time.perf_counter]
+
+
 def run_new(plant: str, n: int, sp, dur: float):
     p = preset("paper-sim").replace(f0=2.0, n=n)
-    t0 = time.perf_counter()
+    t0 = CLOCK[0]()
     r = simulate(p, Controller("idapbc", plant), sp, dur)
-    return time.perf_counter() - t0, r.meta["final_state"]
+    return CLOCK[0]() - t0, r.meta["final_state"]
 
 
 def run_old(plant: str, n: int, sp, dur: float):
     p = OP.preset("paper-sim").replace(f0=2.0, n=n)
-    t0 = time.perf_counter()
+    t0 = CLOCK[0]()
     r = OS.simulate(p, OC.Controller("idapbc", plant), sp, dur)
-    return time.perf_counter() - t0, r.meta["final_state"]
+    return CLOCK[0]() - t0, r.meta["final_state"]
 
 
 def cpu_times() -> tuple[float, float]:
@@ -96,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json")
     ap.add_argument("--old", default=old_kernel.OLD_COMMIT, help="the commit to compare with (default %(default)s)")
     ap.add_argument("--single-only", action="store_true", help="only the single runs (planar and 3D n = 3, n = 10)")
+    ap.add_argument("--cpu", action="store_true", help="time the single runs by this process's CPU time")
     a = ap.parse_args(argv)
+    if a.cpu:
+        CLOCK[0] = time.process_time
     if a.quick:
         a.duration, a.repeats, a.batch_duration = 2.0, 3, 0.5
     raw: dict[str, object] = {}
