@@ -2,6 +2,7 @@
 
     python bench/bench_kernel.py                  # about 10 minutes on the 2-core VM (plus JIT warm-up)
     python bench/bench_kernel.py --quick          # 2 s runs, 3 repeats
+    python bench/bench_kernel.py --old 20a4250 --single-only --cpu   # another commit; single runs; CPU time
     python bench/bench_kernel.py --plot bench/kernel_cost.png --json out.json
 
 Measures, after a warm-up that compiles (or loads) every kernel of both packages:

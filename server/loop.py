@@ -272,12 +272,12 @@ def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], 
     status, error, rig = "failed", None, None
     scheduling = "normal"
     try:
-        _warm_up(spec)
         if spec.virtual_time and spec.sensors.ideal and spec.rig == "sim":
-            body: Any = SimPlanBody(spec)
+            body: Any = SimPlanBody(spec)  # warms its own compiled loop (_warm_up's Python tick would compile others)
             rig_info: dict[str, Any] = dict(kind="sim", plant=spec.plant, actuator=spec.params.actuator,
                                             integrator="ros2", sensors=spec.sensors.as_dict(), virtual_time=True)
         else:
+            _warm_up(spec)
             rig = spec.kind.make(spec)
             rig.open()
             rig.arm()

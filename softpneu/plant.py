@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from . import fixed_kernels
 from . import layout as L
 from .fixed_kernels import advance_fixed
 from .jit import interpreted, kernel
@@ -623,11 +622,9 @@ class Plant:
         """Apply command ``u`` through the actuator and integrate one period ``dt``."""
         actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin, self.native)
         nsub = self.nsub(dt)
-        if self._advance is None:  # this shape's generated ROS2 step if there is one, else the loops
-            fixed = getattr(fixed_kernels, f"ros2_{'spatial' if self.spatial else 'planar'}{self.params.n}", None)
-            if self.method == 0 and fixed is not None:
-                self._advance = lambda t, x, uin, par, h, nsub, sc: fixed(t, x, uin, par, h, nsub)
-            else:
-                self._advance = ros2_advance if self.method == 0 else rk4_advance
-        self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc)
+        if self._advance is None:  # this shape's step only, the copy the process's tick uses too
+            from .specialise import advance_for
+
+            self._advance = advance_for(self.spatial, self.params.n, self.method)
+        self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
         self.t += dt
