@@ -61,8 +61,12 @@ def _plot(out: dict, db: str, path: str) -> None:
     store = Store.open_direct(db)
     fig, ax = plt.subplots(figsize=(7, 3.4))
     colors = {"lqi": "tab:blue", "idapbc": "tab:orange"}
+    shown = 0
     for r in out["runs"]:
         run = store.get_run(r["id"])
+        if run["controller"] not in colors:  # on a hardware rig: the venting rests between trials (openloop)
+            continue
+        shown += 1
         t, th = store.samples(r["id"], ["t", "theta"]).T
         ax.plot(t, th, color=colors[run["controller"]], lw=1, label=f"{run['controller']}")
     ax.axhline(PLAN["steps"][0]["setpoint"]["theta"], color="k", lw=0.6, ls=":")
@@ -71,7 +75,7 @@ def _plot(out: dict, db: str, path: str) -> None:
     ax.legend(uniq.values(), ["LQR + integral (lqi.py)" if k == "lqi" else "IDA-PBC (16)" for k in uniq])
     ax.set_xlabel("t (s)")
     ax.set_ylabel("theta (rad)")
-    ax.set_title(f"the twin (prototype), {len(out['runs']) // 2} trials each")
+    ax.set_title(f"the twin (prototype), {shown // 2} trials each")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
