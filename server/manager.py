@@ -137,11 +137,7 @@ class SessionManager:
                 if spec.kind.release is not None:
                     spec.kind.release(spec)
                 raise
-            session = Session(sid, spec, self.store, loop=self._loop_for(spec), rt_priority=self.config.rt_priority)
-            session.on_end = self._ended
-            with self._lock:
-                self._sessions[sid] = session
-                self._prune()
+            session = self._register(sid, spec)
         finally:
             with self._lock:
                 self._admitting -= 1
@@ -159,18 +155,23 @@ class SessionManager:
                 with self._lock:
                     self._admitting_scripted -= 1
             raise
+        session = self._register(sid, spec, queued=not now)
+        if now:
+            self._launch(session)
+        else:
+            self._drain()  # room may have come while the run was created
+        return session
+
+    def _register(self, sid: int, spec: SessionSpec, queued: bool = False) -> Session:
+        """The session of run ``sid``, in this manager's table (and at the queue's end when ``queued``)."""
         session = Session(sid, spec, self.store, loop=self._loop_for(spec), rt_priority=self.config.rt_priority)
         session.on_end = self._ended
         with self._lock:
             self._sessions[sid] = session
             self._prune()
-            if not now:
+            if queued:
                 session.queued, session.status = True, "queued"
                 self._queue.append(session)
-        if now:
-            self._launch(session)
-        else:
-            self._drain()  # room may have come while the run was created
         return session
 
     def _launch(self, session: Session) -> None:

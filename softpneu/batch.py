@@ -28,6 +28,7 @@ from numba import njit, prange
 
 from . import layout as L
 from .controllers import Controller
+from .entry import law_and_model
 from .equilibrium import check_setpoint
 from .params import Params
 from .plant import INTEGRATORS, Plant, make_scratch, measure, plant_sizes, substeps_for
@@ -251,9 +252,9 @@ def _as_list(value: Any, R: int, name: str) -> list[Any]:
 
 
 def simulate_batch(
-    params_list: Sequence[Params] | Params,
-    controller: str,
-    plant: str,
+    params_list: Sequence[Params | str] | Params | str,
+    controller: Controller | str,
+    plant: str | None,
     gains: Sequence[Mapping[str, float]] | Mapping[str, float] | None,
     setpoints: np.ndarray | Sequence[Sequence[float]],
     duration: float,
@@ -269,12 +270,17 @@ def simulate_batch(
 
     Parameters
     ----------
-    params_list : Params or list of Params
-        One for all runs, or one per run (any field may differ, including ``n``).
-    controller, plant : str
-        The law and the plant (``planar`` or ``spatial``), shared by every run.
+    params_list : Params, str or list of them
+        The model (Params or a preset's name), one for all runs or one per run (any field may differ,
+        including ``n``).
+    controller : Controller or str
+        The law, shared by every run: a Controller (its plant and gains with it) or a law's name
+        (:func:`softpneu.entry.law_and_model`, as :func:`~softpneu.simulate.simulate` takes it).
+    plant : {'planar', 'spatial'} or None
+        The plant, shared; None: the Controller's (planar for a law given by name). Given with a
+        Controller, it must be the Controller's.
     gains : dict or list of dict
-        Gains (missing ones take the paper defaults), one dict for all runs or one per run.
+        Gains over the law's defaults (or over a Controller's own), one dict for all runs or one per run.
     setpoints : array (R, 2)
         ``(theta*, gamma*)`` per run; its length sets ``R`` (a single pair is one run).
     duration, rate : float
@@ -305,9 +311,12 @@ def simulate_batch(
     decimate = int(decimate)
     plist = _as_list(params_list, R, "params_list")
     glist = _as_list(gains if gains is not None else {}, R, "gains")
+    # one calling convention (softpneu.entry): a law by name or as a Controller, a model by name or as Params
+    runs = [law_and_model(controller, p, plant=plant, gains=gl) for p, gl in zip(plist, glist, strict=True)]
+    ctrls = [c for c, _ in runs]
+    plant = ctrls[0].spec.plant
     spatial = plant == "spatial"
-    ctrls = [Controller(controller, plant, gl) for gl in glist]
-    plist = [prepare(c, p, plant) for c, p in zip(ctrls, plist, strict=True)]
+    plist = [prepare(c, p, plant) for c, (_, p) in zip(ctrls, runs, strict=True)]
     if check and ctrls[0].spec.uses_setpoint:
         checked: set[tuple[Params, float, float]] = set()
         for p, (th, ga) in zip(plist, sp, strict=True):
@@ -394,6 +403,6 @@ def simulate_batch(
     return BatchResult(
         channels=BASE_CHANNELS + EXTRA_CHANNELS + tuple(ctrls[0].estimate_names), data=out,
         final_state=[X[i, : NX[i]].copy() for i in range(R)], status=status, message=message, nrec=nrec,
-        ticks=NREC.copy(), controller=controller, plant=plant, gains=[dict(c.gains) for c in ctrls],
+        ticks=NREC.copy(), controller=ctrls[0].name, plant=plant, gains=[dict(c.gains) for c in ctrls],
         params=plist, setpoints=sp, rate=float(rate), decimate=decimate, duration=float(duration),
         integrator=integrator, substeps=NSUB, wall_time=wall, parallel=use_par, threads=threads)
