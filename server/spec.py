@@ -211,6 +211,13 @@ def build_spec(body: SessionIn | dict[str, Any], rigs: RigKinds) -> SessionSpec:
     after the session has been admitted (:meth:`softpneu.server.manager.SessionManager.start`).
     """
     req = _request(body)
+    try:
+        return _build(req, rigs)
+    except ArithmeticError as exc:  # extreme values the model cannot be evaluated for (e.g. A * r underflows)
+        raise FieldError(("body", "params"), f"the model cannot be evaluated for these values ({exc})") from None
+
+
+def _build(req: SessionIn, rigs: RigKinds) -> SessionSpec:
     kind = rigs.get(req.rig)
     if kind.realtime_only and not req.realtime:
         raise FieldError(("body", "realtime"), f"the {kind.name} rig runs in real time only")

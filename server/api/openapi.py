@@ -20,6 +20,8 @@ from typing import Any
 from fastapi import FastAPI, Request
 from starlette.routing import Match
 
+from softpneu.server.api.bodyschemas import body_schemas
+
 __all__ = ["install", "allowed_methods", "allow_header", "CONFLICTS", "NOT_FOUND"]
 
 #: The operations that answer 409 (the resource's state refuses the request).
@@ -67,9 +69,11 @@ def _enums(schemas: dict[str, Any], names: dict[str, list[str]]) -> None:
                 prop["enum"] = known
 
 
-def _complete(doc: dict[str, Any], token: bool, names: dict[str, list[str]]) -> dict[str, Any]:
+def _complete(doc: dict[str, Any], token: bool, names: dict[str, list[str]],
+              realtime_only: list[str]) -> dict[str, Any]:
     doc.setdefault("components", {}).setdefault("schemas", {})["ErrorDetail"] = _ERROR_SCHEMA
     _enums(doc["components"]["schemas"], names)
+    body_schemas(doc["components"]["schemas"], names, realtime_only)  # the exact bodies (server/api/bodyschemas.py)
     for path, item in doc.get("paths", {}).items():
         for method, op in item.items():
             if not isinstance(op, dict) or "responses" not in op:
@@ -104,19 +108,36 @@ def _catch_all(route: Any) -> bool:
     return getattr(route, "path", None) == "" and not hasattr(route, "methods")
 
 
+def registry_names(app: FastAPI) -> dict[str, list[str]]:
+    """The names a request may use, from the registries this app has loaded: the rig kinds it can start
+    (``serial`` only with a rig configuration), the plants, the laws (those of law files and packages
+    included) and the presets (the store's included)."""
+    from softpneu.controllers import PLANTS, controller_names
+    from softpneu.params import PRESETS
+
+    config = getattr(app.state, "config", None)
+    rigs = [name for name in app.state.rigs.names()
+            if name != "serial" or getattr(config, "rig_config", None)]
+    return dict(rig=rigs, plant=list(PLANTS), controller=list(controller_names()), preset=list(PRESETS))
+
+
 def install(app: FastAPI, token: bool) -> None:
-    """Complete ``app``'s OpenAPI document (statuses above) once, when it is first asked for."""
+    """Complete ``app``'s OpenAPI document (statuses above, the exact bodies): built at app creation from
+    the registries loaded, and again whenever they have changed (a preset stored, a rig kind registered)."""
     plain = app.openapi
+    built: dict[str, Any] = {}
 
     def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            from softpneu.controllers import PLANTS, controller_names
-
-            names = dict(rig=list(app.state.rigs.names()), plant=list(PLANTS), controller=list(controller_names()))
-            app.openapi_schema = _complete(plain(), token, names)
+        names = registry_names(app)
+        if app.openapi_schema is None or built.get("names") != names:
+            realtime_only = [k.name for k in map(app.state.rigs.get, names["rig"]) if k.realtime_only]
+            app.openapi_schema = None
+            app.openapi_schema = _complete(plain(), token, names, realtime_only)
+            built["names"] = names
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+    openapi()  # at creation: the registries as loaded
 
 
 def allow_header(request: Request, headers: dict[str, str] | None) -> dict[str, str] | None:
