@@ -116,7 +116,7 @@ def test_a_stored_preset_joins_the_enum(client):
 #: The schemathesis run: every check on every operation. A schema-valid body that breaks one of the rules JSON
 #: Schema cannot state (BEYOND_SCHEMA: between fields, or the model's) must be refused with a 422 naming the
 #: field; every other response goes through every check.
-NOT_YET: tuple[str, ...] = ("/api/sweeps",)
+NOT_YET: tuple[str, ...] = ()
 ALL_BUT_ACCEPTANCE = [c for c in CHECKS if c is not st_checks.positive_data_acceptance]
 BEYOND: list[tuple[str, list]] = []
 

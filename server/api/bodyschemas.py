@@ -25,6 +25,7 @@ from dataclasses import fields
 from typing import Any
 
 from softpneu.controllers import CONTROLLERS, PLANTS
+from softpneu.design import MAX_POINTS, METHODS, metric_names
 from softpneu.equilibrium import THETA_MAX
 from softpneu.params import ACTUATORS, EXHAUST_MODELS, Params
 from softpneu.plan import AXES, DISTURBANCES, MAX_STEPS
@@ -37,11 +38,16 @@ GAMMA_MAX = math.pi / 3
 #: The rules JSON Schema cannot state, per operation body: ``(loc prefix, message pattern, what it says)``. A
 #: schema-valid body that breaks one is refused with a 422 whose ``loc`` starts with the prefix.
 BEYOND_SCHEMA: list[tuple[tuple[str, ...], str, str]] = [
-    (("body", "setpoint"), r"needs|above the supply|below atmospheric|outside",
+    (("body", "setpoint"), r"needs|above the supply|below atmospheric|outside|leave it out",
      "the setpoint is an equilibrium the model can reach (the supply pressure, the chambers' pressures: "
-     "softpneu.equilibrium.check_setpoint), under the preset with the overrides"),
-    (("body", "duration"), r"shorter than one control period|ticks, more than",
-     "duration x rate is at least one tick and at most 20,000,000 ticks"),
+     "softpneu.equilibrium.check_setpoint), under the preset with the overrides; not given next to a sweep's plan "
+     "(expressible, but a schema of absent properties is one schemathesis cannot generate from)"),
+    (("body", "duration"), r"shorter than one control period|ticks, more than|at least 2 control ticks|leave it out",
+     "duration x rate is at least one tick (a sweep's point: two) and at most 20,000,000 ticks"),
+    (("body", "axes"), r"", "a sweep's axes: values within the parameter's or gain's bounds, lo below hi, a log axis "
+     "above 0, no name twice, at most 200,000 points and 2e6 simulated seconds in all (softpneu.design)"),
+    (("body", "uncertainty"), r"", "montecarlo's uncertainty: a parameter not also an axis, with a nominal value "
+     "other than 0 and a range within its bounds"),
     (("body", "plan"), r"", "a plan's times: steps in order, inside the duration, the first setpoint at 0 s, a ramp "
      "or sine ended before the next; its setpoints reachable under the disturbances in force; duration x rate "
      "within one and 20,000,000 ticks; a suspender's channel one the law logs (softpneu.plan, docs/plans.md)"),
@@ -242,9 +248,60 @@ def _experiment(base: dict[str, Any], names: dict[str, list[str]], realtime_only
     return out
 
 
+def _sweep(base: dict[str, Any], names: dict[str, list[str]], realtime_only: list[str]) -> dict[str, Any]:
+    """A sweep (:func:`softpneu.design.design_from_spec`): one branch per law and plant and per kind of method."""
+    numeric = [f.name for f in fields(Params) if f.name not in ("exhaust", "actuator", "self_weight")]
+    branches = []
+    for law, plant in _laws():
+        gains = [g.name for g in CONTROLLERS[(law, plant)].gains]
+        sp_names = ["theta", "gamma"] if plant == "spatial" else ["theta"]
+        ranged = {"type": "object", "additionalProperties": False, "required": ["name", "lo", "hi"],
+                  "properties": {"name": {"enum": numeric + gains + sp_names}, "lo": {"type": "number"},
+                                 "hi": {"type": "number"}, "num": {"type": "integer", "minimum": 1,
+                                                                   "maximum": MAX_POINTS},
+                                 "log": {"type": "boolean"}}}
+        listed = {"type": "object", "additionalProperties": False, "required": ["name", "values"],
+                  "properties": {"name": {"enum": Params.names() + gains + sp_names + ["controller"]},
+                                 "values": {"type": "array", "minItems": 1}, "log": {"type": "boolean"}}}
+        props = dict(base["properties"])
+        props.update(
+            controller={"anyOf": [{"const": law}, {"type": "array", "minItems": 1, "items": {"const": law}}]},
+            plant={"const": plant}, preset={"enum": names["preset"]}, params=_ref("ParamsIn"),
+            gains=_ref(f"Gains_{law}_{plant}"), setpoint=setpoint_schema(plant, required=False),
+            duration={"type": "number", "exclusiveMinimum": 0, "maximum": 3600},
+            rate={"type": "number", "minimum": 1, "maximum": 1e5},
+            seed={"type": "integer", "minimum": 0, "maximum": 2**32 - 1},
+            plan={"anyOf": [_ref(f"Plan_{plant}"), {"type": "null"}]},
+            metrics={"type": "array", "items": {"enum": metric_names(plant)}},
+            scheduler={"anyOf": [{"type": "string", "maxLength": 300, "pattern": "^(tcp|tls|inproc)://"},
+                                 {"type": "null"}]})
+        n = {"type": "integer", "minimum": 1, "maximum": MAX_POINTS}
+        no_uncertainty = {"type": "object", "maxProperties": 0}
+        uncertainty = {"type": "object", "minProperties": 1, "additionalProperties": False, "properties": {
+            k: {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1} for k in numeric if k != "n"}}
+        grid_axis = dict(ranged, required=["name", "lo", "hi", "num"])
+        kinds = [
+            (dict(method={"const": "grid"}, n={"type": "null"}, uncertainty=no_uncertainty,
+                  axes={"type": "array", "minItems": 1, "items": {"anyOf": [grid_axis, listed]}}), []),
+            (dict(method={"enum": [m for m in METHODS if m not in ("grid", "montecarlo")]}, n=n,
+                  uncertainty=no_uncertainty, axes={"type": "array", "minItems": 1,
+                                                    "contains": ranged, "items": {"anyOf": [ranged, listed]}}),
+             ["method", "n"]),
+            (dict(method={"const": "montecarlo"}, n=n, uncertainty=uncertainty,
+                  axes={"type": "array", "items": {"anyOf": [ranged, listed]}}), ["method", "n", "uncertainty"]),
+        ]
+        for extra, required in kinds:
+            req = set(required) | ({"controller"} if law != "idapbc" else set()) | (
+                {"plant"} if plant != "planar" else set())
+            branches.append({"type": "object", "additionalProperties": False, "properties": {**props, **extra},
+                             **({"required": sorted(req)} if req else {})})
+    return {"title": base.get("title"), "description": base.get("description", ""), "anyOf": branches}
+
+
 def body_schemas(schemas: dict[str, Any], names: dict[str, list[str]], realtime_only: list[str]) -> None:
     """Replace the pydantic schemas of the bodies in ``schemas`` (the document's components) by exact ones."""
     schemas.update(shared_schemas())
-    for title, make in (("SessionIn", _session), ("CheckIn", _check), ("ExperimentIn", _experiment)):
+    for title, make in (("SessionIn", _session), ("CheckIn", _check), ("ExperimentIn", _experiment),
+                        ("SweepIn", _sweep)):
         if title in schemas and "properties" in schemas[title]:
             schemas[title] = make(schemas[title], names, realtime_only)
