@@ -59,7 +59,19 @@ BEYOND_SCHEMA: list[tuple[tuple[str, ...], str, str]] = [
 
 
 def beyond_schema(loc: list[Any], msg: str) -> bool:
-    """Is a 422 at ``loc`` with ``msg`` one of the rules :data:`BEYOND_SCHEMA` lists?"""
+    """Is a 422 at ``loc`` with ``msg`` one of the rules :data:`BEYOND_SCHEMA` lists?
+
+    Parameters
+    ----------
+    loc : list
+        The error's ``loc`` (``["body", "plan", "steps", 1, "at"]``).
+    msg : str
+        Its message.
+
+    Returns
+    -------
+    bool
+    """
     for prefix, pattern, _ in BEYOND_SCHEMA:
         if tuple(loc[: len(prefix)]) == prefix and re.search(pattern, msg):
             return True
@@ -299,7 +311,17 @@ def _sweep(base: dict[str, Any], names: dict[str, list[str]], realtime_only: lis
 
 
 def body_schemas(schemas: dict[str, Any], names: dict[str, list[str]], realtime_only: list[str]) -> None:
-    """Replace the pydantic schemas of the bodies in ``schemas`` (the document's components) by exact ones."""
+    """Replace the pydantic schemas of the bodies in ``schemas`` (the document's components) by exact ones.
+
+    Parameters
+    ----------
+    schemas : dict
+        The document's ``components.schemas``, changed in place (the shared parts added).
+    names : dict
+        The registries' names: ``rig``, ``plant``, ``controller``, ``preset`` (lists of str).
+    realtime_only : list of str
+        The rig kinds that run in real time only.
+    """
     schemas.update(shared_schemas())
     for title, make in (("SessionIn", _session), ("CheckIn", _check), ("ExperimentIn", _experiment),
                         ("SweepIn", _sweep)):
