@@ -40,9 +40,13 @@ def _parse_channels(run: dict[str, Any], text: str | None, loc: tuple) -> list[s
     return list(dict.fromkeys(want))
 
 
-#: What ``since``/``until`` look like (a date, or a date and a time): the schema's bound (a 31st of a short month
-#: is left to the parser, which has the last word).
-_ISO = (r"^([1-9][0-9]{3}|0[1-9][0-9]{2}|00[1-9][0-9]|000[1-9])-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])"
+#: What ``since``/``until`` look like (a date, or a date and a time): the schema's bound, exact to the day (a
+#: month's length, the 29th of February in leap years only, year 0001 and on: what ``datetime`` parses).
+_YEAR = r"([1-9][0-9]{3}|0[1-9][0-9]{2}|00[1-9][0-9]|000[1-9])"
+_LEAP = r"([0-9]{2}(0[48]|[2468][048]|[13579][26])|(0[48]|[2468][048]|[13579][26])00)"
+_DATE = (rf"({_YEAR}-((0[13578]|1[02])-(0[1-9]|[12][0-9]|3[01])|(0[469]|11)-(0[1-9]|[12][0-9]|30)"
+         rf"|02-(0[1-9]|1[0-9]|2[0-8]))|{_LEAP}-02-29)")
+_ISO = (rf"^{_DATE}"
         r"([T ]([01][0-9]|2[0-3])(:[0-5][0-9](:[0-5][0-9](\.[0-9]{1,6})?)?)?(Z|[+-]([01][0-9]|2[0-3]):[0-5][0-9])?)?$")
 
 
