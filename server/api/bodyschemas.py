@@ -150,7 +150,10 @@ def plan_schema(plant: str) -> dict[str, Any]:
     return {"type": "object", "additionalProperties": False, "required": ["duration", "steps"], "properties": {
         "duration": {"type": "number", "exclusiveMinimum": 0},
         "steps": {"type": "array", "minItems": 1, "maxItems": MAX_STEPS,
-                  "items": {"anyOf": [setpoint_step, sine_step, dist_step]}},
+                  "items": {"anyOf": [setpoint_step, sine_step, dist_step]},
+                  # a setpoint at 0 s with theta, not ramped (that it comes first: BEYOND_SCHEMA)
+                  "contains": {"type": "object", "additionalProperties": False, "required": ["at", "setpoint"],
+                               "properties": {"at": {"const": 0}, "setpoint": setpoint_schema(plant)}}},
         "suspenders": {"type": "array", "items": suspender}}}
 
 
