@@ -145,7 +145,8 @@ def distribution_png(sweep: Mapping[str, Any], points: Sequence[Mapping[str, Any
                       label=f"{c} (n={ok.size}" + (f", {n_bad} failed/undefined)" if n_bad else ")"))
     ax_h.set_xlabel(metric)
     ax_h.set_ylabel("points")
-    ax_h.legend(fontsize=8)
+    if any(d.size for d in data):  # no finite value yet (a sweep just started): no histogram, no legend
+        ax_h.legend(fontsize=8)
     ax_b.boxplot([d if d.size else [np.nan] for d in data], tick_labels=ctrls, showfliers=True)
     ax_b.set_ylabel(metric)
     fig.suptitle(f"sweep {sweep['id']}: distribution of {metric}", fontsize=10)

@@ -34,9 +34,16 @@ def _lifespan():
 @settings(max_examples=30, deadline=None, database=None, derandomize=True,  # CI must be repeatable
           suppress_health_check=list(HealthCheck))
 def test_no_server_errors(case):
-    if isinstance(case.body, dict) and case.body.get("wait"):
-        case.body["wait"] = False  # a fuzzed real-time run could last hours
+    if isinstance(case.body, dict):  # a fuzzed run could last hours: no waiting on it, not on the wall clock
+        for key in ("wait", "realtime"):
+            if case.body.get(key) is True:
+                case.body[key] = False
     r = case.call()
+    if case.method.upper() == "POST" and r.status_code < 300:  # the exact bodies start runs: none outlives its case
+        TestClient(app).post("/api/stop")
+        app.state.experiments.stop_all()
+        for sid in list(app.state.sweep_procs.procs):
+            app.state.sweep_procs.stop(sid, timeout=5.0)
     assert r.status_code < 500, (r.status_code, r.text[:300], case.as_curl_command())
     if 400 <= r.status_code < 500:
         body = r.json()["detail"]
