@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from softpneu import layout as L
+from softpneu import specialise  # noqa: F401  (registers each shape's own step for Plant.write)
 from softpneu.errors import InputError
 from softpneu.params import Params
 from softpneu.plant import Plant

@@ -12,6 +12,7 @@ The command is held constant over a control period (zero-order hold).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -573,6 +574,18 @@ def actuate(u, x, servo, par, dt, uin, native=False):
 INTEGRATORS = ("ros2", "rk4")
 
 
+#: ``advance_for(spatial, n, method)``: one shape's compiled step (:func:`softpneu.specialise.advance_for`, which
+#: registers itself here when it is imported: it imports this module, so this module cannot import it). Unset,
+#: :meth:`Plant.write` uses :func:`advance`, which compiles every generated shape.
+_advance_for: Callable[[bool, int, int], Callable[..., None]] | None = None
+
+
+def use_advance_for(fn: Callable[[bool, int, int], Callable[..., None]]) -> None:
+    """Have :meth:`Plant.write` step by ``fn(spatial, n, method)``: the shape's own compiled step."""
+    global _advance_for
+    _advance_for = fn
+
+
 @dataclass
 class Plant:
     """A plant stepper on virtual time: the ``io`` of the closed loop for offline runs.
@@ -623,8 +636,6 @@ class Plant:
         actuate(np.asarray(u, float), self.x, self.servo, self.par, dt, self.uin, self.native)
         nsub = self.nsub(dt)
         if self._advance is None:  # this shape's step only, the copy the process's tick uses too
-            from .specialise import advance_for
-
-            self._advance = advance_for(self.spatial, self.params.n, self.method)
+            self._advance = advance if _advance_for is None else _advance_for(self.spatial, self.params.n, self.method)
         self._advance(self.t, self.x, self.uin, self.par, dt / nsub, nsub, self.sc, self.method)
         self.t += dt

@@ -105,8 +105,19 @@ def fingerprint(law: Law) -> str:
 
 
 def shape_of(par: Any) -> tuple[bool, int]:
-    """``(spatial, n)``, the shape the loop is specialised for, of packed parameters ``par``
-    (:meth:`softpneu.params.Params.to_array`; :func:`softpneu.plant.plant_sizes` gives the sizes ``K, nch``)."""
+    """The shape the loop is specialised for.
+
+    Parameters
+    ----------
+    par : numpy.ndarray
+        Packed parameters (:meth:`softpneu.params.Params.to_array`; :func:`softpneu.plant.plant_sizes` gives
+        the sizes ``K, nch`` from them).
+
+    Returns
+    -------
+    tuple of (bool, int)
+        ``(spatial, n)``.
+    """
     from . import layout as L
 
     return bool(par[L.SPATIAL] > 0.5), int(par[L.N])
@@ -311,8 +322,27 @@ def for_shape(template: types.ModuleType, spatial: bool, n: int, method: int = 0
 
 
 def kernels(law: Law, spatial: bool, n: int, method: int = 0) -> types.ModuleType:
-    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``):
-    :func:`clone` of that template, with the same arguments."""
+    """The tick's specialised copy (:mod:`softpneu.tick`: ``ctrl_init``, ``tick``, ``run_chunk``, ``advance``).
+
+    Parameters
+    ----------
+    law, spatial, n, method
+        As for :func:`clone`, whose copy of :mod:`softpneu.tick` this is.
+
+    Returns
+    -------
+    types.ModuleType
+        The generated module.
+    """
     from . import tick as tick_template
 
     return clone(tick_template, law, spatial, n, method)
+
+
+def _register() -> None:
+    from . import plant
+
+    plant.use_advance_for(advance_for)  # Plant.write steps by its shape's copy (plant cannot import this module)
+
+
+_register()

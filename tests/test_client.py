@@ -78,7 +78,7 @@ def test_samples_as_npz_and_parquet_carry_the_run(server, monkeypatch):
         r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "npz", "channels": "theta"})
         arrays, row, events = read_npz(r.content)
         assert list(arrays) == ["t", "theta"] and row["id"] == run.id and events == run.events
-        r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "mcap"})
+        r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "hdf5"})  # no such format
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "format"]
         monkeypatch.setitem(sys.modules, "pyarrow", None)  # a server without the parquet extra
         r = c.http.get(f"/api/runs/{run.id}/samples", params={"format": "parquet"})

@@ -1,7 +1,8 @@
 """The OpenAPI document tells the truth: every status a route answers is documented, the bounds the schema can
 express are in it, a 405 names every method of its resource, and schemathesis' checks find nothing.
 
-The schemathesis run is bounded: a few examples per operation (derandomized: repeatable), no deadline.
+The schemathesis run is bounded: a few examples per operation (derandomized: repeatable), no deadline. It also
+holds what the separate fuzz test (tests/test_server_fuzz.py, merged here) held: no 5xx, and every 4xx body is ``{"detail": [{"loc", "msg"}]}``.
 """
 
 from __future__ import annotations
@@ -152,6 +153,9 @@ def test_schemathesis_finds_nothing(case, client):
             case.validate_response(response, checks=ALL_BUT_ACCEPTANCE)
         else:
             case.validate_response(response, checks=CHECKS)
+        if 400 <= response.status_code < 500:  # every refusal has the one error shape the panel and clients read
+            detail = response.json()["detail"]
+            assert isinstance(detail, list) and all("loc" in d and "msg" in d for d in detail), response.text
     finally:
         if case.method.upper() == "POST" and response.status_code < 300:
             _stop_everything(client)
