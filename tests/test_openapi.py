@@ -2,7 +2,8 @@
 express are in it, a 405 names every method of its resource, and schemathesis' checks find nothing.
 
 The schemathesis run is bounded: a few examples per operation (derandomized: repeatable), no deadline. It also
-holds what the separate fuzz test (tests/test_server_fuzz.py, merged here) held: no 5xx, and every 4xx body is ``{"detail": [{"loc", "msg"}]}``.
+holds what the separate fuzz test (tests/test_server_fuzz.py, merged here) held: no 5xx, and every 4xx body
+is ``{"detail": [{"loc", "msg"}]}``.
 """
 
 from __future__ import annotations
