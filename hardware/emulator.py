@@ -94,6 +94,7 @@ from cobs import cobs
 from softpneu import layout as L
 from softpneu.errors import InputError
 from softpneu.hardware import protocol as P
+from softpneu.hardware.priority import NICE_STEP, raise_nice
 from softpneu.hardware.tracker import mount_rotation
 from softpneu.pairs import parse_pairs
 from softpneu.params import Params, preset
@@ -705,6 +706,7 @@ class Emulator:
 
     # -- the device thread ---------------------------------------------------------------------------
     def _run(self) -> None:
+        raise_nice(floor=NICE_STEP)  # the device has a CPU of its own: a busy host should not starve this thread
         t_prev = self._now()  # when this thread last looked at the line
         while not self._stop.is_set():
             try:
@@ -886,6 +888,7 @@ class Emulator:
                 f"{dt[0]:.7f} {dt[1]:.7f} {dt[2]:.7f} OK\n")
 
     def _run_tracker(self) -> None:
+        raise_nice(floor=NICE_STEP)  # so does the tracker
         period = 1.0 / self.tracker_rate
         next_t = time.monotonic()
         ls = self._tracker_listener
@@ -995,7 +998,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--tracker-rate", type=float, default=40.0, metavar="HZ")
     ap.add_argument("--seed", type=int, default=None, metavar="N")
     ap.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE", help="override a model parameter")
-    ap.add_argument("--nice", type=int, default=-10, metavar="N",
+    ap.add_argument("--nice", type=int, default=NICE_STEP, metavar="N",
                     help="change of the process's nice value, best effort (default -10): the device stands in for a "
                          "microcontroller with a CPU of its own, so a busy host should not starve it; 0: leave it")
     ap.add_argument("--control", action="store_true",

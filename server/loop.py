@@ -27,12 +27,10 @@ effect at the next chunk; a suspender acts at the very tick that trips it.
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import logging
 import math
 import os
-import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -41,6 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from softpneu.controllers import Controller
+from softpneu.hardware.priority import raise_nice, restore_nice
 from softpneu.hardware.rig import Rig, RigError
 from softpneu.hardware.simrig import SimRig
 from softpneu.simulate import ClosedLoop
@@ -261,34 +260,6 @@ def _close(rig: Rig | None, status: str, error: str | None) -> tuple[str, str | 
                 if status in ("completed", "stopped"):
                     status, error = "aborted", f"rig fault on {step.__name__}: {exc}"
     return status, error
-
-
-#: How much a real-time loop without SCHED_FIFO raises its own thread's priority (Linux nice).
-LOOP_NICE = -10
-
-
-def raise_nice(step: int = LOOP_NICE) -> str:
-    """Lower the calling thread's nice value by ``-step`` (Linux nice is per thread); best effort.
-
-    A real-time loop that was not given ``rt_priority`` still wants its 1 ms ticks ahead of a busy
-    machine's batch work (a compile, a sweep, a test suite): CFS then gives it about 9x the weight of
-    a nice-0 process. Returns ``nice:N`` or ``normal`` (the right to raise priority is missing: root or
-    ``CAP_SYS_NICE``, or an ``RLIMIT_NICE`` that allows it).
-    """
-    tid = threading.get_native_id()
-    try:
-        now = os.getpriority(os.PRIO_PROCESS, tid)
-        os.setpriority(os.PRIO_PROCESS, tid, now + step)
-        return f"nice:{now + step}"
-    except (AttributeError, OSError):
-        return "normal"
-
-
-def restore_nice(scheduling: str) -> None:
-    """Undo :func:`raise_nice` for the calling thread (a thread loop's thread may do other work after)."""
-    if scheduling.startswith("nice:"):
-        with contextlib.suppress(AttributeError, OSError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(scheduling[5:]) - LOOP_NICE)
 
 
 def run_session(spec: SessionSpec, control: Control, emit: Callable[[Document], None],

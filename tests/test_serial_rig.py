@@ -98,8 +98,9 @@ def test_the_host_disarms_at_the_soft_limit(emu):
         ticks(rig, OPEN, 2000)
     assert not emu.armed and emu.servo_us[0] == 750
     assert not emu.flags & proto.Flag.OVERPRESSURE  # the host acted first: the device never tripped
-    # caught after it passed, before the device's hard limit (how far past: the tick's lateness)
-    assert 1.4 < float(rig.soft_trip.split(' at ')[1].split()[0]) < 2.5
+    # caught after it passed, before the device's hard limit (how far past: the tick's lateness); the message
+    # rounds to 3 decimals, so a reading of 1.4003 bar says 1.400
+    assert 1.4 <= float(rig.soft_trip.split(' at ')[1].split()[0]) < 2.5
     rig.close()
 
 
