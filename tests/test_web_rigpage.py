@@ -67,13 +67,16 @@ def test_a_session_right_after_another_waits_venting_then_completes(live, browse
         page.fill("#duration", "3")
         page.click("#start")
         page.wait_for_function("window.softpneu.end !== null", timeout=240_000)
+        ended = time.monotonic()
         first = page.evaluate("window.softpneu.session")
+        page.click("#start")  # at once: the chambers are still above the tare tolerance
+        gap = time.monotonic() - ended
         # (on a starved machine the emulator may miss the loop's deadline and the rig abort the run: the
         # chambers are pressurised either way, which is what the next session meets)
         assert http.get(f"/api/sessions/{first}").json()["status"] in ("completed", "aborted")
-        ended = time.monotonic()
-        page.click("#start")  # at once: the chambers are still above the tare tolerance
-        assert time.monotonic() - ended < 1.0
+        # "right after" is shown by the wait below (the chamber was still above the tolerance), not by a
+        # sub-second window: the click itself took 1.09 s once with a CPU hog on the other core
+        assert gap < 10.0, gap
         page.wait_for_function(f"window.softpneu.session !== {first}", timeout=60_000)
         sid = page.evaluate("window.softpneu.session")
         page.wait_for_function("window.softpneu.end !== null", timeout=120_000)
