@@ -135,11 +135,15 @@ def test_the_watchdog_closes_the_valves_when_the_host_goes_quiet():
     rig.arm()
     ticks(rig, OPEN, 40)
     assert emu.armed and emu.servo_us[0] > 2000
+    rig.read()
+    # the clock starts before the last frame is sent (ticks' last sleep may run late on a busy machine: a
+    # clock started after it read 88 ms once)
     t_quiet = time.monotonic()
+    rig.write(OPEN, 0.005)
     assert wait_for(lambda: not emu.armed, 30.0, poll=0.002)
     closed_after = time.monotonic() - t_quiet
     # never before the 100 ms period (how late on a busy machine is for bench/bench_rig.py to measure)
-    assert 0.09 < closed_after < 5.0
+    assert 0.099 < closed_after < 5.0
     assert emu.servo_us[0] == 750 and emu.flags & proto.Flag.WATCHDOG
     with pytest.raises(RigError, match="watchdog closed the valves"):
         rig.write(OPEN, 0.005)

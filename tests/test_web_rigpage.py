@@ -1,8 +1,8 @@
 """The rig page and the venting wait on the hardware path: the idle emulator's state (pressures, servo,
 limits, trip, watchdog) on the rig page and in the header, Clear fault answered, and a session started on
-the emulator rig within a second of the previous one's end waits `venting` (shown by the page's status
-and the API) and then completes. A real uvicorn server, the server's device emulator over a pty,
-Playwright with Debian's Chromium (headless)."""
+the emulator rig within a second of the previous one's end waits `venting` (shown by the page, as its
+status or afterwards as "vented N s first", and by the API) and then completes. A real uvicorn server,
+the server's device emulator over a pty, Playwright with Debian's Chromium (headless)."""
 
 from __future__ import annotations
 
@@ -83,9 +83,10 @@ def test_a_session_right_after_another_waits_venting_then_completes(live, browse
         assert page.evaluate("window.softpneu.end.status") == "completed"
         snap = http.get(f"/api/sessions/{sid}").json()
         assert snap["status"] == "completed" and snap["error"] is None
-        # the wait: shown by the page's status, then the run went on from within the tolerance
-        assert "venting" in page.evaluate("window.softpneu.statuses")
+        # the wait: shown by the page (as the status while it lasts, or after it as "vented N s first": a
+        # wait shorter than the page's 1 Hz poll is seen only then), then the run went on within the tolerance
         assert page.evaluate("window.softpneu.ventingSeen") is True
+        assert page.inner_text("#session-vented").startswith("· vented ")
         v = snap["venting"]
         assert v["vented"] is True and v["waited_s"] > 0 and abs(v["gauge"][0]) <= v["tolerance"]
         run = http.get(f"/api/runs/{sid}").json()

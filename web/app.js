@@ -283,7 +283,7 @@
     setStatus("starting");
     $("stop").disabled = false;
     S.paused = false; S.step = null; S.pauses = []; S.venting = null; S.ventingSeen = false; S.statuses = [];
-    $("session-step").textContent = "–";
+    $("session-step").textContent = "–"; $("session-vented").textContent = "";
     setButtons(true);
     pollStatus(id);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
@@ -346,6 +346,8 @@
     schedule();
     loadRuns();
     showRun(S.session);  // its per-step metrics and events
+    const id = S.session;  // a run that ended before the poll saw its venting wait: its snapshot has it
+    api("GET", `/api/sessions/${id}`).then((r) => { if (r.ok && S.session === id) noteVented(r.data); });
   }
   function setButtons(on) {
     // a plan session's setpoint cannot be patched (409): set is for sessions without a plan
@@ -356,10 +358,17 @@
   // The session's status (GET /api/sessions/{id}) while it runs: paused (by the user or a suspender)
   // and the plan step in force; the stream does not carry them.
   let pollTimer = null, cmdGen = 0;
+  // a venting wait shorter than the poll's period is seen only after it: the answer keeps it (done, waited_s)
+  function noteVented(st) {
+    if (!(st && st.venting && st.venting.done && st.venting.waited_s > 0)) return;
+    S.ventingSeen = true;
+    $("session-vented").textContent = `· vented ${st.venting.waited_s.toFixed(1)} s first`;
+  }
   function showPaused(st) {
     S.paused = !!st.paused;
     // a hardware rig's chambers still above the tare tolerance: the session waits, venting (no samples yet)
     if (st.venting) S.venting = st.venting;
+    noteVented(st);
     if (st.status === "venting" && !S.end) {
       S.ventingSeen = true;
       setStatus("venting");
