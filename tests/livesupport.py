@@ -27,15 +27,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+#: The watchdog period of the emulators the tests' servers start (the server's default is 250 ms). With a
+#: CPU hog on the other core, sessions that test reaching a setpoint or a stop were aborted by a 400 ms one
+#: ("no command for 400 ms"): the machine's stall, not the rig's. The watchdog itself is tested with short
+#: periods of its own (tests/test_serial_rig.py, test_hardware_sessions' killed loop, test_emulator).
+TEST_WATCHDOG_MS = 2000
+
+
 @contextlib.contextmanager
 def running_server(db_path: str, token: str | None = None, **settings: object) -> Iterator[int]:
     """Serve the app on 127.0.0.1 in a thread; yields the port, stops and joins on exit.
 
     ``token``: the server's API token (default: none, or ``SOFTPNEU_TOKEN`` from the environment).
     ``settings``: further :class:`softpneu.server.config.ServerConfig` settings (default: room for 8 real-time
-    sessions at once; the admission cap is tested on its own).
+    sessions at once, the admission cap is tested on its own; the emulator's watchdog at
+    :data:`TEST_WATCHDOG_MS`).
     """
     settings.setdefault("max_realtime", 8)
+    settings.setdefault("emulator_watchdog_ms", TEST_WATCHDOG_MS)
     port = free_port()
     server = make_server("127.0.0.1", port, db_path, token=token, log_level="warning", **settings)
     # a test's client may sit idle past uvicorn's 5 s keep-alive on a busy machine; the server closing the

@@ -46,9 +46,9 @@ def test_every_rest_completes_every_trial_starts_tared_and_rests_are_no_controll
     tol = EMULATOR_CONFIG.tare_tolerance_bar
     for trial in trials:
         run = http.get(f"/api/runs/{trial['id']}").json()
-        # never the tare (what the rests are for). A trial runs 8 s on the emulator's 250 ms watchdog: on a
-        # machine loaded 12-14 on its 2 cores the emulator once missed the loop's deadline in a trial ("no
-        # answer from the device"), after a tared start: the machine's, not the rest's (at load 5-6: none)
+        # never the tare (what the rests are for). A trial runs 8 s: on a machine loaded 12-14 on its 2 cores
+        # the emulator once missed the loop's deadline in a trial ("no answer from the device", on a 250 ms
+        # watchdog; the tests' is longer now), after a tared start: the machine's, not the rest's
         assert "tare" not in (run["error"] or ""), run["error"]
         starved = run["status"] == "aborted" and "no answer from the device" in (run["error"] or "")
         assert run["status"] == "completed" or starved, run["error"]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import app_config
 from fastapi.testclient import TestClient
-from livesupport import free_port, wait_for
+from livesupport import TEST_WATCHDOG_MS, free_port, wait_for
 
 from softpneu.hardware.emulator import Emulator
 from softpneu.server.api.app import create_app
@@ -38,9 +38,9 @@ address = "tcp://127.0.0.1:{emu.tracker_port}"
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    # 400 ms watchdog: a loaded 2-core CI machine stalls a process for 100+ ms now and then; the
-    # watchdog's own tests (test_serial_rig.py, the kill below) show it acting
-    emu = Emulator(seed=11, watchdog_ms=400)
+    # the tests' long watchdog (livesupport.TEST_WATCHDOG_MS): a 2-core CI machine with a CPU hog stalled a
+    # session 400+ ms; the watchdog's own tests (test_serial_rig.py, the kill below) show it acting
+    emu = Emulator(seed=11, watchdog_ms=TEST_WATCHDOG_MS)
     emu.start_pty()
     emu.tracker_port = emu.start_tracker()
     cfg = tmp_path_factory.mktemp("rig") / "rig.toml"
@@ -52,9 +52,8 @@ def rig(tmp_path_factory):
 @pytest.fixture(scope="module")
 def client(rig, tmp_path_factory):
     _, cfg = rig
-    # the server's own emulator gets a 400 ms watchdog too
-    app = create_app(app_config(tmp_path_factory.mktemp("hw") / "experiments.db", rig_config=str(cfg),
-                                emulator_watchdog_ms=400))
+    # (the server's own emulator gets the same watchdog: app_config's default)
+    app = create_app(app_config(tmp_path_factory.mktemp("hw") / "experiments.db", rig_config=str(cfg)))
     with TestClient(app) as c:
         yield c
         c.post("/api/stop")
@@ -131,7 +130,7 @@ def test_a_killed_loop_process_leaves_the_valves_to_the_watchdog(client, rig):
     t0 = time.monotonic()
     os.kill(snap["loop_pid"], signal.SIGKILL)  # no disarm is ever sent
     assert wait_for(lambda: not emu.armed, 30.0)
-    # the watchdog (400 ms here) closed them, long before the session's end; how late is bench_rig's to measure
+    # the watchdog (TEST_WATCHDOG_MS here) closed them, long before the session's end; how late is bench_rig's
     assert time.monotonic() - t0 < 10.0
     assert emu.servo_us[0] == 750 and emu.stats["watchdog_trips"] >= 1
     assert wait_for(lambda: client.get(f"/api/sessions/{s['id']}").json()["status"] == "failed", 10.0)
