@@ -33,9 +33,9 @@ def app_config(db, **settings):
     """The settings of an app under test: TestClient's requests name the host ``testserver``; tests that
     run several real-time sessions at once get room for 8 (the admission cap is tested on its own); the
     emulator's watchdog is :data:`livesupport.TEST_WATCHDOG_MS`."""
-    from softpneu.server.config import ServerConfig
-
     from livesupport import TEST_WATCHDOG_MS
+
+    from softpneu.server.config import ServerConfig
 
     settings.setdefault("max_realtime", 8)
     settings.setdefault("emulator_watchdog_ms", TEST_WATCHDOG_MS)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 from livesupport import wait_for
-from websupport import panel
+from websupport import panel, stored_plan_runs
 
 SIZES = [(1280, 800), (1440, 1000)]
 PLAN = {"duration": 1.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}}, {"at": 0.5, "setpoint": {"theta": 0.4}}]}
@@ -27,12 +27,7 @@ OVERFLOW = """() => { const W = document.documentElement.clientWidth, bad = [];
 def live(live_server):
     server = live_server(timeout=120)  # tests/conftest.py: one server for the module
     http = server.http
-    runs = []
-    for kp in (0.5, 1.0):
-        r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
-                                             "realtime": False, "wait": True})
-        assert r.status_code == 201, r.text
-        runs.append(r.json()["id"])
+    runs = stored_plan_runs(http, PLAN)
     arms = [{"name": "idapbc"}, {"name": "backstepping"}]
     r = http.post("/api/experiments", json={"plan": PLAN, "controllers": arms, "trials": 2, "name": "dash"})
     assert r.status_code == 202, r.text

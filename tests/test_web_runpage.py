@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 from livesupport import wait_for
-from websupport import panel
+from websupport import panel, stored_plan_runs
 
 SIZES = [(1280, 800), (1440, 1000)]
 PLAN = {"duration": 2.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
@@ -19,12 +19,7 @@ PLAN = {"duration": 2.0, "steps": [{"at": 0, "setpoint": {"theta": 0.3}},
 def live(live_server):
     server = live_server(timeout=120)  # tests/conftest.py: one server for the module
     http = server.http
-    ids = []
-    for kp in (0.5, 1.0):
-        r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": PLAN,
-                                             "realtime": False, "wait": True})
-        assert r.status_code == 201, r.text
-        ids.append(r.json()["id"])
+    ids = stored_plan_runs(http, PLAN)
     return server.base, http, ids
 
 

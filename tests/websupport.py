@@ -88,6 +88,19 @@ def add_plan_row(page: sync_api.Page, timeout: float = 60.0) -> sync_api.Locator
     return row
 
 
+def stored_plan_runs(http: object, plan: dict, kps: tuple[float, ...] = (0.5, 1.0)) -> list[int]:
+    """Run ``plan`` once per IDA-PBC gain ``kp`` as scripted sim sessions (virtual time, ``wait``); their run ids.
+
+    ``http``: an httpx client on a live server (tests/conftest.py's ``live_server``)."""
+    ids = []
+    for kp in kps:
+        r = http.post("/api/sessions", json={"controller": "idapbc", "gains": {"kp": kp}, "plan": plan,
+                                             "realtime": False, "wait": True})
+        assert r.status_code == 201, r.text
+        ids.append(r.json()["id"])
+    return ids
+
+
 def pixels(png: bytes) -> np.ndarray:
     """An RGB screenshot as a float array (h, w, 3)."""
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
