@@ -1,8 +1,8 @@
 """The rig page and the venting wait on the hardware path: the idle emulator's state (pressures, servo,
 limits, trip, watchdog) on the rig page and in the header, Clear fault answered, and a session started on
-the emulator rig within a second of the previous one's end waits `venting` (shown by the page, as its
-status or afterwards as "vented N s first", and by the API) and then completes. A real uvicorn server,
-the server's device emulator over a pty, Playwright with Debian's Chromium (headless)."""
+the emulator rig the moment the previous one ends (by a script; the idle page follows it) waits `venting`
+(shown by the page, as its status or afterwards as "vented N s first", and by the API) and then completes.
+A real uvicorn server, the server's device emulator over a pty, Playwright with Debian's Chromium."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from livesupport import running_server
+from livesupport import running_server, wait_for
 from websupport import panel
 
 from softpneu.server.rigs import emulators
@@ -66,28 +66,35 @@ def test_a_session_right_after_another_waits_venting_then_completes(live, browse
         page.fill("#theta", "0.1")
         page.fill("#duration", "3")
         page.click("#start")
-        page.wait_for_function("window.softpneu.end !== null", timeout=240_000)
-        ended = time.monotonic()
+        page.wait_for_function("window.softpneu.session !== null", timeout=240_000)
         first = page.evaluate("window.softpneu.session")
-        page.click("#start")  # at once: the chambers are still above the tare tolerance
-        gap = time.monotonic() - ended
+        # the next session the moment this one ends: started by a script (the page's own click came 1-3 s
+        # after the end with a CPU hog on the other core, and the chamber of a 0.1 rad run vents in about 2 s)
+        # and followed by the idle page, which shows its venting wait
+        assert wait_for(lambda: http.get(f"/api/sessions/{first}").json()["status"] not in ("starting", "running",
+                                                                                            "venting"),
+                        240.0, poll=0.02)
+        ended = time.monotonic()
+        body = {"rig": "emulator", "controller": "pid", "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0},
+                "setpoint": {"theta": 0.1}, "duration": 3.0}
+        r = http.post("/api/sessions", json=body)
+        assert r.status_code == 201, r.text
+        sid, gap = r.json()["id"], time.monotonic() - ended
         # (on a starved machine the emulator may miss the loop's deadline and the rig abort the run: the
         # chambers are pressurised either way, which is what the next session meets)
         assert http.get(f"/api/sessions/{first}").json()["status"] in ("completed", "aborted")
-        # "right after" is shown by the wait below (the chamber was still above the tolerance), not by a
-        # sub-second window: the click itself took 1.09 s once with a CPU hog on the other core
         assert gap < 10.0, gap
-        page.wait_for_function(f"window.softpneu.session !== {first}", timeout=60_000)
-        sid = page.evaluate("window.softpneu.session")
+        page.wait_for_function(f"window.softpneu.session === {sid}", timeout=60_000)
+        assert page.inner_text("#session-origin") == "(started elsewhere)"
         page.wait_for_function("window.softpneu.end !== null", timeout=120_000)
         assert page.evaluate("window.softpneu.end.status") == "completed"
         snap = http.get(f"/api/sessions/{sid}").json()
         assert snap["status"] == "completed" and snap["error"] is None
         # the wait: shown by the page (as the status while it lasts, or after it as "vented N s first": a
         # wait shorter than the page's 1 Hz poll is seen only then), then the run went on within the tolerance
-        assert page.evaluate("window.softpneu.ventingSeen") is True
-        assert page.inner_text("#session-vented").startswith("· vented ")
         v = snap["venting"]
-        assert v["vented"] is True and v["waited_s"] > 0 and abs(v["gauge"][0]) <= v["tolerance"]
+        assert v["vented"] is True and v["waited_s"] > 0 and abs(v["gauge"][0]) <= v["tolerance"], (gap, v)
+        page.wait_for_function("window.softpneu.ventingSeen === true", timeout=30_000)
+        assert page.inner_text("#session-vented") == f"· vented {v['waited_s']:.1f} s first"
         run = http.get(f"/api/runs/{sid}").json()
         assert [e["kind"] for e in run["events"]].count("venting") == 1
