@@ -1,4 +1,4 @@
-"""An experiment on the emulator rig: two controllers, two trials each, 8 s plans, rest 30 s. Every rest
+"""An experiment on the emulator rig: two controllers, two trials each, 4 s plans, rest 30 s. Every rest
 between trials completes (it waits, venting, never tares, and ends once rested, before its 30 s), every
 trial starts within the rig's tare tolerance, and ``per_controller`` lists the two laws only (rests are
 not a controller). A real uvicorn server and the server's device emulator over a pty."""
@@ -11,7 +11,7 @@ from livesupport import running_server, wait_for
 
 from softpneu.server.rigs import EMULATOR_CONFIG, emulators
 
-PLAN = {"duration": 8.0, "steps": [{"at": 0, "setpoint": {"theta": 0.05}}, {"at": 4.0, "setpoint": {"theta": 0.08}}]}
+PLAN = {"duration": 4.0, "steps": [{"at": 0, "setpoint": {"theta": 0.05}}, {"at": 2.0, "setpoint": {"theta": 0.08}}]}
 ARMS = [{"name": "idapbc", "gains": {"kp": 1.0, "ki": 80.0, "alpha_p": 40.0}},
         {"name": "pid", "gains": {"Kp": 20.0, "Kd": 2.0, "Ki": 10.0}}]
 
@@ -46,9 +46,9 @@ def test_every_rest_completes_every_trial_starts_tared_and_rests_are_no_controll
     tol = EMULATOR_CONFIG.tare_tolerance_bar
     for trial in trials:
         run = http.get(f"/api/runs/{trial['id']}").json()
-        # never the tare (what the rests are for). A trial runs 8 s: on a machine loaded 12-14 on its 2 cores
-        # the emulator once missed the loop's deadline in a trial ("no answer from the device", on a 250 ms
-        # watchdog; the tests' is longer now), after a tared start: the machine's, not the rest's
+        # never the tare (what the rests are for). On a machine loaded 12-14 on its 2 cores the emulator once
+        # missed the loop's deadline in an 8 s trial ("no answer from the device", on a 250 ms watchdog; the
+        # tests' is longer now), after a tared start: the machine's, not the rest's
         assert "tare" not in (run["error"] or ""), run["error"]
         starved = run["status"] == "aborted" and "no answer from the device" in (run["error"] or "")
         assert run["status"] == "completed" or starved, run["error"]
