@@ -177,9 +177,13 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
             if body.done:
                 break
         rows, events = body.run(chunk)
-        bad = ~np.isfinite(rows).all(axis=1)
-        if bad.any():
-            rows = rows[: int(np.argmax(bad)) + 1]
+        # a sum is finite only if every value is: one pass, no mask, on the usual chunk
+        nonfinite = not np.isfinite(rows.sum())
+        if nonfinite:  # (or finite values whose sum overflowed)
+            bad = ~np.isfinite(rows).all(axis=1)
+            nonfinite = bool(bad.any())
+            if nonfinite:
+                rows = rows[: int(np.argmax(bad)) + 1]
         lates = np.full(rows.shape[0], np.nan)
         if rows.shape[0]:
             lates[0] = late
@@ -192,7 +196,7 @@ def drive(spec: SessionSpec, body: Any, control: Control, emit: Callable[[Docume
         if pending_sp is not None and rows.shape[0]:  # at the time of the first sample that has it
             emit(Event(float(rows[0, 0]), "setpoint", dict(theta=pending_sp[0], gamma=pending_sp[1])))
             pending_sp = None
-        if bad.any():
+        if nonfinite:
             status = "failed"
             error = f"non-finite measurement or command at t = {counters['t']:.6g} s"
             emit(Event(counters["t"], "fault", dict(message=error)))

@@ -41,6 +41,8 @@ log = logging.getLogger("softpneu.sessions")
 LATENESS_WINDOW = 65_536
 #: A session keeps up to this many sample rows in memory for its end metrics (more: read back).
 KEEP_ROWS = 300_000
+#: The channels the end metrics read (softpneu.metrics.step_metrics and plan_step_metrics).
+METRIC_CHANNELS = ("t", "theta", "gamma", "theta_ref", "gamma_ref", "u1", "u2", "P1", "P2")
 
 
 def lateness_summary(values: np.ndarray) -> dict[str, float] | None:
@@ -113,14 +115,18 @@ class Keeper:
     def release(self) -> None:
         self.chunks = None
 
-    def samples(self, ncol: int) -> np.ndarray | None:
-        """The rows (non-finite as NaN), or None when there were too many to keep or they were released."""
+    def samples(self, ncol: int, columns: list[int] | None = None) -> np.ndarray | None:
+        """The rows (non-finite as NaN), or None when there were too many to keep or they were released.
+
+        ``columns``: only these columns, in this order (the end metrics read 9 of a run's 20 or so)."""
         if self.chunks is None:
             return None
         if not self.chunks:
-            return np.zeros((0, ncol))
-        data = np.vstack(self.chunks)
-        data[~np.isfinite(data)] = np.nan
+            return np.zeros((0, ncol if columns is None else len(columns)))
+        parts = self.chunks if columns is None else [c[:, columns] for c in self.chunks]
+        data = parts[0].copy() if len(parts) == 1 else np.vstack(parts)
+        if not np.isfinite(data.sum()):  # a sum is finite only if every value is
+            data[~np.isfinite(data)] = np.nan
         return data
 
 
@@ -301,19 +307,20 @@ class Session:
 
     def _metrics(self, stop: Stop) -> dict[str, Any] | None:
         from softpneu.metrics import step_metrics
-        from softpneu.simulate import EXTRA_CHANNELS, SimResult
+        from softpneu.simulate import SimResult
 
         try:
-            data = self.keeper.samples(len(self.channels))
+            # the channels the metrics read (step_metrics, plan_step_metrics), not the run's every one
+            cols = [c for c in METRIC_CHANNELS if c in self.channels]
+            data = self.keeper.samples(len(self.channels), [self.channels.index(c) for c in cols])
             if data is None:
                 self.recorder.push()
                 self.store.barrier()
-                data = self.store.samples(self.id, self.channels)
+                data = self.store.samples(self.id, cols)
             if data.shape[0] == 0:
                 return None
             spec = self.spec
-            res = SimResult(channels=spec.channels, data=data,
-                            extra=np.full((data.shape[0], len(EXTRA_CHANNELS)), np.nan),
+            res = SimResult(channels=tuple(cols), data=data, extra=np.empty((data.shape[0], 0)),
                             status="completed" if stop.status in ("completed", "stopped") else "failed",
                             message=stop.error or "", controller=spec.controller.name, plant=spec.plant,
                             gains=dict(spec.controller.gains), params=spec.params, rate=spec.rate,
