@@ -192,6 +192,10 @@ def _dumps(obj: Any) -> str:
     return json.dumps(jsonsafe(obj), allow_nan=False)
 
 
+#: How often the store's checkpointer copies the WAL back into the file (s).
+CHECKPOINT_S = 0.5
+
+
 class Store:
     """The run store of one SQLite file. ``start()`` before use, ``stop()`` to flush and close."""
 
@@ -204,6 +208,7 @@ class Store:
         self._direct = False
         self._no_blocks = False  # open_direct on an older file with no samples (no sample_blocks table)
         self._next: dict[int, int] = {}  # writer thread only: index of the next sample of each run
+        self._checked: set[tuple[str, ...]] = set()  # channel lists add_samples has validated
         self.interrupted: list[int] = []  # runs found 'running' at start-up
         self.rows_written = 0
         self.write_errors = 0
@@ -316,6 +321,13 @@ class Store:
         chunks.codec_lib()  # at once, beside the server's start-up, not at the first write (a second or more)
         db = sqlite_utils.Database(self.path)
         db.execute("PRAGMA synchronous = NORMAL")
+        # the WAL is copied back into the file by a thread of its own (_checkpointer), not by the commit
+        # that crosses 1000 pages: that copy and its fsync took two thirds of a commit of samples
+        db.execute("PRAGMA wal_autocheckpoint = 0")
+        done = threading.Event()
+        ckpt = threading.Thread(target=self._checkpointer, args=(done,), name="softpneu-store-checkpoint",
+                                daemon=True)
+        ckpt.start()
         pending: list[tuple[int, tuple[str, ...], np.ndarray]] = []
         npending = 0
         oldest = 0.0
@@ -356,7 +368,23 @@ class Store:
                     if fut is not None:
                         fut.set_result(result)
         finally:
+            done.set()
+            ckpt.join(30)
             db.close()
+
+    def _checkpointer(self, done: threading.Event) -> None:
+        """Copy the WAL into the file every :data:`CHECKPOINT_S` s (PASSIVE: it never blocks the writer or a
+        reader), beside the writer's commits instead of inside one; the WAL stays as long as that many
+        seconds of writes. Closing the last connection checkpoints what is left (SQLite's own)."""
+        conn = sqlite3.connect(self.path, timeout=30, check_same_thread=False)
+        try:
+            while not done.wait(CHECKPOINT_S):
+                try:
+                    conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+                except sqlite3.Error as exc:  # a busy file: the next one copies it
+                    log.debug("checkpoint: %s", exc)
+        finally:
+            conn.close()
 
     def _next_index(self, conn: sqlite3.Connection, run_id: int) -> int:
         k = self._next.get(run_id)
@@ -475,11 +503,14 @@ class Store:
             return
         if data.shape[1] != len(channels):
             raise StoreError(f"{data.shape[1]} values per row for {len(channels)} channels")
-        for c in channels:
-            _q(c)
+        cols = tuple(channels)
+        if cols not in self._checked:  # a run sends the same channels chunk after chunk: checked once
+            for c in cols:
+                _q(c)
+            self._checked.add(cols)
         if not self.running:
             raise StoreError("the store is not running")
-        self._q.put(("samples", (int(run_id), tuple(channels), data), None))
+        self._q.put(("samples", (int(run_id), cols, data), None))
 
     def add_event(self, run_id: int, t: float | None, kind: str, data: Any = None, wait: bool = False) -> None:
         row = dict(run_id=int(run_id), t=None if t is None else float(t), kind=kind,
