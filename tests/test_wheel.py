@@ -22,7 +22,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from livesupport import free_port, wait_for
+from livesupport import TEST_WATCHDOG_MS, free_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 # what a checkout has besides the sources: never copied into the build (a stale build/ could hide a missing file)
@@ -176,7 +176,10 @@ def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_ri
     cmd = [str(py.parent / "softpneu"), "serve", "--port", str(port), "--db", str(tmp_path / "experiments.db"),
            "--log-level", "warning", "--rig-config", str(site / "softpneu" / "hardware" / "rig.example.toml")]
     log = (tmp_path / "serve.log").open("w")
-    proc = subprocess.Popen(cmd, cwd=elsewhere, env=_clean_env(), stdout=log, stderr=subprocess.STDOUT)
+    # the tests' emulator watchdog (livesupport.TEST_WATCHDOG_MS): on 250 ms a busy CI run aborted this session
+    # ("no answer from the device for 322 ms")
+    env = dict(_clean_env(), SOFTPNEU_EMULATOR_WATCHDOG_MS=str(TEST_WATCHDOG_MS))
+    proc = subprocess.Popen(cmd, cwd=elsewhere, env=env, stdout=log, stderr=subprocess.STDOUT)
     venv = str(py.parent.parent)
     http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
     try:
@@ -210,6 +213,8 @@ def test_softpneu_serve_from_elsewhere_serves_the_panel_and_runs_the_emulator_ri
         assert run["status"] == "completed", run.get("error")
         info = http.get(f"/api/runs/{run['id']}").json()["rig_info"]
         assert info["config"] == "emulator" and info["port"].startswith("/dev/pts/")
+        # the environment's setting reached the server's emulator
+        assert http.get("/api/rigs/emulator/state").json()["watchdog_ms"] == TEST_WATCHDOG_MS
         assert any("softpneu.hardware.emulator" in c for c in _processes_under(venv))  # the server's emulator child
     finally:
         http.close()
