@@ -155,7 +155,12 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
         return np.zeros((0, len(want)))
     end = min(stop, blocks[-1][0] + blocks[-1][1])
     count = max(0, -(-(end - start) // every))
-    out = np.full((count, len(want)), np.nan, order="F")
+    # NaN first only where something may be left unwritten: a gap between blocks, a channel a block lacks
+    # (filling 60 000 x 12 values that the blocks then overwrite was a fifth of a full read)
+    whole = blocks[0][0] <= start and all(b[0] == a[0] + a[1] for a, b in zip(blocks, blocks[1:], strict=False)) \
+        and all(set(want) <= set(json.loads(b[3])) for b in blocks)
+    shape = (count, len(want))
+    out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
     tmp: np.ndarray | None = None
     for k0, n, codec, names, sizes, blob in blocks:
         have = json.loads(names)
