@@ -18,6 +18,7 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, Phase, settings
 from schemathesis import checks as st_checks
+from schemathesis_hooks import refused_only_for_a_rule_beyond_the_schema
 
 from softpneu.server.api.app import create_app
 from softpneu.server.api.bodyschemas import BEYOND_SCHEMA, beyond_schema
@@ -36,7 +37,10 @@ CHECKS = [st_checks.not_a_server_error, st_checks.status_code_conformance, st_ch
           st_checks.response_headers_conformance, st_checks.response_schema_conformance,
           st_checks.negative_data_rejection, st_checks.positive_data_acceptance, st_checks.missing_required_header,
           st_checks.unsupported_method, st_checks.ignored_auth, st_checks.use_after_free,
-          st_checks.ensure_resource_availability]
+          st_checks.ensure_resource_availability,
+          # schemathesis.toml lets positive_data_acceptance take a 422 on the four bodies with rules beyond the
+          # schema; this check (tests/schemathesis_hooks.py) holds that 422 to a rule BEYOND_SCHEMA lists
+          refused_only_for_a_rule_beyond_the_schema]
 
 
 @pytest.fixture(scope="module")
