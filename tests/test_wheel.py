@@ -65,7 +65,8 @@ def installed(tmp_path_factory):
     shutil.copytree(ROOT, src, ignore=_NOT_SOURCES)
     # the build backend from the test extra (setuptools>=68), not an isolated build env that pip fills from the
     # package index on every run (15-25 s of the CI's critical path)
-    _run([sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp / "dist")], src, 600)
+    _run([sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-q",
+          "-w", str(tmp / "dist")], src, 600)
     wheels = list((tmp / "dist").glob("softpneu-*.whl"))
     assert len(wheels) == 1, wheels
     venv = tmp / "venv"
