@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -13,9 +13,8 @@ import numpy as np
 from .errors import FieldError, NotFound
 from .store import Store, float_list, jsonsafe
 
-__all__ = ["build_comparison", "json_bytes", "differing", "metrics_side_by_side", "samples_csv", "settings_of",
-           "MAX_COMPARE",
-           "MAX_ID"]
+__all__ = ["build_comparison", "comparison_json", "json_bytes", "differing", "metrics_side_by_side", "samples_csv",
+           "settings_of", "MAX_COMPARE", "MAX_ID"]
 
 MAX_ID = 2**62
 MAX_COMPARE = 20
@@ -84,6 +83,67 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
     ``arrays=True``: ``t`` and the series as float64 numpy arrays instead (NaN where a list has
     ``None``), for a serializer that writes arrays itself (:func:`json_bytes`).
     """
+    plan = _plan(store, runs, channels, align, dt, step)
+    out = dict(plan.header)
+    out["t"] = plan.tb if arrays else float_list(plan.tb)
+    out["series"] = {str(r["id"]): {c: v if arrays else float_list(v) for c, v in plan.series(i).items()}
+                     for i, r in enumerate(plan.recs)}
+    return out
+
+
+def comparison_json(store: Store, runs: str, channels: str | None, align: str, dt: float | None,
+                    step: int = 1) -> Iterator[bytes]:
+    """:func:`build_comparison` as JSON in pieces, the same bytes as ``json_bytes(build_comparison(...,
+    arrays=True))``: the header and ``t``, then one run's series at a time, each read, interpolated and
+    written as it is sent. Everything that can be refused is checked before this returns (a
+    :class:`FieldError` or :class:`NotFound` here, never in the middle of an answer), so the server sends
+    a run's series while it reads the next one's, and the client takes them as they come: 10 runs at full
+    rate are 15 MB of JSON (bench/bench_store.py, section 4)."""
+    plan = _plan(store, runs, channels, align, dt, step)
+    return _pieces(plan)
+
+
+def _pieces(plan: _Plan) -> Iterator[bytes]:
+    head = json_bytes(plan.header)
+    yield head[:-1] + b',"t":' + json_bytes(plan.tb) + b',"series":{'
+    for i, r in enumerate(plan.recs):
+        yield (b"," if i else b"") + json_bytes(str(r["id"])) + b":" + json_bytes(plan.series(i))
+    yield b"}}"
+
+
+class _Plan:
+    """A checked comparison: the runs, their offsets and rates, the common base and the answer's header."""
+
+    def __init__(self, store: Store, recs: list[dict[str, Any]], want: list[str], offsets: list[float],
+                 rates: list[float], tb: np.ndarray, header: dict[str, Any]) -> None:
+        self.store, self.recs, self.want, self.offsets, self.rates = store, recs, want, offsets, rates
+        self.tb, self.header = tb, header
+
+    def series(self, i: int) -> dict[str, np.ndarray]:
+        """Run ``i``'s channels on the common base (NaN outside the run)."""
+        r, off, rate, tb = self.recs[i], self.offsets[i], self.rates[i], self.tb
+        npts = tb.size
+        base = float(self.header["dt"])
+        every = max(1, int(base * rate + 1e-9))
+        phase = int(round(off * rate)) % every
+        data = self.store.samples(r["id"], ["t", *self.want], every, start=phase)
+        s: dict[str, np.ndarray] = {}
+        t = data[:, 0] - off
+        # outside the run: null; within half a control period of its ends (the rig's clock sums dt, so a
+        # sample's t drifts by ~1e-13 s from k/rate): the end value
+        outside = np.ones(npts, dtype=bool)
+        if t.size:
+            outside = (tb < t[0] - 0.5 / rate) | (tb > t[-1] + 0.5 / rate)
+        for j, c in enumerate(self.want):
+            y = data[:, j + 1]
+            ok = np.isfinite(y) & np.isfinite(t)
+            vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
+            vals[outside] = np.nan
+            s[c] = vals
+        return s
+
+
+def _plan(store: Store, runs: str, channels: str | None, align: str, dt: float | None, step: int) -> _Plan:
     ids: list[int] = []
     for part in runs.split(","):
         part = part.strip()
@@ -136,34 +196,13 @@ def build_comparison(store: Store, runs: str, channels: str | None, align: str, 
     if npts > 200_000:
         raise FieldError(("query", "dt"), f"{npts} points on the common base; use a larger dt")
     tb = np.arange(npts) * base
-    series: dict[str, dict[str, list]] = {}
-    for r, off, rate in zip(recs, offsets, rates, strict=True):
-        every = max(1, int(base * rate + 1e-9))
-        phase = int(round(off * rate)) % every
-        data = store.samples(r["id"], ["t", *want], every, start=phase)
-        s: dict[str, list] = {}
-        t = data[:, 0] - off
-        # outside the run: null; within half a control period of its ends (the rig's clock sums dt, so a
-        # sample's t drifts by ~1e-13 s from k/rate): the end value
-        outside = np.ones(npts, dtype=bool)
-        if t.size:
-            outside = (tb < t[0] - 0.5 / rate) | (tb > t[-1] + 0.5 / rate)
-        for i, c in enumerate(want):
-            y = data[:, i + 1]
-            ok = np.isfinite(y) & np.isfinite(t)
-            vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
-            vals[outside] = np.nan
-            s[c] = vals if arrays else float_list(vals)
-        series[str(r["id"])] = s
     summary = [dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"), gains=r.get("gains"),
                     setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),
                     tags=r.get("tags"), rate=r.get("rate"), duration=r.get("duration"),
                     metrics=r.get("metrics"), t0=o) for r, o in zip(recs, offsets, strict=True)]
-    out = jsonsafe(dict(runs=summary, align=align, dt=base, channels=want, metrics=metrics_side_by_side(recs),
-                        differ=differing(recs)))
-    out["t"] = tb if arrays else float_list(tb)
-    out["series"] = series
-    return out
+    header = jsonsafe(dict(runs=summary, align=align, dt=base, channels=want, metrics=metrics_side_by_side(recs),
+                           differ=differing(recs)))
+    return _Plan(store, recs, want, offsets, rates, tb, header)
 
 
 def json_bytes(obj: Any) -> bytes:

@@ -18,6 +18,7 @@ from conftest import app_config
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, Phase, settings
 from schemathesis import checks as st_checks
+from schemathesis.config import SchemathesisConfig
 from schemathesis_hooks import refused_only_for_a_rule_beyond_the_schema
 
 from softpneu.server.api.app import create_app
@@ -30,7 +31,9 @@ _DIR = Path(tempfile.mkdtemp(prefix="softpneu-openapi-"))
 #: One app for the fuzz: the simulated rig only (no emulator child, no hardware); real-time starts are made
 #: scripted (below), so nothing runs on the wall clock, and every case's runs are stopped after it.
 app = create_app(app_config(_DIR / "openapi.db"), rigs=RigKinds([SIM]))
-schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+# the defaults, not the checkout's schemathesis.toml (that is for the command line: it loads the hooks file, whose
+# check this run imports itself, below)
+schema = schemathesis.openapi.from_asgi("/openapi.json", app, config=SchemathesisConfig())
 
 #: Every check schemathesis has for a single response ("--checks all").
 CHECKS = [st_checks.not_a_server_error, st_checks.status_code_conformance, st_checks.content_type_conformance,

@@ -246,6 +246,25 @@ def test_compare_series_are_the_stored_samples_on_the_common_base(client):
                                np.add(sa["theta"][0:2], sa["theta"][1:3]) / 2, rtol=1e-9)  # interpolated
 
 
+def test_compare_is_sent_a_run_at_a_time_and_is_the_same_json_as_in_one_piece(client):
+    from softpneu.server.compare import build_comparison, comparison_json, json_bytes
+
+    a = scripted(client, gains={"kp": 0.5}, duration=2.0)
+    b = scripted(client, gains={"kp": 2.0}, duration=1.0, rate=500.0)
+    ids = f"{a['id']},{b['id']}"
+    store = client.app.state.store
+    pieces = list(comparison_json(store, ids, "theta,P1", "start", 0.001))
+    assert len(pieces) == 2 + 2  # the header and t, a piece per run, the end
+    whole = json_bytes(build_comparison(store, ids, "theta,P1", "start", 0.001, arrays=True))
+    assert b"".join(pieces) == whole
+    r = client.get("/api/compare", params={"runs": ids, "channels": "theta,P1", "dt": 0.001})
+    assert r.status_code == 200 and r.content == whole and r.headers["content-type"] == "application/json"
+    assert json.loads(r.content)["series"][str(b["id"])]["theta"][1001:] == [None] * 1000  # b ended at 1 s
+    # what is refused is refused before the first byte: a status and the error shape, as ever
+    r = client.get("/api/compare", params={"runs": f"{a['id']}", "align": "step", "step": 9})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "step"]
+
+
 class _FaultyRig(SimRig):
     """Reports a rig fault (or a NaN measurement) after some reads."""
 

@@ -7,11 +7,11 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query
-from fastapi.responses import Response
+from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
-from softpneu.server.compare import MAX_ID, build_comparison, json_bytes, samples_csv
+from softpneu.server.compare import MAX_ID, comparison_json, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
 from softpneu.server.exports import export_channels
 from softpneu.server.spec import Tag
@@ -156,5 +156,6 @@ def compare(
 ) -> dict[str, Any]:
     """Several runs on a common time base (since start, the first setpoint change or a chosen plan step),
     their metrics side by side and the settings that differ between them."""
-    return Response(json_bytes(build_comparison(store, runs, channels, align, dt, step, arrays=True)),
-                    media_type="application/json")
+    # checked before the first byte goes out (a 422 or 404 as ever); then sent a run at a time, each read as the
+    # one before it is on its way
+    return StreamingResponse(comparison_json(store, runs, channels, align, dt, step), media_type="application/json")
