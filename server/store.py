@@ -196,6 +196,20 @@ def _dumps(obj: Any) -> str:
 CHECKPOINT_S = 0.5
 
 
+def _columns(arrays: list[np.ndarray]) -> np.ndarray:
+    """Consecutive chunks of rows as one column-major array, in one copy: the codec encodes a channel at a
+    time, and reading a contiguous column instead of a row-major block's strided one made the encoding
+    1.6-3x faster (bench/README.md, ingest)."""
+    if len(arrays) == 1:
+        return np.asfortranarray(arrays[0])
+    out = np.empty((sum(a.shape[0] for a in arrays), arrays[0].shape[1]), order="F")
+    at = 0
+    for a in arrays:
+        out[at:at + a.shape[0]] = a
+        at += a.shape[0]
+    return out
+
+
 class Store:
     """The run store of one SQLite file. ``start()`` before use, ``stop()`` to flush and close."""
 
@@ -204,6 +218,12 @@ class Store:
         self.flush_interval = float(flush_interval)
         self.max_pending = int(max_pending)
         self._q: queue.Queue = queue.Queue()
+        # sample chunks wait here, not in _q: a chunk wakes the writer only when it is the first since the
+        # writer last took them (or tops max_pending), not each time (a wake a chunk, at 100 rows a chunk,
+        # cost the producer and the writer a thread switch each; bench/README.md, ingest)
+        self._samples: list[tuple[int, tuple[str, ...], np.ndarray]] = []
+        self._queued_rows = 0
+        self._slock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._direct = False
         self._no_blocks = False  # open_direct on an older file with no samples (no sample_blocks table)
@@ -339,15 +359,17 @@ class Store:
                 try:
                     kind, a, b = self._q.get(timeout=timeout)
                 except queue.Empty:
-                    self._flush(db, pending)
-                    pending, npending = [], 0
-                    continue
-                if kind == "samples":
+                    kind = "samples"
+                # every chunk queued so far, before the call that came (a thread's samples precede its calls)
+                with self._slock:
+                    taken, self._samples, self._queued_rows = self._samples, [], 0
+                if taken:
                     if not pending:
                         oldest = time.monotonic()
-                    pending.append(a)
-                    npending += a[2].shape[0]
-                    if npending >= self.max_pending or time.monotonic() - oldest >= self.flush_interval:
+                    pending += taken
+                    npending += sum(c[2].shape[0] for c in taken)
+                if kind == "samples":
+                    if pending and (npending >= self.max_pending or time.monotonic() - oldest >= self.flush_interval):
                         self._flush(db, pending)
                         pending, npending = [], 0
                     continue
@@ -408,7 +430,7 @@ class Store:
         try:
             for run_id, parts in groups.items():
                 for cols, arrays in parts:
-                    data = arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+                    data = _columns(arrays)
                     k = self._next_index(conn, run_id)
                     write_blocks(conn, run_id, k, cols, data)
                     self._next[run_id] = k + data.shape[0]
@@ -510,7 +532,12 @@ class Store:
             self._checked.add(cols)
         if not self.running:
             raise StoreError("the store is not running")
-        self._q.put(("samples", (int(run_id), cols, data), None))
+        with self._slock:
+            wake = not self._samples or self._queued_rows < self.max_pending <= self._queued_rows + data.shape[0]
+            self._samples.append((int(run_id), cols, data))
+            self._queued_rows += data.shape[0]
+        if wake:
+            self._q.put(("samples", None, None))
 
     def add_event(self, run_id: int, t: float | None, kind: str, data: Any = None, wait: bool = False) -> None:
         row = dict(run_id=int(run_id), t=None if t is None else float(t), kind=kind,
