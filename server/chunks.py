@@ -49,7 +49,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CODEC", "CODEC_V1", "CODECS", "BLOCK_ROWS", "BlockError", "encode_block", "decode_channel", "codec_lib"]
+__all__ = ["CODEC", "CODEC_V1", "CODECS", "BLOCK_ROWS", "BlockError", "encode_block", "decode_channel", "decode_part",
+           "codec_lib"]
 
 #: The codec id stored with every new block (a later codec gets a new id; reads dispatch on it).
 CODEC = "q64-lz4"
@@ -240,7 +241,14 @@ def decode_channel(blob: bytes | memoryview, sizes: Sequence[int], index: int, r
     if not 0 <= index < len(sizes) or sum(sizes) != len(blob):
         raise BlockError(f"block sizes {list(sizes)} do not match its {len(blob)} bytes")
     lo = sum(sizes[:index])
-    part = memoryview(blob)[lo:lo + sizes[index]]
+    return decode_part(memoryview(blob)[lo:lo + sizes[index]], rows, out, codec)
+
+
+def decode_part(part: bytes | memoryview, rows: int, out: np.ndarray | None = None, codec: str = CODEC) -> np.ndarray:
+    """One channel's encoded bytes (its part of a block's blob) as ``rows`` float64 values (into ``out``)."""
+    if codec not in CODECS:
+        raise BlockError(f"unknown block codec {codec!r}")
+    part = memoryview(part)
     codec_lib()
     if out is None:
         out = np.empty(rows, dtype=np.float64)

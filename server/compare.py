@@ -134,8 +134,17 @@ class _Plan:
         outside = np.ones(npts, dtype=bool)
         if t.size:
             outside = (tb < t[0] - 0.5 / rate) | (tb > t[-1] + 0.5 / rate)
+        # the base is the samples' own times (dt a multiple of the control period, the offset a sample's time):
+        # the samples as they are; within 1e-6 of a period, as k / rate and k * dt differ in the last bits (what
+        # np.interp would add there is below 1e-6 of a sample's step)
+        same = 0 < t.size <= npts and bool(np.all(np.abs(t - tb[:t.size]) <= 1e-6 / rate))
         for j, c in enumerate(self.want):
             y = data[:, j + 1]
+            if same and np.isfinite(y).all():
+                vals = np.full(npts, np.nan)
+                vals[:t.size] = y
+                s[c] = vals
+                continue
             ok = np.isfinite(y) & np.isfinite(t)
             vals = np.interp(tb, t[ok], y[ok]) if ok.any() else np.full(npts, np.nan)
             vals[outside] = np.nan

@@ -149,7 +149,7 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
                 stop: int) -> np.ndarray:
     """Samples ``start, start + every, ...`` below ``stop`` of a run from its blocks (see Store.samples)."""
     want = list(channels)
-    blocks = conn.execute("SELECT k0, n, codec, channels, sizes, data FROM sample_blocks "
+    blocks = conn.execute("SELECT k0, n, codec, channels, sizes, id FROM sample_blocks "
                           "WHERE run_id = ? AND k0 + n > ? AND k0 < ? ORDER BY k0", [run_id, start, stop]).fetchall()
     if not blocks:
         return np.zeros((0, len(want)))
@@ -162,9 +162,10 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
     shape = (count, len(want))
     out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
     tmp: np.ndarray | None = None
-    for k0, n, codec, names, sizes, blob in blocks:
+    for k0, n, codec, names, sizes, rowid in blocks:
         have = json.loads(names)
         sizes = json.loads(sizes)
+        parts = _block_parts(conn, rowid, sizes, [have.index(c) for c in want if c in have])
         # the samples of this block that are read: k = start + m * every within [k0, k0 + n) and below end
         lo = max(k0, start)
         first = lo + (-(lo - start)) % every
@@ -178,18 +179,46 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
                 continue
             i = have.index(c)
             try:
+                if isinstance(parts, chunks.BlockError):
+                    raise parts
                 if every == 1 and first == k0 and last == k0 + n:
-                    chunks.decode_channel(blob, sizes, i, n, out[m0:m0 + cnt, j], codec)
+                    chunks.decode_part(parts[i], n, out[m0:m0 + cnt, j], codec)
                     continue
                 if tmp is None or tmp.size < n:
                     tmp = np.empty(max(n, chunks.BLOCK_ROWS))
-                col = chunks.decode_channel(blob, sizes, i, n, tmp[:n], codec)
+                col = chunks.decode_part(parts[i], n, tmp[:n], codec)
             except chunks.BlockError as exc:
                 log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
                 out[m0:m0 + cnt, j] = np.nan
                 continue
             out[m0:m0 + cnt, j] = col[first - k0:last - k0:every]
     return out
+
+
+def _block_parts(conn: sqlite3.Connection, rowid: int, sizes: list[int],
+                 wanted: list[int]) -> dict[int, memoryview] | chunks.BlockError:
+    """The encoded parts ``wanted`` (channel indices) of a block: the whole blob when most of its channels are
+    wanted, else only those parts' bytes, through SQLite's incremental blob reads (a comparison's 3 channels
+    of 12 read a quarter of the bytes). A blob whose length is not the sum of ``sizes`` is a BlockError."""
+    total = sum(sizes)
+    offsets = list(itertools.accumulate(sizes, initial=0))
+    if 2 * len(set(wanted)) > len(sizes):
+        row = conn.execute("SELECT data FROM sample_blocks WHERE id = ?", [rowid]).fetchone()
+        blob = memoryview(row[0] if row is not None and isinstance(row[0], bytes) else b"")
+        if len(blob) != total:
+            return chunks.BlockError(f"block sizes {sizes} do not match its {len(blob)} bytes")
+        return {i: blob[offsets[i]:offsets[i + 1]] for i in set(wanted)}
+    try:
+        with conn.blobopen("sample_blocks", "data", rowid, readonly=True) as b:
+            if len(b) != total:
+                return chunks.BlockError(f"block sizes {sizes} do not match its {len(b)} bytes")
+            out = {}
+            for i in sorted(set(wanted)):
+                b.seek(offsets[i])
+                out[i] = memoryview(b.read(sizes[i]))
+            return out
+    except sqlite3.Error as exc:  # a NULL or non-blob value in data
+        return chunks.BlockError(f"the block's data does not read as a blob: {exc}")
 
 
 def compact_blocks(conn: sqlite3.Connection, run_id: int) -> int:
