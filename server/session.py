@@ -123,8 +123,17 @@ class Keeper:
             return None
         if not self.chunks:
             return np.zeros((0, ncol if columns is None else len(columns)))
-        parts = self.chunks if columns is None else [c[:, columns] for c in self.chunks]
-        data = parts[0].copy() if len(parts) == 1 else np.vstack(parts)
+        # one copy into the result, the columns picked on the way (np.take into a slice of it)
+        width = self.chunks[0].shape[1] if columns is None else len(columns)
+        data = np.empty((sum(c.shape[0] for c in self.chunks), width))
+        at = 0
+        for c in self.chunks:
+            rows = data[at:at + c.shape[0]]
+            if columns is None:
+                rows[...] = c
+            else:
+                np.take(c, columns, axis=1, out=rows)
+            at += c.shape[0]
         if not np.isfinite(data.sum()):  # a sum is finite only if every value is
             data[~np.isfinite(data)] = np.nan
         return data
