@@ -162,10 +162,19 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
     shape = (count, len(want))
     out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
     tmp: np.ndarray | None = None
-    for k0, n, codec, names, sizes, rowid in blocks:
-        have = json.loads(names)
+    # the blocks most of whose channels are read come whole, in one query; of the others only the parts read
+    names_of = {b[5]: json.loads(b[3]) for b in blocks}
+    whole_ids = [rid for rid, have in names_of.items() if 2 * len(set(want) & set(have)) > len(have)]
+    blobs: dict[int, Any] = {}
+    for lo in range(0, len(whole_ids), 500):
+        ids = whole_ids[lo:lo + 500]
+        blobs.update(conn.execute(f"SELECT id, data FROM sample_blocks WHERE id IN ({','.join('?' * len(ids))})",
+                                  ids).fetchall())
+    for k0, n, codec, _names, sizes, rowid in blocks:
+        have = names_of[rowid]
         sizes = json.loads(sizes)
-        parts = _block_parts(conn, rowid, sizes, [have.index(c) for c in want if c in have])
+        parts = _block_parts(conn, rowid, sizes, [have.index(c) for c in want if c in have], rowid in blobs,
+                             blobs.pop(rowid, None))
         # the samples of this block that are read: k = start + m * every within [k0, k0 + n) and below end
         lo = max(k0, start)
         first = lo + (-(lo - start)) % every
@@ -195,16 +204,15 @@ def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], 
     return out
 
 
-def _block_parts(conn: sqlite3.Connection, rowid: int, sizes: list[int],
-                 wanted: list[int]) -> dict[int, memoryview] | chunks.BlockError:
-    """The encoded parts ``wanted`` (channel indices) of a block: the whole blob when most of its channels are
-    wanted, else only those parts' bytes, through SQLite's incremental blob reads (a comparison's 3 channels
+def _block_parts(conn: sqlite3.Connection, rowid: int, sizes: list[int], wanted: list[int], fetched: bool,
+                 data: Any) -> dict[int, memoryview] | chunks.BlockError:
+    """The encoded parts ``wanted`` (channel indices) of a block: from its whole blob ``data`` when that was
+    ``fetched``, else only those parts' bytes, through SQLite's incremental blob reads (a comparison's 3 channels
     of 12 read a quarter of the bytes). A blob whose length is not the sum of ``sizes`` is a BlockError."""
     total = sum(sizes)
     offsets = list(itertools.accumulate(sizes, initial=0))
-    if 2 * len(set(wanted)) > len(sizes):
-        row = conn.execute("SELECT data FROM sample_blocks WHERE id = ?", [rowid]).fetchone()
-        blob = memoryview(row[0] if row is not None and isinstance(row[0], bytes) else b"")
+    if fetched:
+        blob = memoryview(data if isinstance(data, bytes) else b"")
         if len(blob) != total:
             return chunks.BlockError(f"block sizes {sizes} do not match its {len(blob)} bytes")
         return {i: blob[offsets[i]:offsets[i + 1]] for i in set(wanted)}

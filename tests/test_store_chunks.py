@@ -97,6 +97,32 @@ def test_runs_keep_their_own_channels_across_blocks(tmp_path, monkeypatch):
         store.stop()
 
 
+def test_a_damaged_block_reads_as_nan_whether_read_whole_or_a_few_channels(tmp_path, monkeypatch, caplog):
+    monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
+    store = Store(str(tmp_path / "e.db"))
+    store.start()
+    try:
+        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+        data = _special(900, len(CH), 3)
+        store.add_samples(rid, CH, data)
+        store.finish_run(rid, "completed")
+        store.barrier()
+        # most channels: the blocks come whole; two of ten: only their bytes (incremental blob reads)
+        few = ["theta", "P1"]
+        np.testing.assert_array_equal(_bits(store.samples(rid, few)), _bits(data[:, [1, 5]]))
+        with contextlib.closing(sqlite3.connect(store.path)) as conn, conn:
+            conn.execute("UPDATE sample_blocks SET data = substr(data, 1, length(data) - 10) "
+                         "WHERE run_id = ? AND k0 = 300", [rid])
+        for chans, cols in ((list(CH), list(range(len(CH)))), (few, [1, 5])):
+            got = store.samples(rid, chans)
+            assert np.isnan(got[300:600]).all(), chans  # the damaged block: NaN, never data
+            np.testing.assert_array_equal(_bits(got[:300]), _bits(data[:300, cols]))
+            np.testing.assert_array_equal(_bits(got[600:]), _bits(data[600:, cols]))
+        assert "does not decode" in caplog.text
+    finally:
+        store.stop()
+
+
 WRITER = textwrap.dedent("""
     import sys, numpy as np
     from softpneu.server.store import Store
