@@ -304,9 +304,11 @@ class SerialRig(Rig):
         if self.link is None:
             return
         last: Exception | None = None
-        for _ in range(3):
+        # a device answers in a few ms; a longer wait each try is for a starved host or an emulator on one
+        # (a stop under a CPU hog waited out 3 x 0.1 s and reported an unconfirmed disarm)
+        for timeout in (0.1, 0.3, 0.9):
             try:
-                st = self.link.request(proto.Disarm, timeout=0.1)
+                st = self.link.request(proto.Disarm, timeout=timeout)
             except RigError as exc:  # the device is gone: its watchdog closes the valves
                 last = exc
                 break
