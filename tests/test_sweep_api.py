@@ -119,6 +119,28 @@ def test_resume_after_cancel(client):
     assert client.get("/api/sweeps/12345").status_code == 404
 
 
+def test_sweeps_beyond_the_process_cap_get_a_409_and_nothing_is_stored(client, monkeypatch):
+    procs = client.app.state.sweep_procs
+    monkeypatch.setattr(procs, "limit", 1)
+    body = dict(GRID, controller="idapbc", duration=5.0, chunk=1,
+                axes=[{"name": "D0", "lo": 0.01, "hi": 0.05, "num": 60}])
+    first = client.post("/api/sweeps", json=body).json()["id"]
+    try:
+        total = client.get("/api/sweeps").json()["total"]
+        r = client.post("/api/sweeps", json=body)
+        assert r.status_code == 409, r.text
+        d = r.json()["detail"][0]
+        assert d["loc"] == ["body"]
+        assert d["msg"].startswith("1 sweeps are running, the most this server runs at once (1)")
+        assert client.get("/api/sweeps").json()["total"] == total  # the refused sweep was not stored
+    finally:
+        client.post(f"/api/sweeps/{first}/cancel")
+    assert not procs.running(first)
+    r = client.post(f"/api/sweeps/{first}/resume", json={})  # room again: it runs to its end
+    assert r.status_code == 202, r.text
+    assert _wait(client, first, 240.0)["status"] == "completed"
+
+
 def test_point_samples(client):
     r = client.post("/api/sweeps", json=dict(GRID, controller="idapbc", samples_every=100, wait=True,
                                              axes=[{"name": "D0", "values": [0.02]}]))

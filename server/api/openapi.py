@@ -30,7 +30,7 @@ CONFLICTS = {
     ("patch", "/api/sessions/{id}"), ("post", "/api/sessions/{id}/pause"), ("post", "/api/sessions/{id}/resume"),
     ("post", "/api/sessions/{id}/stop"),
     ("delete", "/api/runs/{id}"), ("post", "/api/runs/{id}/identify"),
-    ("post", "/api/sweeps/{id}/resume"), ("post", "/api/sweeps/{id}/cancel"),
+    ("post", "/api/sweeps"), ("post", "/api/sweeps/{id}/resume"), ("post", "/api/sweeps/{id}/cancel"),  # and the cap
     ("put", "/api/view3d"),
 }
 

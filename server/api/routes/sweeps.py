@@ -115,13 +115,31 @@ class IdentifyIn(BaseModel):
     resimulate: bool = Field(True, description="run the closed loop again with the fitted parameters, as a new run")
 
 
-class SweepProcesses:
-    """The processes running sweeps of this server."""
+#: The most sweep processes a server runs at once. Each is a process of its own with the compiled kernels
+#: (about 400 MB); a script (or schemathesis' fuzzing) that posted sweeps in a loop started 60 of them.
+MAX_SWEEP_PROCESSES = 4
 
-    def __init__(self, db_path: str) -> None:
+
+class SweepProcesses:
+    """The processes running sweeps of this server (at most ``limit`` at once)."""
+
+    def __init__(self, db_path: str, limit: int = MAX_SWEEP_PROCESSES) -> None:
         self.db_path = db_path
+        self.limit = int(limit)
         self.procs: dict[int, subprocess.Popen] = {}
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
+
+    def live(self) -> int:
+        """How many sweep processes are running."""
+        with self.lock:
+            return sum(1 for p in self.procs.values() if p.poll() is None)
+
+    def check_room(self, loc: tuple) -> None:
+        """A Conflict (409) at ``loc`` when ``limit`` sweeps are running."""
+        n = self.live()
+        if n >= self.limit:
+            raise Conflict(loc, f"{n} sweeps are running, the most this server runs at once ({self.limit}); "
+                                "wait for one to end or cancel one")
 
     def start(self, sid: int, *, scheduler: str | None = None, threads: int | None = None,
               chunk: int | None = None, retry_failed: bool = False) -> None:
@@ -129,6 +147,7 @@ class SweepProcesses:
             p = self.procs.get(sid)
             if p is not None and p.poll() is None:
                 raise Conflict(("path", "id"), f"sweep {sid} is running")
+            self.check_room(("path", "id"))
             cmd = [sys.executable, "-m", "softpneu.server.sweeps", "--db", self.db_path, "--id", str(sid)]
             if scheduler:
                 cmd += ["--scheduler", scheduler]
@@ -230,10 +249,13 @@ def sweeps_router(db_path: str) -> APIRouter:
         if body.scheduler is not None and not body.scheduler.startswith(("tcp://", "tls://", "inproc://")):
             raise FieldError(("body", "scheduler"),
                              f"must be a Dask address like tcp://host:8786, got {body.scheduler!r}")
-        with SweepDB(db_path) as sdb:
-            sid = sdb.create(spec, design, name=body.name, scheduler=body.scheduler, threads=body.threads,
-                             samples_every=body.samples_every)
-        request.app.state.sweep_procs.start(sid, scheduler=body.scheduler, threads=body.threads, chunk=body.chunk)
+        procs = request.app.state.sweep_procs
+        with procs.lock:  # room checked, the sweep stored and its process started as one: nothing stored on a 409
+            procs.check_room(("body",))
+            with SweepDB(db_path) as sdb:
+                sid = sdb.create(spec, design, name=body.name, scheduler=body.scheduler, threads=body.threads,
+                                 samples_every=body.samples_every)
+            procs.start(sid, scheduler=body.scheduler, threads=body.threads, chunk=body.chunk)
         if body.wait:
             _wait(request, sid, 600.0)
         with _sdb(request) as sdb:
