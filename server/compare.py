@@ -201,9 +201,11 @@ def _plan(store: Store, runs: str, channels: str | None, align: str, dt: float |
     spans = [max(0.0, float(r.get("duration") or 0.0) - o) for r, o in zip(recs, offsets, strict=True)]
     span = max(spans) if spans else 0.0
     base = dt if dt is not None else max(max(1.0 / x for x in rates), span / 2000.0 if span > 0 else 0.01)
-    npts = int(math.floor(span / base + 1e-9)) + 1
-    if npts > 200_000:
-        raise FieldError(("query", "dt"), f"{npts} points on the common base; use a larger dt")
+    steps = span / base  # a float first: dt = 5e-324 makes it inf, which int() refuses (it was a 500)
+    if not steps < 200_000:
+        shown = f"{steps + 1:.0f}" if math.isfinite(steps) else "too many"
+        raise FieldError(("query", "dt"), f"{shown} points on the common base; use a larger dt")
+    npts = int(math.floor(steps + 1e-9)) + 1
     tb = np.arange(npts) * base
     summary = [dict(id=r["id"], controller=r.get("controller"), plant=r.get("plant"), gains=r.get("gains"),
                     setpoint=r.get("setpoint"), status=r.get("status"), error=r.get("error"),

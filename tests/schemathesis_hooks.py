@@ -1,38 +1,68 @@
 """schemathesis' hooks for a run from the command line (``schemathesis.toml`` names this file).
 
-The four bodies that run the science have rules JSON Schema cannot state (rules between fields, or that need
-the model: :data:`softpneu.server.api.bodyschemas.BEYOND_SCHEMA`). A body that meets its schema and breaks one
-of them is refused with a 422 naming the field, so ``schemathesis.toml`` lets ``positive_data_acceptance``
-take a 422 on those four operations, and the check below takes its place there: a 422 on a schema-valid body
-must name one of the rules ``BEYOND_SCHEMA`` lists, at its field. A 422 for anything else is a failure, as it
-is everywhere else. ``tests/test_openapi.py`` holds the same rule in the suite.
+Some requests have rules JSON Schema cannot state. The four bodies that run the science have rules between
+fields or that need the model (:data:`softpneu.server.api.bodyschemas.BEYOND_SCHEMA`), a PATCHed setpoint must
+suit its session's plant, and a sweep's plots name the sweep's own axes and metrics. A request that meets its
+schema and breaks one of them is refused with a 422 naming the field, so ``schemathesis.toml`` lets
+``positive_data_acceptance`` take a 422 on those operations, and the check below takes its place there: the
+422 must name one of those rules at its field. A 422 for anything else is a failure, as everywhere else.
+``tests/test_openapi.py`` holds the same rule in the suite.
+
+A run that waits is not a fuzz case: ``wait: true`` on a real-time session, an experiment or a sweep holds the
+request for as long as they run (hours, at the bounds), so it is sent as ``false`` (the suite does the same).
 """
 
 from __future__ import annotations
+
+import re
 
 import schemathesis
 
 from softpneu.server.api.bodyschemas import beyond_schema
 
 #: The operations whose 422 on a schema-valid body may name a rule beyond the schema (schemathesis.toml).
-BEYOND_OPERATIONS = ("POST /api/check", "POST /api/sessions", "POST /api/experiments", "POST /api/sweeps")
+BEYOND_OPERATIONS = ("POST /api/check", "POST /api/sessions", "POST /api/experiments", "POST /api/sweeps",
+                     "PATCH /api/sessions/{id}")
+#: Query rules beyond the schema, per operation: a sweep's plots name its own axes and metrics.
+BEYOND_QUERY = {
+    "GET /api/sweeps/{id}/heatmap.png": ((("query", "x"), r"is not a numeric axis of sweep"),
+                                         (("query", "y"), r"is not a numeric axis of sweep|must differ from x"),
+                                         (("query", "metric"), r"the sweep has no metric")),
+    "GET /api/sweeps/{id}/distribution.png": ((("query", "metric"), r"the sweep has no metric"),),
+}
+_WAITING = ("POST /api/sessions", "POST /api/experiments", "POST /api/sweeps")
+
+
+def _names_a_rule(label: str, loc: list, msg: str) -> bool:
+    if label in BEYOND_OPERATIONS:
+        return beyond_schema(loc, msg)
+    return any(tuple(loc[:len(prefix)]) == prefix and re.search(pattern, msg)
+               for prefix, pattern in BEYOND_QUERY.get(label, ()))
 
 
 @schemathesis.check
 def refused_only_for_a_rule_beyond_the_schema(ctx, response, case):
-    """A schema-valid body refused with a 422 on a BEYOND_OPERATIONS operation names a listed rule."""
+    """A schema-valid request refused with a 422 on one of those operations names one of their rules."""
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or response.status_code != 422:
         return None
-    if case.operation.label not in BEYOND_OPERATIONS:
+    label = case.operation.label
+    if label not in BEYOND_OPERATIONS and label not in BEYOND_QUERY:
         return None  # positive_data_acceptance holds these to the schema alone
     try:
-        detail = response.json()["detail"]
-        first = detail[0]
+        first = response.json()["detail"][0]
         loc, msg = list(first["loc"]), str(first["msg"])
     except (ValueError, KeyError, IndexError, TypeError):
         raise AssertionError(f"a 422 without the error shape: {response.text[:300]}") from None
-    if not beyond_schema(loc, msg):
-        raise AssertionError(f"a schema-valid body was refused for a rule the schema does not list as beyond it: "
-                             f"{loc}: {msg}")
+    if not _names_a_rule(label, loc, msg):
+        raise AssertionError(f"a schema-valid request was refused for a rule the schema does not list as beyond "
+                             f"it: {loc}: {msg}")
     return None
+
+
+@schemathesis.hook
+def map_body(ctx, body):
+    """``wait: false`` on the requests that would hold the connection while a run lasts."""
+    if isinstance(body, dict) and body.get("wait") is True and ctx.operation.label in _WAITING:
+        body = {**body, "wait": False}
+    return body

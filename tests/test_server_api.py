@@ -223,6 +223,10 @@ def test_compare(client):
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "align"]
     r = client.get("/api/compare", params={"runs": f"{a['id']}", "channels": "theta,warp"})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "channels"]
+    for dt in (5e-324, 1e-9):  # a base of more points than the answer may hold: the smallest dt is no 500
+        r = client.get("/api/compare", params={"runs": f"{a['id']}", "dt": dt})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "dt"], r.text
+        assert "points on the common base; use a larger dt" in r.json()["detail"][0]["msg"]
 
 
 def test_compare_series_are_the_stored_samples_on_the_common_base(client):

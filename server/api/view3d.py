@@ -414,8 +414,9 @@ class ViewSourceIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"not": {  # either session or run, not both
         "required": ["session", "run"], "properties": {"session": {"type": "integer"}, "run": {"type": "integer"}}}})
-    session: Annotated[int, Field(ge=1, le=2**53)] | None = None  # JSON's exact integers
-    run: Annotated[int, Field(ge=1, le=2**53)] | None = None
+    # JSON's exact integers; strict: a string of digits is not one (the schema says integer)
+    session: Annotated[int, Field(ge=1, le=2**53, strict=True)] | None = None
+    run: Annotated[int, Field(ge=1, le=2**53, strict=True)] | None = None
     t: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] = 0.0
 
 

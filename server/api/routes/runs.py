@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
 from softpneu.server.compare import MAX_ID, comparison_json, json_bytes, samples_csv
 from softpneu.server.errors import Conflict, FieldError, NotFound
-from softpneu.server.exports import export_channels
+from softpneu.server.exports import MEDIA_TYPES, export_channels
 from softpneu.server.spec import Tag
 from softpneu.server.store import RUN_STATUSES, jsonsafe
 
@@ -107,7 +107,13 @@ def delete_run(id: RunId, store: StoreDep, sessions: SessionsDep) -> dict[str, A
     return dict(deleted=id)
 
 
-@router.get("/api/runs/{id}/samples")
+#: What GET /api/runs/{id}/samples answers, per format (JSON as the route's own schema says)
+_FILES = sorted(set(MEDIA_TYPES.values()) - {"application/json"})
+_SAMPLE_FILES = {200: {"description": "the samples in the format asked for",
+                       "content": {mt: {"schema": {"type": "string", "format": "binary"}} for mt in _FILES}}}
+
+
+@router.get("/api/runs/{id}/samples", responses=_SAMPLE_FILES)
 def run_samples(
     id: RunId,
     store: StoreDep,

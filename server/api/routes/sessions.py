@@ -10,6 +10,7 @@ import anyio
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict
 
+from softpneu.server.api.bodyschemas import setpoint_schema
 from softpneu.server.api.routes.deps import Auth, RigsDep, RunId, SessionsDep, StoreDep, run_or_404, session_or_404
 from softpneu.server.errors import Conflict
 from softpneu.server.spec import SessionIn, SetpointIn, build_spec
@@ -80,7 +81,14 @@ def get_session(id: RunId, sessions: SessionsDep, store: StoreDep) -> dict[str, 
     return jsonsafe(run_as_session(run_or_404(store, id)))
 
 
-@router.patch("/api/sessions/{id}", dependencies=Auth)
+#: PATCH's body as the session checks it: theta* in (0, pi/2], gamma* in (-pi/3, pi/3) (0 on a planar session, a rule
+#: of the session's plant beyond the schema, as the other setpoint rules are: BEYOND_SCHEMA)
+_PATCH_BODY = {"required": True, "content": {"application/json": {"schema": {
+    "type": "object", "additionalProperties": False, "required": ["setpoint"],
+    "properties": {"setpoint": setpoint_schema("spatial")}}}}}
+
+
+@router.patch("/api/sessions/{id}", dependencies=Auth, openapi_extra={"requestBody": _PATCH_BODY})
 def patch_session(id: RunId, body: SessionPatch, sessions: SessionsDep) -> dict[str, Any]:
     """Change the setpoint of a running session (applied at the next tick, logged as an event)."""
     s = session_or_404(sessions, id)
