@@ -23,8 +23,12 @@ from softpneu.server.api.bodyschemas import beyond_schema
 #: The operations whose 422 on a schema-valid body may name a rule beyond the schema (schemathesis.toml).
 BEYOND_OPERATIONS = ("POST /api/check", "POST /api/sessions", "POST /api/experiments", "POST /api/sweeps",
                      "PATCH /api/sessions/{id}")
-#: Query rules beyond the schema, per operation: a sweep's plots name its own axes and metrics.
+#: Other rules beyond the schema, per operation: a run's or a sweep's own names (its channels, axes and metrics),
+#: and a comparison's size (its runs' span over dt).
 BEYOND_QUERY = {
+    "GET /api/compare": ((("query", "dt"), r"points on the common base"),),
+    "GET /api/runs/{id}/samples": ((("query", "channels"), r"has no channel"),),
+    "POST /api/runs/{id}/identify": ((("body", "channels"), r"is not a measured channel|has no channel"),),
     "GET /api/sweeps/{id}/heatmap.png": ((("query", "x"), r"is not a numeric axis of sweep"),
                                          (("query", "y"), r"is not a numeric axis of sweep|must differ from x"),
                                          (("query", "metric"), r"the sweep has no metric")),
@@ -54,6 +58,8 @@ def refused_only_for_a_rule_beyond_the_schema(ctx, response, case):
         loc, msg = list(first["loc"]), str(first["msg"])
     except (ValueError, KeyError, IndexError, TypeError):
         raise AssertionError(f"a 422 without the error shape: {response.text[:300]}") from None
+    if first.get("type", "value_error") != "value_error":
+        return None  # pydantic's own check of a bound the schema states: the request was not schema-valid
     if not _names_a_rule(label, loc, msg):
         raise AssertionError(f"a schema-valid request was refused for a rule the schema does not list as beyond "
                              f"it: {loc}: {msg}")

@@ -38,7 +38,7 @@ GAMMA_MAX = math.pi / 3
 #: The rules JSON Schema cannot state, per operation body: ``(loc prefix, message pattern, what it says)``. A
 #: schema-valid body that breaks one is refused with a 422 whose ``loc`` starts with the prefix.
 BEYOND_SCHEMA: list[tuple[tuple[str, ...], str, str]] = [
-    (("body", "setpoint"), r"needs|above the supply|below atmospheric|outside|leave it out",
+    (("body", "setpoint"), r"needs|above the supply|below atmospheric|outside|leave it out|has no gamma",
      "the setpoint is an equilibrium the model can reach (the supply pressure, the chambers' pressures: "
      "softpneu.equilibrium.check_setpoint), under the preset with the overrides; not given next to a sweep's plan "
      "(expressible, but a schema of absent properties is one schemathesis cannot generate from)"),

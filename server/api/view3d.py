@@ -32,7 +32,7 @@ from typing import Annotated, Any
 
 import numpy as np
 from fastapi import Depends, FastAPI, Request
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from softpneu.geometry import (
     centreline,
@@ -408,15 +408,21 @@ class View3D:
 
 
 # -- API -------------------------------------------------------------------------------------------------
+def _no_text(v: Any) -> Any:
+    if isinstance(v, (str, bytes, bool)):
+        raise ValueError("must be an integer")
+    return v
+
+
 class ViewSourceIn(BaseModel):
     """What the 3D view shows: a live session (``session``; none: the newest running one) or a
     stored run at time ``t`` (``run`` and ``t``)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"not": {  # either session or run, not both
         "required": ["session", "run"], "properties": {"session": {"type": "integer"}, "run": {"type": "integer"}}}})
-    # JSON's exact integers; strict: a string of digits is not one (the schema says integer)
-    session: Annotated[int, Field(ge=1, le=2**53, strict=True)] | None = None
-    run: Annotated[int, Field(ge=1, le=2**53, strict=True)] | None = None
+    # JSON's exact integers (1.0 is one, as JSON Schema has it); a string of digits is not one
+    session: Annotated[int, Field(ge=1, le=2**53), BeforeValidator(_no_text)] | None = None
+    run: Annotated[int, Field(ge=1, le=2**53), BeforeValidator(_no_text)] | None = None
     t: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] = 0.0
 
 

@@ -165,7 +165,7 @@ class SweepProcesses:
         p = self.procs.get(sid)
         return p is not None and p.poll() is None
 
-    def stop(self, sid: int, timeout: float = 10.0) -> bool:
+    def stop(self, sid: int, timeout: float = 5.0) -> bool:
         p = self.procs.get(sid)
         if p is None or p.poll() is not None:
             return False
