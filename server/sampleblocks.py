@@ -147,7 +147,22 @@ def write_blocks(conn: sqlite3.Connection, run_id: int, k: int, cols: Sequence[s
 
 def read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], every: int, start: int,
                 stop: int) -> np.ndarray:
-    """Samples ``start, start + every, ...`` below ``stop`` of a run from its blocks (see Store.samples)."""
+    """Samples ``start, start + every, ...`` below ``stop`` of a run from its blocks (see Store.samples).
+
+    One read transaction: the blocks' list and their bytes come from one snapshot of the file, so a run's blocks
+    compacted (deleted and written again) by the writer meanwhile are read as they were, never as missing."""
+    own = not conn.in_transaction
+    if own:
+        conn.execute("BEGIN")
+    try:
+        return _read_blocks(conn, run_id, channels, every, start, stop)
+    finally:
+        if own:
+            conn.rollback()  # a read: nothing to keep, the snapshot released
+
+
+def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str], every: int, start: int,
+                 stop: int) -> np.ndarray:
     want = list(channels)
     blocks = conn.execute("SELECT k0, n, codec, channels, sizes, id FROM sample_blocks "
                           "WHERE run_id = ? AND k0 + n > ? AND k0 < ? ORDER BY k0", [run_id, start, stop]).fetchall()

@@ -8,6 +8,7 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+import threading
 
 import numpy as np
 import pytest
@@ -119,6 +120,39 @@ def test_a_damaged_block_reads_as_nan_whether_read_whole_or_a_few_channels(tmp_p
             np.testing.assert_array_equal(_bits(got[:300]), _bits(data[:300, cols]))
             np.testing.assert_array_equal(_bits(got[600:]), _bits(data[600:, cols]))
         assert "does not decode" in caplog.text
+    finally:
+        store.stop()
+
+
+def test_a_read_sees_one_snapshot_while_the_writer_compacts_the_run(tmp_path, monkeypatch):
+    from softpneu.server import sampleblocks
+
+    monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
+    store = Store(str(tmp_path / "e.db"))
+    store.start()
+    try:
+        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+        data = _special(1000, len(CH), 4)
+        for k in range(0, 1000, 100):
+            store.add_samples(rid, CH, data[k:k + 100])
+            store.barrier()  # ten blocks of 100 rows: the run's end compacts them
+        real, compacted = sampleblocks._block_parts, []
+
+        def parts_then_compact(*args, **kwargs):  # the writer compacts the run between a read's list and its bytes
+            if not compacted and threading.current_thread() is threading.main_thread():  # (the compaction reads too)
+                compacted.append(True)
+                store.finish_run(rid, "completed")
+                store.barrier()
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(sampleblocks, "_block_parts", parts_then_compact)
+        for chans, cols in ((["theta", "P1"], [1, 5]), (list(CH), list(range(len(CH))))):  # bytes, then whole
+            compacted.clear()
+            got = store.samples(rid, chans)
+            assert compacted
+            np.testing.assert_array_equal(_bits(got), _bits(data[:, cols]))
+        with contextlib.closing(sqlite3.connect(store.path)) as conn:
+            assert conn.execute("SELECT COUNT(*) FROM sample_blocks WHERE run_id = ?", [rid]).fetchone()[0] == 4
     finally:
         store.stop()
 
