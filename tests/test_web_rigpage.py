@@ -93,6 +93,11 @@ def test_a_session_right_after_another_waits_venting_then_completes(live, browse
         # the wait: shown by the page (as the status while it lasts, or after it as "vented N s first": a
         # wait shorter than the page's 1 Hz poll is seen only then), then the run went on within the tolerance
         v = snap["venting"]
+        if v is None:  # what the failure needs to say: how the first run ended, and its chamber's last pressure
+            p1 = http.get(f"/api/runs/{first}/samples", params={"channels": "P1"}).json()["samples"]["P1"]
+            first_run = http.get(f"/api/runs/{first}").json()
+            raise AssertionError(f"no venting wait: gap {gap:.3f} s, the first run {first_run['status']} "
+                                 f"({first_run.get('error')}), its last P1 {p1[-3:] if p1 else None}")
         assert v["vented"] is True and v["waited_s"] > 0 and abs(v["gauge"][0]) <= v["tolerance"], (gap, v)
         page.wait_for_function("window.softpneu.ventingSeen === true", timeout=30_000)
         assert page.inner_text("#session-vented") == f"· vented {v['waited_s']:.1f} s first"
