@@ -236,8 +236,6 @@ def decode_channel(blob: bytes | memoryview, sizes: Sequence[int], index: int, r
 
     :class:`BlockError` if the block is of an unknown codec or does not decode to ``rows`` values.
     """
-    if codec not in CODECS:
-        raise BlockError(f"unknown block codec {codec!r}")
     if not 0 <= index < len(sizes) or sum(sizes) != len(blob):
         raise BlockError(f"block sizes {list(sizes)} do not match its {len(blob)} bytes")
     lo = sum(sizes[:index])

@@ -172,13 +172,13 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
     count = max(0, -(-(end - start) // every))
     # NaN first only where something may be left unwritten: a gap between blocks, a channel a block lacks
     # (filling 60 000 x 12 values that the blocks then overwrite was a fifth of a full read)
+    names_of = {b[5]: json.loads(b[3]) for b in blocks}  # each block's channels, by its id
     whole = blocks[0][0] <= start and all(b[0] == a[0] + a[1] for a, b in zip(blocks, blocks[1:], strict=False)) \
-        and all(set(want) <= set(json.loads(b[3])) for b in blocks)
+        and all(set(want) <= set(have) for have in names_of.values())
     shape = (count, len(want))
     out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
     tmp: np.ndarray | None = None
     # the blocks most of whose channels are read come whole, in one query; of the others only the parts read
-    names_of = {b[5]: json.loads(b[3]) for b in blocks}
     whole_ids = [rid for rid, have in names_of.items() if 2 * len(set(want) & set(have)) > len(have)]
     blobs: dict[int, Any] = {}
     for lo in range(0, len(whole_ids), 500):

@@ -64,97 +64,94 @@ def test_a_damaged_or_truncated_block_is_an_error_never_data():
         chunks.decode_channel(bytes(head), sizes, 0, 1000)
 
 
-def test_runs_keep_their_own_channels_across_blocks(tmp_path, monkeypatch):
+@pytest.fixture
+def small_blocks(tmp_path, monkeypatch):
+    """A started store whose blocks hold at most 300 rows (so a few hundred rows span several)."""
     monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
     store = Store(str(tmp_path / "e.db"))
     store.start()
     try:
-        a = store.create_run(controller="pid", plant="planar", channels=list(CH))
-        other = ("t", "theta", "my_law_estimate", "another_one")  # a new law: no schema change
-        b = store.create_run(controller="mine", plant="planar", channels=list(other))
-        da, db_ = _special(1000, len(CH), 1), _special(1000, len(other), 2)
-        for k in range(0, 1000, 100):
-            store.add_samples(a, CH, da[k:k + 100])
-            store.add_samples(b, other, db_[k:k + 100])
-            store.barrier()  # a batch each: ten blocks of 100 rows a run (a real-time run's pattern)
-        np.testing.assert_array_equal(_bits(store.samples(a, CH)), _bits(da))
-        np.testing.assert_array_equal(_bits(store.samples(b, other)), _bits(db_))
-        for every, start, stop in ((1, 250, 650), (7, 3, None), (300, 0, None), (1000, 299, None), (13, 599, 601)):
-            got = store.samples(b, ["my_law_estimate", "t"], every, start=start, stop=stop)
-            want = db_[start:stop:every][:, [2, 0]]
-            np.testing.assert_array_equal(_bits(got), _bits(want), err_msg=f"{every} {start} {stop}")
-        assert np.isnan(store.samples(a, ["t", "my_law_estimate"])[:, 1]).all()  # a channel run a lacks
-        store.finish_run(a, "completed")
-        store.barrier()
-        with contextlib.closing(sqlite3.connect(store.path)) as conn:
-            # the run's small blocks compacted into full ones when it ended
-            assert conn.execute("SELECT n FROM sample_blocks WHERE run_id = ? ORDER BY k0", [a]).fetchall() == \
-                [(300,), (300,), (300,), (100,)]
-            assert conn.execute("SELECT COUNT(*) FROM sample_blocks WHERE run_id = ?", [b]).fetchone()[0] == 10
-            cols = [r[1] for r in conn.execute("PRAGMA table_info(sample_blocks)")]
-            assert "my_law_estimate" not in cols
-        np.testing.assert_array_equal(_bits(store.samples(a, CH)), _bits(da))
+        yield store
     finally:
         store.stop()
 
 
-def test_a_damaged_block_reads_as_nan_whether_read_whole_or_a_few_channels(tmp_path, monkeypatch, caplog):
-    monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
-    store = Store(str(tmp_path / "e.db"))
-    store.start()
-    try:
-        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
-        data = _special(900, len(CH), 3)
-        store.add_samples(rid, CH, data)
-        store.finish_run(rid, "completed")
-        store.barrier()
-        # most channels: the blocks come whole; two of ten: only their bytes (incremental blob reads)
-        few = ["theta", "P1"]
-        np.testing.assert_array_equal(_bits(store.samples(rid, few)), _bits(data[:, [1, 5]]))
-        with contextlib.closing(sqlite3.connect(store.path)) as conn, conn:
-            conn.execute("UPDATE sample_blocks SET data = substr(data, 1, length(data) - 10) "
-                         "WHERE run_id = ? AND k0 = 300", [rid])
-        for chans, cols in ((list(CH), list(range(len(CH)))), (few, [1, 5])):
-            got = store.samples(rid, chans)
-            assert np.isnan(got[300:600]).all(), chans  # the damaged block: NaN, never data
-            np.testing.assert_array_equal(_bits(got[:300]), _bits(data[:300, cols]))
-            np.testing.assert_array_equal(_bits(got[600:]), _bits(data[600:, cols]))
-        assert "does not decode" in caplog.text
-    finally:
-        store.stop()
+def test_runs_keep_their_own_channels_across_blocks(small_blocks):
+    store = small_blocks
+    a = store.create_run(controller="pid", plant="planar", channels=list(CH))
+    other = ("t", "theta", "my_law_estimate", "another_one")  # a new law: no schema change
+    b = store.create_run(controller="mine", plant="planar", channels=list(other))
+    da, db_ = _special(1000, len(CH), 1), _special(1000, len(other), 2)
+    for k in range(0, 1000, 100):
+        store.add_samples(a, CH, da[k:k + 100])
+        store.add_samples(b, other, db_[k:k + 100])
+        store.barrier()  # a batch each: ten blocks of 100 rows a run (a real-time run's pattern)
+    np.testing.assert_array_equal(_bits(store.samples(a, CH)), _bits(da))
+    np.testing.assert_array_equal(_bits(store.samples(b, other)), _bits(db_))
+    for every, start, stop in ((1, 250, 650), (7, 3, None), (300, 0, None), (1000, 299, None), (13, 599, 601)):
+        got = store.samples(b, ["my_law_estimate", "t"], every, start=start, stop=stop)
+        want = db_[start:stop:every][:, [2, 0]]
+        np.testing.assert_array_equal(_bits(got), _bits(want), err_msg=f"{every} {start} {stop}")
+    assert np.isnan(store.samples(a, ["t", "my_law_estimate"])[:, 1]).all()  # a channel run a lacks
+    store.finish_run(a, "completed")
+    store.barrier()
+    with contextlib.closing(sqlite3.connect(store.path)) as conn:
+        # the run's small blocks compacted into full ones when it ended
+        assert conn.execute("SELECT n FROM sample_blocks WHERE run_id = ? ORDER BY k0", [a]).fetchall() == \
+            [(300,), (300,), (300,), (100,)]
+        assert conn.execute("SELECT COUNT(*) FROM sample_blocks WHERE run_id = ?", [b]).fetchone()[0] == 10
+        cols = [r[1] for r in conn.execute("PRAGMA table_info(sample_blocks)")]
+        assert "my_law_estimate" not in cols
+    np.testing.assert_array_equal(_bits(store.samples(a, CH)), _bits(da))
 
 
-def test_a_read_sees_one_snapshot_while_the_writer_compacts_the_run(tmp_path, monkeypatch):
+def test_a_damaged_block_reads_as_nan_whether_read_whole_or_a_few_channels(small_blocks, caplog):
+    store = small_blocks
+    rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+    data = _special(900, len(CH), 3)
+    store.add_samples(rid, CH, data)
+    store.finish_run(rid, "completed")
+    store.barrier()
+    # most channels: the blocks come whole; two of ten: only their bytes (incremental blob reads)
+    few = ["theta", "P1"]
+    np.testing.assert_array_equal(_bits(store.samples(rid, few)), _bits(data[:, [1, 5]]))
+    with contextlib.closing(sqlite3.connect(store.path)) as conn, conn:
+        conn.execute("UPDATE sample_blocks SET data = substr(data, 1, length(data) - 10) "
+                     "WHERE run_id = ? AND k0 = 300", [rid])
+    for chans, cols in ((list(CH), list(range(len(CH)))), (few, [1, 5])):
+        got = store.samples(rid, chans)
+        assert np.isnan(got[300:600]).all(), chans  # the damaged block: NaN, never data
+        np.testing.assert_array_equal(_bits(got[:300]), _bits(data[:300, cols]))
+        np.testing.assert_array_equal(_bits(got[600:]), _bits(data[600:, cols]))
+    assert "does not decode" in caplog.text
+
+
+def test_a_read_sees_one_snapshot_while_the_writer_compacts_the_run(small_blocks, monkeypatch):
     from softpneu.server import sampleblocks
 
-    monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
-    store = Store(str(tmp_path / "e.db"))
-    store.start()
-    try:
-        rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
-        data = _special(1000, len(CH), 4)
-        for k in range(0, 1000, 100):
-            store.add_samples(rid, CH, data[k:k + 100])
-            store.barrier()  # ten blocks of 100 rows: the run's end compacts them
-        real, compacted = sampleblocks._block_parts, []
+    store = small_blocks
+    rid = store.create_run(controller="pid", plant="planar", channels=list(CH))
+    data = _special(1000, len(CH), 4)
+    for k in range(0, 1000, 100):
+        store.add_samples(rid, CH, data[k:k + 100])
+        store.barrier()  # ten blocks of 100 rows: the run's end compacts them
+    real, compacted = sampleblocks._block_parts, []
 
-        def parts_then_compact(*args, **kwargs):  # the writer compacts the run between a read's list and its bytes
-            if not compacted and threading.current_thread() is threading.main_thread():  # (the compaction reads too)
-                compacted.append(True)
-                store.finish_run(rid, "completed")
-                store.barrier()
-            return real(*args, **kwargs)
+    def parts_then_compact(*args, **kwargs):  # the writer compacts the run between a read's list and its bytes
+        if not compacted and threading.current_thread() is threading.main_thread():  # (the compaction reads too)
+            compacted.append(True)
+            store.finish_run(rid, "completed")
+            store.barrier()
+        return real(*args, **kwargs)
 
-        monkeypatch.setattr(sampleblocks, "_block_parts", parts_then_compact)
-        for chans, cols in ((["theta", "P1"], [1, 5]), (list(CH), list(range(len(CH))))):  # bytes, then whole
-            compacted.clear()
-            got = store.samples(rid, chans)
-            assert compacted
-            np.testing.assert_array_equal(_bits(got), _bits(data[:, cols]))
-        with contextlib.closing(sqlite3.connect(store.path)) as conn:
-            assert conn.execute("SELECT COUNT(*) FROM sample_blocks WHERE run_id = ?", [rid]).fetchone()[0] == 4
-    finally:
-        store.stop()
+    monkeypatch.setattr(sampleblocks, "_block_parts", parts_then_compact)
+    for chans, cols in ((["theta", "P1"], [1, 5]), (list(CH), list(range(len(CH))))):  # bytes, then whole
+        compacted.clear()
+        got = store.samples(rid, chans)
+        assert compacted
+        np.testing.assert_array_equal(_bits(got), _bits(data[:, cols]))
+    with contextlib.closing(sqlite3.connect(store.path)) as conn:
+        assert conn.execute("SELECT COUNT(*) FROM sample_blocks WHERE run_id = ?", [rid]).fetchone()[0] == 4
 
 
 WRITER = textwrap.dedent("""
