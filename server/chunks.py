@@ -87,6 +87,9 @@ def codec_lib() -> Any:
     if _blosc2 is None:
         import blosc2
 
+        # encode and decode without the GIL: the store's writer thread encodes while the producer runs, and a
+        # read decodes a block's channels on two threads (sampleblocks.read_blocks)
+        blosc2.set_releasegil(True)
         _blosc2 = blosc2
     return _blosc2
 
@@ -217,7 +220,7 @@ def _unlz4(part: memoryview, out: np.ndarray) -> None:
         info = b2.get_cbuffer_sizes(part)
         if info[0] != out.nbytes or info[1] != len(part):
             raise BlockError(f"a channel decodes to {info[0]} bytes, not {out.nbytes}")
-        b2.decompress2(part, dst=out)
+        b2.decompress2(part, dst=out, nthreads=1)  # one channel of a block: 512 KB at most, no pool of its own
     except BlockError:
         raise
     except Exception as exc:  # blosc2 reports a damaged buffer as RuntimeError/ValueError

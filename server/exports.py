@@ -21,16 +21,17 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
 
-from .compare import samples_csv
+from .compare import json_bytes, samples_csv
 from .run import Run
-from .store import jsonsafe
+from .store import Store, jsonsafe
 
 __all__ = ["FORMATS", "ExportError", "export_bytes", "export_channels", "MEDIA_TYPES", "read_npz", "PARQUET_EXTRA",
-           "MCAP_EXTRA", "mcap_module"]
+           "MCAP_EXTRA", "mcap_module", "samples_json", "samples_csv_text", "STREAM_VALUES"]
 
 FORMATS = ("csv", "npz", "parquet", "mcap")
 MEDIA_TYPES = {"csv": "text/csv", "npz": "application/octet-stream", "parquet": "application/vnd.apache.parquet",
@@ -150,6 +151,50 @@ def export_bytes(run: Run, fmt: str, channels: list[str] | None = None, every: i
     table = table.replace_schema_metadata({k.encode(): v.encode() for k, v in meta.items()})
     pa.parquet.write_table(table, buf, compression="zstd")
     return buf.getvalue()
+
+
+#: A streamed answer of a run's samples holds at most about this many values at a time (8 MB): a 5 h run at 1 kHz
+#: is 216 M values, 4 GB of JSON, which the server (and the fuzzer) held whole before.
+STREAM_VALUES = 1 << 20
+
+
+def _windows(count: int, every: int, values_per_row: int) -> Iterator[tuple[int, int]]:
+    """Ranges ``[a, b)`` of sample indices, each at most :data:`STREAM_VALUES` values read, ``a`` a multiple of
+    ``every`` (so that the samples read are ``0, every, 2 * every, ...``)."""
+    rows = max(1, STREAM_VALUES // max(1, values_per_row)) * every
+    for a in range(0, count, rows):
+        yield a, min(count, a + rows)
+
+
+def samples_json(store: Store, run_id: int, channels: Sequence[str], every: int) -> Iterator[bytes]:
+    """``GET /api/runs/{id}/samples`` (JSON) in pieces: ``{"run", "channels", "every", "count", "samples": {channel:
+    [values]}}`` (NaN and +-inf as null), the same bytes as :func:`json_bytes` of that document, of the samples
+    stored when it starts. A channel is read a window at a time (only its bytes: the store reads a block's
+    channels apart), so memory is a window's, not the run's."""
+    chans, stored, shown = list(channels), store.sample_count(run_id), every
+    every = min(every, 2**32)  # a larger step reads sample 0 only, as this one does
+    count = -(-stored // every)
+    head = json_bytes(dict(run=run_id, channels=chans, every=shown, count=count))
+    yield head[:-1] + b',"samples":{'
+    for j, c in enumerate(chans):
+        yield (b"," if j else b"") + json_bytes(c) + b":["
+        sep = b""
+        for a, b in _windows(stored, every, 1):
+            part = json_bytes(np.ascontiguousarray(store.samples(run_id, [c], every, start=a, stop=b)[:, 0]))
+            if len(part) > 2:
+                yield sep + part[1:-1]
+                sep = b","
+        yield b"]"
+    yield b"}}"
+
+
+def samples_csv_text(store: Store, run_id: int, channels: Sequence[str], every: int) -> Iterator[bytes]:
+    """``GET /api/runs/{id}/samples?format=csv`` in pieces, a window of rows at a time: the same bytes as
+    :func:`samples_csv` of the samples stored when it starts."""
+    chans, stored = list(channels), store.sample_count(run_id)
+    yield samples_csv(np.zeros((0, len(chans))), chans).encode()
+    for a, b in _windows(stored, every, len(chans)):
+        yield samples_csv(store.samples(run_id, chans, every, start=a, stop=b), chans).split("\n", 1)[1].encode()
 
 
 def read_npz(data: bytes) -> tuple[dict[str, np.ndarray], dict[str, Any], list[dict[str, Any]]]:

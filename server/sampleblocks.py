@@ -11,9 +11,12 @@ import itertools
 import json
 import logging
 import math
+import os
 import re
 import sqlite3
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -42,6 +45,28 @@ DECIMATE = 100
 #: The ``samples_every100`` columns besides ``run_id, k`` and ``extra``: the base channels.
 DECIMATED_COLUMNS = tuple(BASE_CHANNELS)
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+#: A read that decodes at least this many values decodes its blocks' channels on :data:`DECODE_THREADS`
+#: threads (blosc2 and numpy's cumulative sum run without the GIL: :func:`chunks.codec_lib`).
+PARALLEL_VALUES = 2 * chunks.BLOCK_ROWS
+DECODE_THREADS = 2
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _decoders() -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="softpneu-decode")
+        return _pool
+
+
+def _forget_pool() -> None:  # a forked child has none of the parent's threads: it starts a pool of its own
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 
@@ -177,7 +202,6 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
         and all(set(want) <= set(have) for have in names_of.values())
     shape = (count, len(want))
     out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
-    tmp: np.ndarray | None = None
     # the blocks most of whose channels are read come whole, in one query; of the others only the parts read
     whole_ids = [rid for rid, have in names_of.items() if 2 * len(set(want) & set(have)) > len(have)]
     blobs: dict[int, Any] = {}
@@ -185,11 +209,11 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
         ids = whole_ids[lo:lo + 500]
         blobs.update(conn.execute(f"SELECT id, data FROM sample_blocks WHERE id IN ({','.join('?' * len(ids))})",
                                   ids).fetchall())
+    jobs: list[tuple] = []  # one a channel of a block: (its parts, its index there, the block, where it goes)
     for k0, n, codec, _names, sizes, rowid in blocks:
         have = names_of[rowid]
-        sizes = json.loads(sizes)
-        parts = _block_parts(conn, rowid, sizes, [have.index(c) for c in want if c in have], rowid in blobs,
-                             blobs.pop(rowid, None))
+        parts = _block_parts(conn, rowid, json.loads(sizes), [have.index(c) for c in want if c in have],
+                             rowid in blobs, blobs.pop(rowid, None))
         # the samples of this block that are read: k = start + m * every within [k0, k0 + n) and below end
         lo = max(k0, start)
         first = lo + (-(lo - start)) % every
@@ -198,24 +222,27 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
             continue
         m0 = (first - start) // every
         cnt = -(-(last - first) // every)
-        for j, c in enumerate(want):
-            if c not in have:
-                continue
-            i = have.index(c)
-            try:
-                if isinstance(parts, chunks.BlockError):
-                    raise parts
-                if every == 1 and first == k0 and last == k0 + n:
-                    chunks.decode_part(parts[i], n, out[m0:m0 + cnt, j], codec)
-                    continue
-                if tmp is None or tmp.size < n:
-                    tmp = np.empty(max(n, chunks.BLOCK_ROWS))
-                col = chunks.decode_part(parts[i], n, tmp[:n], codec)
-            except chunks.BlockError as exc:
-                log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
-                out[m0:m0 + cnt, j] = np.nan
-                continue
-            out[m0:m0 + cnt, j] = col[first - k0:last - k0:every]
+        jobs += [(parts, have.index(c), k0, n, codec, j, m0, cnt, first - k0, last - k0)
+                 for j, c in enumerate(want) if c in have]
+
+    def decode(job: tuple) -> None:
+        parts, i, k0, n, codec, j, m0, cnt, a, b = job
+        try:
+            if isinstance(parts, chunks.BlockError):
+                raise parts
+            if every == 1 and a == 0 and b == n:  # the whole block's channel: decoded in place
+                chunks.decode_part(parts[i], n, out[m0:m0 + cnt, j], codec)
+            else:
+                out[m0:m0 + cnt, j] = chunks.decode_part(parts[i], n, None, codec)[a:b:every]
+        except chunks.BlockError as exc:
+            log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
+            out[m0:m0 + cnt, j] = np.nan
+
+    if len(jobs) > 1 and sum(job[3] for job in jobs) >= PARALLEL_VALUES:
+        list(_decoders().map(decode, jobs))
+    else:
+        for job in jobs:
+            decode(job)
     return out
 
 

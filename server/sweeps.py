@@ -214,7 +214,9 @@ class SweepDB:
     def record(self, sweep_id: int, results: Sequence[Mapping[str, Any]], wall: float = 0.0) -> None:
         """Write the results of finished points and the sweep's counters, in one transaction."""
         at = now_iso()
+        idx = [int(r["index"]) for r in results]
         with self._tx() as conn:
+            before = self._tally(conn, sweep_id, idx)
             conn.executemany(
                 "UPDATE sweep_points SET status = ?, error = ?, metrics = ?, sim_seconds = ?, "
                 "attempts = attempts + ?, ended = ? WHERE sweep_id = ? AND idx = ?",
@@ -228,9 +230,25 @@ class SweepDB:
                     [(sweep_id, int(r["index"]), json.dumps(r["samples"]["channels"]), int(r["samples"]["every"]),
                       int(r["samples"]["data"].shape[0]),
                       np.ascontiguousarray(r["samples"]["data"], dtype="<f4").tobytes()) for r in rows])
-            self._recount(conn, sweep_id)
-            conn.execute("UPDATE sweeps SET sim_seconds = sim_seconds + ?, wall_seconds = wall_seconds + ? "
-                         "WHERE id = ?", [sum(float(r.get("sim_seconds") or 0.0) for r in results), wall, sweep_id])
+            # the counters move by what these points changed: a recount of the whole sweep's points held the file's
+            # write lock for 10 ms and more a chunk on a sweep of 10^5 points, and starved the store's writer
+            after = self._tally(conn, sweep_id, idx)
+            conn.execute("UPDATE sweeps SET done = done + ?, failed = failed + ?, sim_seconds = sim_seconds + ?, "
+                         "wall_seconds = wall_seconds + ? WHERE id = ?",
+                         [after[0] - before[0], after[1] - before[1],
+                          sum(float(r.get("sim_seconds") or 0.0) for r in results), wall, sweep_id])
+
+    @staticmethod
+    def _tally(conn: sqlite3.Connection, sweep_id: int, idx: Sequence[int]) -> tuple[int, int]:
+        """Of the points ``idx`` of a sweep: how many are done (not pending), how many failed."""
+        done = failed = 0
+        for lo in range(0, len(idx), 500):
+            part = idx[lo:lo + 500]
+            d, f = conn.execute(f"SELECT COALESCE(SUM(status != 'pending'), 0), COALESCE(SUM(status = 'failed'), 0) "
+                                f"FROM sweep_points WHERE sweep_id = ? AND idx IN ({','.join('?' * len(part))})",
+                                [sweep_id, *part]).fetchone()
+            done, failed = done + int(d), failed + int(f)
+        return done, failed
 
     @staticmethod
     def _recount(conn: sqlite3.Connection, sweep_id: int) -> None:

@@ -10,6 +10,9 @@ schema and breaks one of them is refused with a 422 naming the field, so ``schem
 
 A run that waits is not a fuzz case: ``wait: true`` on a real-time session, an experiment or a sweep holds the
 request for as long as they run (hours, at the bounds), so it is sent as ``false`` (the suite does the same).
+Nor is a run of hours: a scripted 5 h run stores 18 M samples in a dozen seconds, and every later fuzz case that
+reads its samples downloads gigabytes (the server streams them; the fuzzer parses them for minutes). A body's
+durations are sent as at most :data:`MAX_DURATION` seconds.
 """
 
 from __future__ import annotations
@@ -35,6 +38,17 @@ BEYOND_QUERY = {
     "GET /api/sweeps/{id}/distribution.png": ((("query", "metric"), r"the sweep has no metric"),),
 }
 _WAITING = ("POST /api/sessions", "POST /api/experiments", "POST /api/sweeps")
+MAX_DURATION = 60.0
+
+
+def _short(obj):
+    """``obj`` with every number under a key ``duration`` at most :data:`MAX_DURATION`."""
+    if isinstance(obj, dict):
+        return {k: min(v, MAX_DURATION) if k == "duration" and isinstance(v, int | float) and not isinstance(v, bool)
+                else _short(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_short(v) for v in obj]
+    return obj
 
 
 def _names_a_rule(label: str, loc: list, msg: str) -> bool:
@@ -67,8 +81,16 @@ def refused_only_for_a_rule_beyond_the_schema(ctx, response, case):
 
 
 @schemathesis.hook
-def map_body(ctx, body):
-    """``wait: false`` on the requests that would hold the connection while a run lasts."""
-    if isinstance(body, dict) and body.get("wait") is True and ctx.operation.label in _WAITING:
+def map_case(ctx, case):
+    """``wait: false`` on the requests that would hold the connection while a run lasts; a schema-valid case's
+    runs last a minute at most (a case meant to break the schema is sent as it was made)."""
+    body = case.body
+    if case.operation.label not in _WAITING or not isinstance(body, dict):
+        return case
+    if body.get("wait") is True:
         body = {**body, "wait": False}
-    return body
+    meta = case.meta
+    if meta is not None and meta.generation.mode.is_positive:
+        body = _short(body)
+    case.body = body
+    return case

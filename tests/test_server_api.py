@@ -206,6 +206,27 @@ def test_samples_csv_channels_and_decimation(client):
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "format"]
 
 
+@pytest.mark.parametrize("every", [1, 7, 2**40])
+def test_samples_are_streamed_a_window_at_a_time_as_the_same_bytes(client, monkeypatch, every):
+    from softpneu.server import exports
+    from softpneu.server.compare import json_bytes, samples_csv
+
+    run = scripted(client, duration=0.5)
+    store = client.app.state.store
+    chans = ["t", "theta", "P1"]
+    data = store.samples(run["id"], chans, min(every, 2**32))
+    whole_json = json_bytes(dict(run=run["id"], channels=chans, every=every, count=int(data.shape[0]),
+                                 samples={c: np.ascontiguousarray(data[:, i]) for i, c in enumerate(chans)}))
+    whole_csv = samples_csv(data, chans).encode()
+    monkeypatch.setattr(exports, "STREAM_VALUES", 37)  # 500 samples: dozens of windows a channel
+    q = {"channels": "theta,P1", "every": every}
+    r = client.get(f"/api/runs/{run['id']}/samples", params=q)
+    assert r.status_code == 200 and r.content == whole_json
+    assert r.json()["count"] == (500 if every == 1 else 72 if every == 7 else 1)
+    r = client.get(f"/api/runs/{run['id']}/samples", params={**q, "format": "csv"})
+    assert r.status_code == 200 and r.content == whole_csv
+
+
 def test_compare(client):
     a = scripted(client, gains={"kp": 0.5})
     b = scripted(client, gains={"kp": 1.0}, params={"D0": 0.01})

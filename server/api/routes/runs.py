@@ -5,15 +5,14 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from softpneu.server.api.routes.deps import Auth, RunId, SessionsDep, StoreDep, run_or_404
-from softpneu.server.compare import MAX_ID, comparison_json, json_bytes, samples_csv
+from softpneu.server.compare import MAX_ID, comparison_json
 from softpneu.server.errors import Conflict, FieldError, NotFound
-from softpneu.server.exports import MEDIA_TYPES, export_channels
+from softpneu.server.exports import MEDIA_TYPES, export_channels, samples_csv_text, samples_json
 from softpneu.server.spec import Tag
 from softpneu.server.store import RUN_STATUSES, jsonsafe
 
@@ -139,13 +138,11 @@ def run_samples(
             raise FieldError(("query", "format"), str(exc)) from None
         return Response(body, media_type=MEDIA_TYPES[format],
                         headers={"Content-Disposition": f'attachment; filename="run-{id}.{format}"'})
-    data = store.samples(id, chans, min(every, 2**32))
+    # streamed a window at a time: a long run's samples are gigabytes of text
     if format == "csv":
-        return Response(samples_csv(data, chans), media_type="text/csv",
-                        headers={"Content-Disposition": f'attachment; filename="run-{id}.csv"'})
-    return Response(json_bytes(dict(run=id, channels=chans, every=every, count=int(data.shape[0]),
-                                    samples={c: np.ascontiguousarray(data[:, i]) for i, c in enumerate(chans)})),
-                    media_type="application/json")
+        return StreamingResponse(samples_csv_text(store, id, chans, min(every, 2**32)), media_type="text/csv",
+                                 headers={"Content-Disposition": f'attachment; filename="run-{id}.csv"'})
+    return StreamingResponse(samples_json(store, id, chans, every), media_type="application/json")
 
 
 @router.get("/api/compare")
