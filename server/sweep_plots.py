@@ -17,7 +17,7 @@ from matplotlib.ticker import NullFormatter  # noqa: E402
 
 from .sweeps import point_table  # noqa: E402
 
-__all__ = ["heatmap_png", "distribution_png", "axis_names", "PlotError"]
+__all__ = ["heatmap_png", "distribution_png", "axis_names", "check_axes", "PlotError"]
 
 
 class PlotError(ValueError):
@@ -59,12 +59,8 @@ def _norm(values: np.ndarray) -> Any:
     return None
 
 
-def heatmap_png(sweep: Mapping[str, Any], points: Sequence[Mapping[str, Any]], x: str, y: str, metric: str) -> bytes:
-    """``metric`` over axes ``x`` and ``y``: one panel per controller; other axes averaged.
-
-    A grid is drawn as cells (grey: failed or undefined), sampled designs as coloured points.
-    Infinite values (a settling time never reached) are drawn at the top of the scale.
-    """
+def check_axes(sweep: Mapping[str, Any], x: str, y: str) -> None:
+    """:class:`PlotError` unless ``x`` and ``y`` are two numeric axes of the sweep (its row alone: no points read)."""
     names = axis_names(sweep)
     for key, name in (("x", x), ("y", y)):
         if name not in names or name == "controller":
@@ -72,6 +68,16 @@ def heatmap_png(sweep: Mapping[str, Any], points: Sequence[Mapping[str, Any]], x
                                  f"(axes: {', '.join(n for n in names if n != 'controller')})")
     if x == y:
         raise PlotError("y", "must differ from x")
+
+
+def heatmap_png(sweep: Mapping[str, Any], points: Sequence[Mapping[str, Any]], x: str, y: str, metric: str) -> bytes:
+    """``metric`` over axes ``x`` and ``y``: one panel per controller; other axes averaged.
+
+    A grid is drawn as cells (grey: failed or undefined), sampled designs as coloured points.
+    Infinite values (a settling time never reached) are drawn at the top of the scale.
+    """
+    check_axes(sweep, x, y)
+    names = axis_names(sweep)
     _check_metric(points, metric)
     tab = point_table(points, metric)
     vals = tab[metric].copy()

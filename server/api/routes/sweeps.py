@@ -318,12 +318,13 @@ def sweeps_router(db_path: str) -> APIRouter:
                 y: Annotated[str, Query(max_length=100)],
                 metric: Annotated[str, Query(max_length=100)] = "theta_vibration") -> Response:
         """Heat map (PNG) of ``metric`` over axes ``x`` and ``y``, one panel per controller."""
-        from softpneu.server.sweep_plots import PlotError, heatmap_png
+        from softpneu.server.sweep_plots import PlotError, check_axes, heatmap_png
 
-        with _sdb(request) as sdb:
-            row = _sweep_or_404(sdb, id)
-            pts = sdb.points(id)
         try:
+            with _sdb(request) as sdb:
+                row = _sweep_or_404(sdb, id)
+                check_axes(row, x, y)  # before the points: a sweep may have 10^5 of them
+                pts = sdb.points(id)
             png = heatmap_png(row, pts, x, y, metric)
         except PlotError as exc:
             raise FieldError(("query", exc.field), exc.message) from None
