@@ -27,11 +27,16 @@ from softpneu.server.api.bodyschemas import beyond_schema
 BEYOND_OPERATIONS = ("POST /api/check", "POST /api/sessions", "POST /api/experiments", "POST /api/sweeps",
                      "PATCH /api/sessions/{id}")
 #: Other rules beyond the schema, per operation: a run's or a sweep's own names (its channels, axes and metrics),
-#: and a comparison's size (its runs' span over dt).
+#: steps and samples, and a comparison's size (its runs' span over dt).
 BEYOND_QUERY = {
-    "GET /api/compare": ((("query", "dt"), r"points on the common base"),),
+    "GET /api/compare": ((("query", "dt"), r"points on the common base"),
+                         (("query", "step"), r"has \d+ steps \(0\.\.\d+\), not step"),
+                         (("query", "align"), r"has no setpoint change")),
     "GET /api/runs/{id}/samples": ((("query", "channels"), r"has no channel"),),
-    "POST /api/runs/{id}/identify": ((("body", "channels"), r"is not a measured channel|has no channel"),),
+    "POST /api/runs/{id}/identify": ((("body", "channels"),
+                                      r"is not a measured channel|has no channel|fewer than 3 finite samples"),
+                                     (("path", "id"), r"needs commands of shape"),
+                                     (("body", "initial"), r"cannot be evaluated from this start")),
     "GET /api/sweeps/{id}/heatmap.png": ((("query", "x"), r"is not a numeric axis of sweep"),
                                          (("query", "y"), r"is not a numeric axis of sweep|must differ from x"),
                                          (("query", "metric"), r"the sweep has no metric")),

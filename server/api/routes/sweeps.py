@@ -380,6 +380,8 @@ def sweeps_router(db_path: str) -> APIRouter:
             report = identify_stored_run(db_path, id, body.fit, channels=body.channels, every=body.every,
                                          max_seconds=body.max_seconds, initial=body.initial)
         except IdentifyError as exc:
+            if exc.field == "data":  # the run's own samples (too few), not the body
+                raise FieldError(("path", "id"), f"run {id}: {exc.message}") from None
             field = exc.field if exc.field in ("fit", "channels", "every", "max_seconds", "initial") else "fit"
             raise FieldError(("body", field), exc.message) from None
         except ArithmeticError as exc:
