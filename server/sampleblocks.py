@@ -11,12 +11,9 @@ import itertools
 import json
 import logging
 import math
-import os
 import re
 import sqlite3
-import threading
-from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,28 +42,6 @@ DECIMATE = 100
 #: The ``samples_every100`` columns besides ``run_id, k`` and ``extra``: the base channels.
 DECIMATED_COLUMNS = tuple(BASE_CHANNELS)
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
-#: A read that decodes at least this many values decodes its blocks' channels on :data:`DECODE_THREADS`
-#: threads (blosc2 and numpy's cumulative sum run without the GIL: :func:`chunks.codec_lib`).
-PARALLEL_VALUES = 2 * chunks.BLOCK_ROWS
-DECODE_THREADS = 2
-_pool: ThreadPoolExecutor | None = None
-_pool_lock = threading.Lock()
-
-
-def _decoders() -> ThreadPoolExecutor:
-    global _pool
-    with _pool_lock:
-        if _pool is None:
-            _pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="softpneu-decode")
-        return _pool
-
-
-def _forget_pool() -> None:  # a forked child has none of the parent's threads: it starts a pool of its own
-    global _pool, _pool_lock
-    _pool, _pool_lock = None, threading.Lock()
-
-
-os.register_at_fork(after_in_child=_forget_pool)
 
 
 
@@ -202,18 +177,9 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
         and all(set(want) <= set(have) for have in names_of.values())
     shape = (count, len(want))
     out = np.empty(shape, order="F") if whole else np.full(shape, np.nan, order="F")
-    # the blocks most of whose channels are read come whole, in one query; of the others only the parts read
-    whole_ids = [rid for rid, have in names_of.items() if 2 * len(set(want) & set(have)) > len(have)]
-    blobs: dict[int, Any] = {}
-    for lo in range(0, len(whole_ids), 500):
-        ids = whole_ids[lo:lo + 500]
-        blobs.update(conn.execute(f"SELECT id, data FROM sample_blocks WHERE id IN ({','.join('?' * len(ids))})",
-                                  ids).fetchall())
-    jobs: list[tuple] = []  # one a channel of a block: (its parts, its index there, the block, where it goes)
+    tmp: np.ndarray | None = None
     for k0, n, codec, _names, sizes, rowid in blocks:
         have = names_of[rowid]
-        parts = _block_parts(conn, rowid, json.loads(sizes), [have.index(c) for c in want if c in have],
-                             rowid in blobs, blobs.pop(rowid, None))
         # the samples of this block that are read: k = start + m * every within [k0, k0 + n) and below end
         lo = max(k0, start)
         first = lo + (-(lo - start)) % every
@@ -222,53 +188,46 @@ def _read_blocks(conn: sqlite3.Connection, run_id: int, channels: Sequence[str],
             continue
         m0 = (first - start) // every
         cnt = -(-(last - first) // every)
-        jobs += [(parts, have.index(c), k0, n, codec, j, m0, cnt, first - k0, last - k0)
-                 for j, c in enumerate(want) if c in have]
-
-    def decode(job: tuple) -> None:
-        parts, i, k0, n, codec, j, m0, cnt, a, b = job
-        try:
-            if isinstance(parts, chunks.BlockError):
-                raise parts
-            if every == 1 and a == 0 and b == n:  # the whole block's channel: decoded in place
-                chunks.decode_part(parts[i], n, out[m0:m0 + cnt, j], codec)
-            else:
-                out[m0:m0 + cnt, j] = chunks.decode_part(parts[i], n, None, codec)[a:b:every]
-        except chunks.BlockError as exc:
-            log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
-            out[m0:m0 + cnt, j] = np.nan
-
-    if len(jobs) > 1 and sum(job[3] for job in jobs) >= PARALLEL_VALUES:
-        list(_decoders().map(decode, jobs))
-    else:
-        for job in jobs:
-            decode(job)
+        cols = [(j, have.index(c)) for j, c in enumerate(want) if c in have]
+        for j, part in _block_parts(conn, rowid, json.loads(sizes), cols):
+            try:
+                if isinstance(part, chunks.BlockError):
+                    raise part
+                if every == 1 and first == k0 and last == k0 + n:  # the whole block's channel: decoded in place
+                    chunks.decode_part(part, n, out[m0:m0 + cnt, j], codec)
+                    continue
+                if tmp is None or tmp.size < n:
+                    tmp = np.empty(max(n, chunks.BLOCK_ROWS))
+                out[m0:m0 + cnt, j] = chunks.decode_part(part, n, tmp[:n], codec)[first - k0:last - k0:every]
+            except chunks.BlockError as exc:
+                log.error("run %s: the block at sample %s does not decode (%s): read as NaN", run_id, k0, exc)
+                out[m0:m0 + cnt, j] = np.nan
     return out
 
 
-def _block_parts(conn: sqlite3.Connection, rowid: int, sizes: list[int], wanted: list[int], fetched: bool,
-                 data: Any) -> dict[int, memoryview] | chunks.BlockError:
-    """The encoded parts ``wanted`` (channel indices) of a block: from its whole blob ``data`` when that was
-    ``fetched``, else only those parts' bytes, through SQLite's incremental blob reads (a comparison's 3 channels
-    of 12 read a quarter of the bytes). A blob whose length is not the sum of ``sizes`` is a BlockError."""
-    total = sum(sizes)
+def _block_parts(conn: sqlite3.Connection, rowid: int, sizes: list[int], cols: list[tuple[int, int]]
+                 ) -> Iterator[tuple[int, bytes | chunks.BlockError]]:
+    """``(j, the encoded part of channel i)`` for each ``(j, i)`` of ``cols``, read one after the other through
+    SQLite's incremental blob I/O: only the bytes of the channels read (a comparison's 3 of 12), and each part
+    dropped once decoded, so that a read touches a few hundred kB of new memory, not the run's encoded bytes (a
+    fresh page costs more than its decoding on this machine: bench/README.md). A blob whose length is not the sum
+    of ``sizes`` (or that is no blob) gives a BlockError for every channel."""
     offsets = list(itertools.accumulate(sizes, initial=0))
-    if fetched:
-        blob = memoryview(data if isinstance(data, bytes) else b"")
-        if len(blob) != total:
-            return chunks.BlockError(f"block sizes {sizes} do not match its {len(blob)} bytes")
-        return {i: blob[offsets[i]:offsets[i + 1]] for i in set(wanted)}
+    done = 0
     try:
         with conn.blobopen("sample_blocks", "data", rowid, readonly=True) as b:
-            if len(b) != total:
-                return chunks.BlockError(f"block sizes {sizes} do not match its {len(b)} bytes")
-            out = {}
-            for i in sorted(set(wanted)):
+            if len(b) != offsets[-1]:
+                raise chunks.BlockError(f"block sizes {sizes} do not match its {len(b)} bytes")
+            for j, i in cols:
                 b.seek(offsets[i])
-                out[i] = memoryview(b.read(sizes[i]))
-            return out
+                part = b.read(sizes[i])
+                done += 1
+                yield j, part
     except sqlite3.Error as exc:  # a NULL or non-blob value in data
-        return chunks.BlockError(f"the block's data does not read as a blob: {exc}")
+        bad = chunks.BlockError(f"the block's data does not read as a blob: {exc}")
+        yield from ((j, bad) for j, _ in cols[done:])
+    except chunks.BlockError as exc:
+        yield from ((j, exc) for j, _ in cols[done:])
 
 
 def compact_blocks(conn: sqlite3.Connection, run_id: int) -> int:

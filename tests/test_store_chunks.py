@@ -64,14 +64,10 @@ def test_a_damaged_or_truncated_block_is_an_error_never_data():
         chunks.decode_channel(bytes(head), sizes, 0, 1000)
 
 
-@pytest.fixture(params=["one thread", "decode threads"])
-def small_blocks(request, tmp_path, monkeypatch):
-    """A started store whose blocks hold at most 300 rows (so a few hundred rows span several); its reads
-    decode on the calling thread, or (as a large read does) every read on the decode threads."""
-    from softpneu.server import sampleblocks
-
+@pytest.fixture
+def small_blocks(tmp_path, monkeypatch):
+    """A started store whose blocks hold at most 300 rows (so a few hundred rows span several)."""
     monkeypatch.setattr(chunks, "BLOCK_ROWS", 300)
-    monkeypatch.setattr(sampleblocks, "PARALLEL_VALUES", 0 if request.param == "decode threads" else 2**62)
     store = Store(str(tmp_path / "e.db"))
     store.start()
     try:
