@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import signal
 import sqlite3
 import subprocess
@@ -112,17 +113,27 @@ def test_a_damaged_block_reads_as_nan_whether_read_whole_or_a_few_channels(small
     store.add_samples(rid, CH, data)
     store.finish_run(rid, "completed")
     store.barrier()
-    # most channels: the blocks come whole; two of ten: only their bytes (incremental blob reads)
+    # every channel, or two of ten (a read takes only the bytes of the channels it decodes)
     few = ["theta", "P1"]
     np.testing.assert_array_equal(_bits(store.samples(rid, few)), _bits(data[:, [1, 5]]))
     with contextlib.closing(sqlite3.connect(store.path)) as conn, conn:
         conn.execute("UPDATE sample_blocks SET data = substr(data, 1, length(data) - 10) "
                      "WHERE run_id = ? AND k0 = 300", [rid])
+        # and in the block at 600, theta's part says it holds 12345 bytes (its length is right)
+        sizes, blob = conn.execute("SELECT sizes, data FROM sample_blocks WHERE run_id = ? AND k0 = 600",
+                                   [rid]).fetchone()
+        at = json.loads(sizes)[0] + 1 + 4  # theta's part: its mode byte, then blosc2's header (decoded size at 4)
+        blob = bytearray(blob)
+        blob[at:at + 4] = (12345).to_bytes(4, "little")
+        conn.execute("UPDATE sample_blocks SET data = ? WHERE run_id = ? AND k0 = 600", [bytes(blob), rid])
     for chans, cols in ((list(CH), list(range(len(CH)))), (few, [1, 5])):
         got = store.samples(rid, chans)
         assert np.isnan(got[300:600]).all(), chans  # the damaged block: NaN, never data
         np.testing.assert_array_equal(_bits(got[:300]), _bits(data[:300, cols]))
-        np.testing.assert_array_equal(_bits(got[600:]), _bits(data[600:, cols]))
+        theta = chans.index("theta")
+        assert np.isnan(got[600:, theta]).all()  # the damaged part: that channel of that block only
+        others = [k for k in range(len(chans)) if k != theta]
+        np.testing.assert_array_equal(_bits(got[600:, others]), _bits(data[600:, [cols[k] for k in others]]))
     assert "does not decode" in caplog.text
 
 
