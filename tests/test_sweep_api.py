@@ -183,6 +183,9 @@ def test_identify_errors(client):
     rid = _noisy_run(client, duration=0.5)
     for body, loc, status in (({"fit": ["mass"]}, ["body", "fit"], 422),
                               ({"fit": []}, ["body", "fit"], 422),
+                              ({"fit": ["", ""]}, ["body", "fit"], 422),
+                              ({"fit": [" k"]}, ["body", "fit"], 422),  # the schema's names, exactly
+                              ({"initial": {"mass": 1.0}}, ["body", "initial"], 422),
                               ({"channels": ["u1"]}, ["body", "channels"], 422),
                               ({"save_preset": "paper-sim"}, ["body", "save_preset"], 422),
                               ({"initial": {"k": -1.0}}, ["body", "initial"], 422)):

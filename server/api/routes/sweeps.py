@@ -23,9 +23,11 @@ from typing import Annotated, Any
 import anyio
 from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
 from fastapi.responses import Response
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, WithJsonSchema
 
 from softpneu.design import DesignError, design_from_spec
+from softpneu.identify import CHANNELS as MEASURED
+from softpneu.identify import FIT_PARAMS
 from softpneu.server.api.auth import require_token
 from softpneu.server.errors import Conflict, FieldError, NotFound
 from softpneu.server.loopproc import ROOT, child_env
@@ -100,16 +102,23 @@ class ResumeIn(BaseModel):
     threads: Annotated[int, Field(ge=1, le=256)] | None = None
 
 
+_FitName = Annotated[str, WithJsonSchema({"type": "string", "enum": list(FIT_PARAMS)})]
+_Measured = Annotated[str, WithJsonSchema({"type": "string", "enum": list(MEASURED)})]
+
+
 class IdentifyIn(BaseModel):
     """Fit model parameters to a stored run (``softpneu.identify.fit``: open-loop replay of its commands)."""
 
     model_config = ConfigDict(extra="forbid")
-    fit: list[str] = Field(default_factory=lambda: ["k", "D0", "V0", "delta_e"], max_length=7,
-                           description="k, D0, D1, V0, delta_e (exhaust outflow), exhaust_C, valve_C0")
-    channels: list[str] | None = Field(None, max_length=4, description="theta, gamma, P1, P2 (default: all there)")
+    # the names are checked by the route (a 422 at the list, naming the choices); the schema lists them
+    fit: list[_FitName] = Field(default_factory=lambda: ["k", "D0", "V0", "delta_e"], min_length=1, max_length=7,
+                                description="k, D0, D1, V0, delta_e (exhaust outflow), exhaust_C, valve_C0")
+    channels: list[_Measured] | None = Field(None, max_length=4, description="theta, gamma, P1, P2 (default: all "
+                                                                            "there)")
     every: Annotated[int, Field(ge=1, le=10**6)] | None = None
     max_seconds: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = None
-    initial: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(default_factory=dict)
+    initial: dict[_FitName, Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        default_factory=dict, description="start values of fitted parameters (the model's own otherwise)")
     save_preset: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")] | None = Field(
         None, description="store the fitted parameters as this preset (only when identified)")
     resimulate: bool = Field(True, description="run the closed loop again with the fitted parameters, as a new run")
@@ -375,6 +384,10 @@ def sweeps_router(db_path: str) -> APIRouter:
         if body.save_preset is not None and (not NAME.match(body.save_preset) or body.save_preset in BUILTIN_PRESETS):
             raise FieldError(("body", "save_preset"), f"must be a new preset name (letters, digits, _ . -; not "
                                                       f"{', '.join(BUILTIN_PRESETS)}), got {body.save_preset!r}")
+        for name in [*body.fit, *body.initial]:  # exactly the names (the fit itself also takes " k")
+            if name not in FIT_PARAMS:
+                where = "fit" if name in body.fit else "initial"
+                raise FieldError(("body", where), f"{name!r} cannot be fitted (choose from {', '.join(FIT_PARAMS)})")
         request.app.state.store.barrier()  # every sample of the run is on disk
         try:
             report = identify_stored_run(db_path, id, body.fit, channels=body.channels, every=body.every,
