@@ -6,7 +6,6 @@ import io
 import math
 import re
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -107,28 +106,9 @@ def comparison_json(store: Store, runs: str, channels: str | None, align: str, d
 def _pieces(plan: _Plan) -> Iterator[bytes]:
     head = json_bytes(plan.header)
     yield head[:-1] + b',"t":' + json_bytes(plan.tb) + b',"series":{'
-
-    def piece(i: int) -> bytes:
-        return (b"," if i else b"") + json_bytes(str(plan.recs[i]["id"])) + b":" + json_bytes(plan.series(i))
-
-    if not PREFETCH:
-        for i in range(len(plan.recs)):
-            yield piece(i)
-        yield b"}}"
-        return
-    # the next run's piece is made on a thread of its own while this one is sent: its read lets go of the GIL
-    # for most of its time (SQLite's blob reads, blosc2, numpy)
-    with ThreadPoolExecutor(1, thread_name_prefix="softpneu-compare") as ahead:
-        nxt = ahead.submit(piece, 0) if plan.recs else None
-        for i in range(len(plan.recs)):
-            assert nxt is not None
-            out = nxt.result()
-            nxt = ahead.submit(piece, i + 1) if i + 1 < len(plan.recs) else None
-            yield out
+    for i, r in enumerate(plan.recs):
+        yield (b"," if i else b"") + json_bytes(str(r["id"])) + b":" + json_bytes(plan.series(i))
     yield b"}}"
-
-
-PREFETCH = True
 
 
 class _Plan:
