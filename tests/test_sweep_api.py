@@ -193,6 +193,10 @@ def test_identify_errors(client):
         assert r.status_code == status and r.json()["detail"][0]["loc"] == loc, (body, r.text)
     r = client.post("/api/runs/99999/identify", json={})
     assert r.status_code == 404 and r.json()["detail"][0]["loc"] == ["path", "id"]
+    short = _noisy_run(client, duration=0.008)  # 8 samples: too few to fit, whatever the body says
+    r = client.post(f"/api/runs/{short}/identify", json={})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["path", "id"], r.text
+    assert f"run {short}" in r.json()["detail"][0]["msg"] and "T >= 10" in r.json()["detail"][0]["msg"]
     r = client.post(f"/api/runs/{rid}/identify", json={"fit": ["valve_C0"], "save_preset": "never"})
     assert r.status_code == 200 and r.json()["status"] == "unidentifiable"
     assert r.json()["saved_preset"] is None and r.json()["resimulated_run"] is None
