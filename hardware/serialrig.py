@@ -368,6 +368,16 @@ class SerialRig(Rig):
             out[ch] = int(round(cfg.servo_min_us + s * span))
         return tuple(out)
 
+    def _why_disarmed(self) -> proto.State | None:
+        """The device's STATE, whose flags tell why it is not armed (watchdog or trip): a DISARM asks for one
+        without acting. The run's end, not a tick: the answer gets the link's whole timeout, and a second try."""
+        assert self.link is not None
+        for _ in range(2):
+            st = self.link.request(proto.Disarm, timeout=max(self._timeout, self.config.timeout_ms / 1e3))
+            if isinstance(st, proto.State):
+                return st
+        return None
+
     def write(self, u: np.ndarray, dt: float) -> None:
         self._check_armed()
         assert self.link is not None
@@ -387,18 +397,18 @@ class SerialRig(Rig):
             self.lost_in_row += 1
             silent = now - self._last_answer
             if silent > 1e-3 * (self.info.watchdog_ms if self.info else 100):
-                raise RigError(f"no answer from the device for {1e3 * silent:.0f} ms ({self.lost_in_row} commands)")
-            return
+                # the run ends either way; a device that answers late (a starved host) says why it disarmed
+                st = self._why_disarmed()
+                if st is None or st.armed:
+                    raise RigError(f"no answer from the device for {1e3 * silent:.0f} ms ({self.lost_in_row} "
+                                   f"commands)")
+                msg = st
+            else:
+                return
         self.lost_in_row = 0
         self._last_answer = now
         if isinstance(msg, proto.NackMsg) and msg.reason == proto.Nack.NOT_ARMED:
-            # why: the flags of a STATE tell (watchdog or trip); a DISARM asks for one without acting. This
-            # is the run's end, not a tick: give the answer the link's whole timeout, and a second try
-            for _ in range(2):
-                st = self.link.request(proto.Disarm, timeout=max(self._timeout, self.config.timeout_ms / 1e3))
-                if isinstance(st, proto.State):
-                    msg = st
-                    break
+            msg = self._why_disarmed() or msg
         if isinstance(msg, proto.NackMsg) or not isinstance(msg, proto.State):
             self._expect_state(msg, "command")
         assert isinstance(msg, proto.State)

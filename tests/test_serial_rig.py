@@ -128,7 +128,8 @@ def _trip_and_latch(emu: Emulator) -> None:
     rig.close()
 
 
-def test_the_watchdog_closes_the_valves_when_the_host_goes_quiet():
+@pytest.mark.parametrize("answer", ["in time", "late"])
+def test_the_watchdog_closes_the_valves_when_the_host_goes_quiet(answer, monkeypatch):
     emu = started(Emulator(seed=8, watchdog_ms=100))
     rig = SerialRig(config(emu), PARAMS)
     rig.open()
@@ -145,6 +146,9 @@ def test_the_watchdog_closes_the_valves_when_the_host_goes_quiet():
     # never before the 100 ms period (how late on a busy machine is for bench/bench_rig.py to measure)
     assert 0.099 < closed_after < 5.0
     assert emu.servo_us[0] == 750 and emu.flags & proto.Flag.WATCHDOG
+    if answer == "late":  # the device's answer to the next command comes after the tick's timeout (a starved host)
+        monkeypatch.setattr(SerialRig, "_timeout", property(lambda self: 0.0))
+    # either way the host says why the device disarmed: it asks (a DISARM) once the command finds it so
     with pytest.raises(RigError, match="watchdog closed the valves"):
         rig.write(OPEN, 0.005)
     rig.close()
