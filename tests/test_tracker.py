@@ -72,7 +72,8 @@ class _LineServer:
                 d = _direction(0.01 * k, 0.0)
                 conn.sendall(f"{k / self.rate:.4f} 0 0 30 {d[0]:.6f} {d[1]:.6f} {d[2]:.6f} OK\n".encode())
                 time.sleep(1.0 / self.rate)
-            self.done.wait(300)  # held open until the test ends: a closed stream makes the tracker reconnect, maybe to another test's port
+            # held open until the test ends: a closed stream makes the tracker reconnect, maybe to another test's port
+            self.done.wait(300)
 
 
 def test_the_polling_process_never_blocks_the_reader_when_the_tracker_stalls():
