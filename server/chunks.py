@@ -87,8 +87,8 @@ def codec_lib() -> Any:
     if _blosc2 is None:
         import blosc2
 
-        # encode and decode without the GIL: the store's writer thread encodes while the producer runs, and a
-        # read decodes a block's channels on two threads (sampleblocks.read_blocks)
+        # encode and decode without the GIL: the store's writer thread encodes while the producer runs (a
+        # 100-row chunk costs the producer 24-25 us against 31-34 us with the GIL held: bench/README.md)
         blosc2.set_releasegil(True)
         _blosc2 = blosc2
     return _blosc2
